@@ -1,0 +1,539 @@
+"""Sequence Reinforcement Learning (SRL): SAC with a GRU sequence actor trained through a learned model."""
+
+from collections.abc import Sequence
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import SAC
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+from torch.nn import functional as F
+
+from sb3_srl.common.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples
+from sb3_srl.common.dynamics import DynamicsModelLearner
+from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
+
+SelfSRL = TypeVar("SelfSRL", bound="SRL")
+
+# Rollout/prediction state: (queued scaled actions (n, J, d), index of the next one (n,), previous scaled action (n, d))
+SequenceState = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _check_positive_int(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"`{name}` must be an integer >= 1, got {value!r}.")
+
+
+def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
+    """
+    Raise a clear error for spaces SRL does not support.
+
+    :param observation_space: Observation space of the env
+    :param action_space: Action space of the env
+    """
+    if not isinstance(action_space, spaces.Box):
+        raise TypeError(
+            f"SRL needs a continuous (Box) action space, got {action_space}. "
+            "For discrete actions use a discrete-action algorithm such as DQN or PPO."
+        )
+    if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
+        raise ValueError(
+            f"SRL needs a bounded action space (it squashes actions with tanh into [low, high]), got {action_space}. "
+            "Give the env finite action bounds, e.g. with gymnasium.wrappers.ClipAction or RescaleAction."
+        )
+    if isinstance(observation_space, spaces.Dict):
+        raise TypeError(
+            "SRL does not support Dict observation spaces yet (its dynamics model predicts a flat state). "
+            "Flatten them with gymnasium.wrappers.FlattenObservation."
+        )
+    if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1 or is_image_space(observation_space):
+        raise TypeError(
+            f"SRL supports flat (1-d) Box observations only, got {observation_space}; image observations are not "
+            "supported yet. Use a flat state vector or flatten the observation (gymnasium.wrappers.FlattenObservation)."
+        )
+
+
+class SRL(SAC):
+    """
+    Sequence Reinforcement Learning (SRL), Patel & Siegelmann, ICLR 2025: https://arxiv.org/abs/2410.08979
+
+    A GRU actor turns one observation into ``seq_len`` primitive actions, executed open loop. The twin
+    critics are trained model-free on real primitive transitions, exactly as in SAC. A learned dynamics
+    model (see :class:`~sb3_srl.common.dynamics.DynamicsModelLearner`) fills in the states between the
+    actions of a sequence, so the critic can score each of them when the actor is trained. After training
+    the actor runs alone: no model calls at deployment.
+
+    Every argument shared with SB3's ``SAC`` has SAC's meaning and default; ``num_timesteps``,
+    ``learning_starts``, ``train_freq`` and ``gradient_steps`` count primitive env steps.
+
+    :param policy: The policy model to use (``"MlpSequencePolicy"``)
+    :param env: The environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: learning rate for adam optimizer of actor, critics and entropy coefficient,
+        it can be a function of the current progress remaining (from 1 to 0)
+    :param buffer_size: size of the replay buffer
+    :param learning_starts: how many steps of the model to collect transitions for before learning starts
+    :param batch_size: Minibatch size for each gradient update
+    :param tau: the soft update coefficient of the target critics ("Polyak update", between 0 and 1)
+    :param gamma: the discount factor (per primitive step)
+    :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
+        like ``(5, "step")`` or ``(2, "episode")``.
+    :param gradient_steps: How many gradient steps to do after each rollout (see ``train_freq``);
+        ``-1`` means as many gradient steps as steps done in the environment during the rollout.
+    :param action_noise: the action noise type (None by default), added to every primitive action
+    :param replay_buffer_class: Replay buffer class to use: :class:`~sb3_srl.common.buffers.SequenceReplayBuffer`
+        (the default) or a subclass of it, since the actor needs the previous actions.
+    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
+    :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
+    :param n_steps: Only 1 is supported (the critic is trained on single primitive transitions)
+    :param ent_coef: Entropy regularization coefficient; ``'auto'`` to learn it (``'auto_0.1'`` for 0.1 as initial value)
+    :param target_update_interval: update the target critics every ``target_update_interval`` gradient steps.
+    :param target_entropy: target entropy per primitive action when learning ``ent_coef`` (``'auto'``: -action_dim)
+    :param use_sde: not supported by SRL (must be False)
+    :param sde_sample_freq: unused (gSDE is not supported)
+    :param use_sde_at_warmup: unused (gSDE is not supported)
+    :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
+        the reported success rate, mean episode length, and mean reward over
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation
+        (``net_arch``, ``gru_hidden_size``, ``activation_fn``, ...), see :class:`~sb3_srl.srl.policies.SequencePolicy`
+    :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run; ``"auto"`` picks the GPU if there is one.
+    :param seq_len: J, the number of primitive actions the actor produces per decision
+    :param policy_delay: the actor and the entropy coefficient are updated every ``policy_delay`` gradient steps,
+        counted on the global update counter (update 0 included)
+    :param dynamics_net_arch: hidden layers of the dynamics model
+    :param dynamics_learning_rate: learning rate of the dynamics model
+    :param dynamics_tau: soft update coefficient of the target dynamics model (used in the actor's rollout)
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {  # type: ignore[assignment]
+        "MlpSequencePolicy": MlpSequencePolicy,
+    }
+    policy: SequencePolicy  # type: ignore[assignment]
+    actor: SequenceActor  # type: ignore[assignment]
+    replay_buffer: SequenceReplayBuffer  # type: ignore[assignment]
+    dynamics_learner: DynamicsModelLearner
+
+    def __init__(
+        self,
+        policy: str | type[SequencePolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 3e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 100,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        ent_coef: str | float = "auto",
+        target_update_interval: int = 1,
+        target_entropy: str | float = "auto",
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        seq_len: int = 4,
+        policy_delay: int = 4,
+        dynamics_net_arch: Sequence[int] = (400, 300),
+        dynamics_learning_rate: float = 3e-4,
+        dynamics_tau: float = 0.005,
+        _init_setup_model: bool = True,
+    ):
+        # Checked before the env is built, so that bad settings fail at once
+        _check_positive_int("seq_len", seq_len)
+        _check_positive_int("policy_delay", policy_delay)
+        if use_sde:
+            raise ValueError("SRL does not support gSDE (`use_sde=True`): its exploration noise is sampled per action.")
+        if n_steps != 1:
+            raise ValueError(f"SRL supports only `n_steps=1` (got {n_steps}): the critic learns from single transitions.")
+        if replay_buffer_class is not None and not issubclass(replay_buffer_class, SequenceReplayBuffer):
+            raise TypeError(
+                f"SRL needs a replay buffer that stores previous actions; `replay_buffer_class` must be "
+                f"SequenceReplayBuffer or a subclass of it, got {replay_buffer_class.__name__}."
+            )
+        if env is not None:
+            # SB3's base class would only assert on the action space: check every space here, with the fix
+            env = maybe_make_env(env, verbose)
+            check_spaces(env.observation_space, env.action_space)
+        self.seq_len = int(seq_len)
+        self.policy_delay = int(policy_delay)
+        self.dynamics_net_arch = tuple(dynamics_net_arch)
+        self.dynamics_learning_rate = dynamics_learning_rate
+        self.dynamics_tau = dynamics_tau
+        # Built now, so that bad settings fail at construction; its networks are built in _setup_model()
+        self.dynamics_learner = DynamicsModelLearner(self.dynamics_net_arch, dynamics_learning_rate, dynamics_tau)
+        self._rollout_state: SequenceState | None = None
+        self._prev_actions: np.ndarray | None = None
+
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class or SequenceReplayBuffer,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            ent_coef=ent_coef,
+            target_update_interval=target_update_interval,
+            target_entropy=target_entropy,
+            use_sde=False,
+            sde_sample_freq=sde_sample_freq,
+            use_sde_at_warmup=use_sde_at_warmup,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        check_spaces(self.observation_space, self.action_space)
+        # OffPolicyAlgorithm adds SAC's gSDE flag, which the sequence policy does not take
+        self.policy_kwargs.pop("use_sde", None)
+        super()._setup_model()
+        self.dynamics_learner = DynamicsModelLearner(self.dynamics_net_arch, self.dynamics_learning_rate, self.dynamics_tau)
+        self.dynamics_learner.driven_by_algorithm = True
+        self.dynamics_learner.build(self.observation_space, self.action_space, self.device)
+
+    @property
+    def dynamics(self) -> th.nn.Module:
+        """The learned dynamics model (the online one; ``dynamics_learner.dynamics_target`` is its EMA)."""
+        assert self.dynamics_learner.dynamics is not None
+        return self.dynamics_learner.dynamics
+
+    # ------------------------------------------------------------------ training
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers += [self.ent_coef_optimizer]
+        self._update_learning_rate(optimizers)
+
+        critic_losses, actor_losses, ent_coefs, ent_coef_losses = [], [], [], []
+        for gradient_step in range(gradient_steps):
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            ent_coef = self._current_ent_coef()
+            ent_coefs.append(ent_coef)
+            critic_losses.append(self._critic_step(replay_data, ent_coef))
+            # The model and the actor share a second, independent minibatch (as in the authors' code)
+            model_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            self.dynamics_learner.train_step(model_data)  # logs train/dynamics_loss itself
+            if self._n_updates % self.policy_delay == 0:
+                actor_loss, ent_coef_loss = self._actor_step(model_data, ent_coef)
+                actor_losses.append(actor_loss)
+                if ent_coef_loss is not None:
+                    ent_coef_losses.append(ent_coef_loss)
+            if gradient_step % self.target_update_interval == 0:
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+            self._n_updates += 1
+
+        def mean(values: list[th.Tensor]) -> float:
+            # One device sync per train() call instead of one per loss and step
+            return th.stack(values).mean().item()
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/ent_coef", mean(ent_coefs))
+        self.logger.record("train/critic_loss", mean(critic_losses))
+        if actor_losses:
+            self.logger.record("train/actor_loss", mean(actor_losses))
+        if ent_coef_losses:
+            self.logger.record("train/ent_coef_loss", mean(ent_coef_losses))
+
+    def _current_ent_coef(self) -> th.Tensor:
+        if self.log_ent_coef is not None:
+            return th.exp(self.log_ent_coef.detach())
+        return self.ent_coef_tensor
+
+    def _critic_step(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> th.Tensor:
+        """Model-free SAC critic update; the bootstrap action is the first action of a fresh sequence from s'."""
+        with th.no_grad():
+            # The previous action of the fresh sequence at s' is a_t itself
+            next_actions, next_log_prob = self.actor.rollout(
+                replay_data.next_observations, replay_data.actions, 1, with_log_prob=True
+            )
+            next_q_values = th.cat(self.critic_target(replay_data.next_observations, next_actions[:, 0]), dim=1)
+            next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
+            next_q_values = next_q_values - ent_coef * next_log_prob  # type: ignore[operator]
+            target_q_values = replay_data.rewards + (1 - replay_data.dones) * self.gamma * next_q_values
+        current_q_values = self.critic(replay_data.observations, replay_data.actions)
+        critic_loss = 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
+        assert isinstance(critic_loss, th.Tensor)
+        self.critic.optimizer.zero_grad()
+        critic_loss.backward()
+        self.critic.optimizer.step()
+        return critic_loss.detach()
+
+    def actor_loss(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        The temporal-recall actor loss: sum over the J actions of the per-step SAC actor loss.
+
+        The states between the actions come from the target dynamics model, without gradient.
+
+        :param replay_data: Minibatch (observations and previous actions are used)
+        :param ent_coef: Current entropy coefficient (detached)
+        :return: The actor loss and the log-probs of the sampled sequence, shape (batch, J)
+        """
+        actions, log_prob = self.actor.rollout(
+            replay_data.observations, replay_data.prev_actions, self.seq_len, with_log_prob=True
+        )
+        assert log_prob is not None
+        states = [replay_data.observations.float()]
+        target_model = self.dynamics_learner.dynamics_target
+        with th.no_grad():
+            for j in range(self.seq_len - 1):
+                states.append(target_model(states[-1], actions[:, j]))  # type: ignore[misc]
+        # All J (state, action) pairs through the critic in one batched call
+        batch = actions.shape[0]
+        flat_states = th.stack(states, dim=1).flatten(0, 1)
+        q_values = th.cat(self.critic(flat_states, actions.flatten(0, 1)), dim=1)
+        min_q = th.min(q_values, dim=1).values.view(batch, self.seq_len)
+        # Mean over the batch, sum over the sequence: no discount over j, no division by J
+        return (ent_coef * log_prob - min_q).mean(dim=0).sum(), log_prob
+
+    def _actor_step(
+        self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor | None]:
+        # The critic's weights need no gradient from the actor loss (it only flows into the actions)
+        self.critic.requires_grad_(False)
+        try:
+            actor_loss, log_prob = self.actor_loss(replay_data, ent_coef)
+            self.actor.optimizer.zero_grad()
+            actor_loss.backward()
+            self.actor.optimizer.step()
+        finally:
+            self.critic.requires_grad_(True)
+        ent_coef_loss = None
+        if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+            assert isinstance(self.target_entropy, float)
+            # Target entropy is -d per primitive action: log pi averaged over the J steps
+            ent_coef_loss = -(self.log_ent_coef * (log_prob.detach().mean(dim=1) + self.target_entropy)).mean()
+            self.ent_coef_optimizer.zero_grad()
+            ent_coef_loss.backward()
+            self.ent_coef_optimizer.step()
+            ent_coef_loss = ent_coef_loss.detach()
+        return actor_loss.detach(), ent_coef_loss
+
+    # ------------------------------------------------------------------ acting
+
+    def predict(  # type: ignore[override]
+        self,
+        observation: np.ndarray,
+        state: SequenceState | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, SequenceState]:
+        """
+        One primitive action per call, re-planning a sequence of ``seq_len`` actions every ``seq_len`` calls
+        and at every episode start; the open-loop queue and the previous action travel in ``state``.
+        Works with SB3's ``evaluate_policy`` and RL Zoo's enjoy on the plain env.
+
+        :param observation: the input observation(s)
+        :param state: the state returned by the previous call (None at the start)
+        :param episode_start: which envs start a new episode (as in recurrent policies)
+        :param deterministic: Whether or not to return deterministic actions.
+        :return: the action(s) in env units and the next state
+        """
+        self.policy.set_training_mode(False)
+        obs_tensor, vectorized = self.policy.obs_to_tensor(observation)
+        n_envs = obs_tensor.shape[0]  # type: ignore[union-attr]
+        action_dim = self.actor.action_dim
+        if state is None:
+            queue = np.zeros((n_envs, self.seq_len, action_dim), dtype=np.float32)
+            step = np.full(n_envs, self.seq_len, dtype=np.int64)
+            prev = np.zeros((n_envs, action_dim), dtype=np.float32)
+        else:
+            # Copies: the caller's state is never modified
+            queue, step, prev = (np.array(part) for part in state)
+            if queue.shape != (n_envs, self.seq_len, action_dim):
+                raise ValueError(
+                    f"`state` holds sequences of shape {queue.shape}, expected {(n_envs, self.seq_len, action_dim)}: "
+                    "pass the state returned by the previous predict() call of this model (or None)."
+                )
+        if episode_start is not None:
+            starts = np.asarray(episode_start, dtype=bool).reshape(n_envs)
+            step[starts] = self.seq_len
+            prev[starts] = 0.0
+        replan = np.flatnonzero(step >= self.seq_len)
+        if len(replan) > 0:
+            prev_tensor = th.as_tensor(prev[replan], device=self.device)
+            queue[replan] = self.policy.plan(obs_tensor[replan], prev_tensor, self.seq_len, deterministic).cpu().numpy()  # type: ignore[index]
+            step[replan] = 0
+        scaled_action = queue[np.arange(n_envs), step]
+        step += 1
+        prev = scaled_action.copy()
+        actions = self.policy.unscale_action(scaled_action).reshape((-1, *self.action_space.shape))  # type: ignore[misc]
+        if not vectorized:
+            actions = actions.squeeze(axis=0)
+        return actions, (queue, step, prev)
+
+    def predict_sequence(
+        self,
+        observation: np.ndarray,
+        n_actions: int | None = None,
+        deterministic: bool = True,
+        prev_action: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """
+        Open-loop action sequence from one observation per env, in env units.
+
+        :param observation: Observation(s), shape (*obs_shape) or (n_envs, *obs_shape)
+        :param n_actions: Number of actions k >= 1 (default ``seq_len``); k > seq_len keeps rolling the GRU
+        :param deterministic: Mean actions (fed back) instead of samples
+        :param prev_action: Action executed just before this decision, env units (zeros in scaled units if None)
+        :return: Actions, shape (n_envs, k, *action_shape)
+        """
+        return self.policy.predict_sequence(observation, n_actions or self.seq_len, deterministic, prev_action)
+
+    def _sample_action(
+        self,
+        learning_starts: int,
+        action_noise: ActionNoise | None = None,
+        n_envs: int = 1,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        if self.num_timesteps < learning_starts:
+            # Warm-up: uniform random primitive actions, the policy is not consulted
+            scaled_action = self.policy.scale_action(np.array([self.action_space.sample() for _ in range(n_envs)]))
+        else:
+            assert self._rollout_state is not None and self._prev_actions is not None
+            queue, step, _ = self._rollout_state
+            _, self._rollout_state = self.predict(self._last_obs, (queue, step, self._prev_actions), deterministic=False)  # type: ignore[arg-type]
+            scaled_action = self._rollout_state[2]
+        if action_noise is not None:
+            scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
+        return self.policy.unscale_action(scaled_action), scaled_action
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        self._check_finite(new_obs, reward, dones, infos)  # type: ignore[arg-type]
+        assert self._prev_actions is not None and self._rollout_state is not None
+        prev_actions = self._prev_actions
+        # Route the previous actions through SB3's own _store_transition (VecNormalize, terminal obs)
+        add = replay_buffer.add
+        replay_buffer.add = lambda *args: add(*args, prev_action=prev_actions)  # type: ignore[method-assign]
+        try:
+            super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        finally:
+            del replay_buffer.add
+        # Previous action for the next step; an episode that ended drops the rest of its sequence
+        self._prev_actions = np.array(buffer_action, dtype=np.float32).reshape(prev_actions.shape)
+        self._prev_actions[dones] = 0.0
+        self._rollout_state[1][dones] = self.seq_len
+
+    def _check_finite(self, new_obs: np.ndarray, reward: np.ndarray, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
+        bad = [("reward", i) for i in np.flatnonzero(~np.isfinite(reward))]
+        bad += [("observation", i) for i in np.flatnonzero(~np.isfinite(new_obs.reshape(len(reward), -1)).all(axis=1))]
+        for i in np.flatnonzero(dones):
+            terminal = infos[i].get("terminal_observation")
+            if terminal is not None and not np.all(np.isfinite(terminal)):
+                bad.append(("terminal observation", i))
+        if bad:
+            what, env_idx = bad[0]
+            raise ValueError(
+                f"The env returned a non-finite (NaN or inf) {what} in env {env_idx} at step {self.num_timesteps}. "
+                "Nothing of this step was written to the replay buffer. Fix the environment "
+                "(VecCheckNan from stable_baselines3.common.vec_env finds the action that caused it)."
+            )
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        env_reset = reset_num_timesteps or self._last_obs is None
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if env_reset or self._rollout_state is None:
+            # The env was reset: every env starts with an empty sequence and a zero previous action
+            n_envs, action_dim = self.n_envs, self.actor.action_dim
+            self._rollout_state = (
+                np.zeros((n_envs, self.seq_len, action_dim), dtype=np.float32),
+                np.full(n_envs, self.seq_len, dtype=np.int64),
+                np.zeros((n_envs, action_dim), dtype=np.float32),
+            )
+            self._prev_actions = np.zeros((n_envs, action_dim), dtype=np.float32)
+            self._check_finite(self._last_obs, np.zeros(n_envs), np.zeros(n_envs, dtype=bool), [{}] * n_envs)  # type: ignore[arg-type]
+        return result
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        # The model learner is always installed, whatever callbacks the user passes
+        if callback is None:
+            callback = []
+        if not isinstance(callback, list):
+            callback = [callback]
+        return super()._init_callback(CallbackList([*callback, self.dynamics_learner]), progress_bar)
+
+    def learn(
+        self: SelfSRL,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "SRL",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfSRL:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    # ------------------------------------------------------------------ save / load
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "dynamics_learner", "_rollout_state", "_prev_actions"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        state_dicts += [
+            "dynamics_learner.dynamics",
+            "dynamics_learner.dynamics_target",
+            "dynamics_learner.optimizer",
+        ]
+        return state_dicts, variables
