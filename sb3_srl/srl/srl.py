@@ -417,7 +417,8 @@ class SRL(SAC):
         :param prev_action: Action executed just before this decision, env units (zeros in scaled units if None)
         :return: Actions, shape (n_envs, k, *action_shape)
         """
-        return self.policy.predict_sequence(observation, n_actions or self.seq_len, deterministic, prev_action)
+        n_actions = self.seq_len if n_actions is None else n_actions
+        return self.policy.predict_sequence(observation, n_actions, deterministic, prev_action)
 
     def _sample_action(
         self,

@@ -1,0 +1,47 @@
+"""``python -m sb3_srl``: train SRL on an env (default Pendulum-v1), evaluate it and print the result."""
+
+import argparse
+import time
+
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_srl import SRL
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--env", default="Pendulum-v1", help="Gymnasium env id (default: Pendulum-v1)")
+    parser.add_argument("--seq-len", type=int, default=4, help="J, actions per decision (default: 4)")
+    parser.add_argument("--timesteps", type=int, default=10_000, help="training budget in primitive steps (default: 10000)")
+    parser.add_argument("--learning-starts", type=int, default=1000, help="random steps before learning (default: 1000)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    parser.add_argument("--eval-episodes", type=int, default=10, help="evaluation episodes (default: 10)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads; 1 is fastest for small nets on CPU (default: 1)")
+    parser.add_argument("--device", default="auto", help="torch device (default: auto)")
+    parser.add_argument("--save", default=None, help="where to save the trained model (.zip), optional")
+    args = parser.parse_args(argv)
+
+    th.set_num_threads(args.threads)
+    model = SRL(
+        "MlpSequencePolicy",
+        args.env,
+        seq_len=args.seq_len,
+        learning_starts=args.learning_starts,
+        seed=args.seed,
+        device=args.device,
+    )
+    start = time.time()
+    model.learn(args.timesteps, progress_bar=True)
+    elapsed = time.time() - start
+    if args.save:
+        model.save(args.save)
+    eval_env = make_vec_env(args.env, n_envs=1, seed=args.seed + 1000)
+    mean, std = evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
+    print(f"SRL-{args.seq_len} on {args.env}: {args.timesteps} steps in {elapsed:.0f}s ({args.timesteps / elapsed:.0f} steps/s)")
+    print(f"mean return over {args.eval_episodes} episodes, one decision every {args.seq_len} steps: {mean:.1f} +- {std:.1f}")
+
+
+if __name__ == "__main__":
+    main()

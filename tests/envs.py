@@ -1,0 +1,82 @@
+"""Small deterministic environments for the tests."""
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+
+class CadenceEnv(gym.Env):
+    """
+    Episodes of varying length (not multiples of the sequence lengths used in the tests), an observation
+    that says who and when it is ([env_id, t, episode]), and a log of every action received.
+
+    :param env_id: Identity written into the observation
+    :param action_dim: Action dimension
+    :param low: Lower action bound
+    :param high: Upper action bound
+    """
+
+    def __init__(self, env_id: int = 0, action_dim: int = 2, low: float = -2.0, high: float = 3.0):
+        super().__init__()
+        self.env_id = env_id
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32)
+        self.action_space = spaces.Box(low, high, shape=(action_dim,), dtype=np.float32)
+        self.episode = -1
+        self.t = 0
+        # (episode, t, action) of every executed primitive action
+        self.log: list[tuple[int, int, np.ndarray]] = []
+
+    def episode_length(self, episode: int) -> int:
+        return 3 + (self.env_id * 2 + episode) % 6
+
+    def _obs(self) -> np.ndarray:
+        return np.array([self.env_id, self.t, self.episode], dtype=np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        self.episode += 1
+        self.t = 0
+        return self._obs(), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self.log.append((self.episode, self.t, np.array(action, dtype=np.float32)))
+        self.t += 1
+        done = self.t >= self.episode_length(self.episode)
+        reward = float(-np.sum(np.square(action)))
+        # Alternate terminations and truncations, to exercise SB3's timeout handling
+        terminated = done and self.episode % 2 == 0
+        truncated = done and not terminated
+        return self._obs(), reward, terminated, truncated, {}
+
+
+class NanEnv(gym.Env):
+    """Returns a NaN observation (or reward) at step ``bad_step``.
+
+    :param bad_step: Step (1-based) at which the NaN appears
+    :param where: "obs" or "reward"
+    """
+
+    def __init__(self, bad_step: int = 7, where: str = "obs"):
+        super().__init__()
+        self.observation_space = spaces.Box(-10, 10, shape=(2,), dtype=np.float32)
+        self.action_space = spaces.Box(-1, 1, shape=(1,), dtype=np.float32)
+        self.bad_step = bad_step
+        self.where = where
+        self.steps = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        return np.zeros(2, dtype=np.float32), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self.steps += 1
+        obs = np.ones(2, dtype=np.float32)
+        reward = 0.0
+        if self.steps == self.bad_step:
+            if self.where == "obs":
+                obs[1] = np.nan
+            else:
+                reward = np.inf
+        return obs, reward, False, False, {}

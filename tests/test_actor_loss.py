@@ -1,0 +1,123 @@
+"""The temporal-recall actor loss against a value computed by hand."""
+
+import numpy as np
+import torch as th
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_srl import SRL
+from sb3_srl.common.buffers import SequenceReplayBufferSamples
+from tests.envs import CadenceEnv
+
+
+class FixedModel(nn.Module):
+    """s' = 0.9 s + 0.5 sum(a), with a parameter so we can check no gradient reaches it."""
+
+    def __init__(self):
+        super().__init__()
+        self.scale = nn.Parameter(th.tensor(0.9))
+
+    def forward(self, obs, actions):
+        return self.scale * obs + 0.5 * actions.sum(dim=1, keepdim=True)
+
+
+def by_hand_gru(x, h, cell: nn.GRUCell):
+    # The GRU equations, written out (PyTorch's gate order: reset, update, new)
+    w_ir, w_iz, w_in = cell.weight_ih.chunk(3)
+    w_hr, w_hz, w_hn = cell.weight_hh.chunk(3)
+    b_ir, b_iz, b_in = cell.bias_ih.chunk(3)
+    b_hr, b_hz, b_hn = cell.bias_hh.chunk(3)
+    r = th.sigmoid(x @ w_ir.T + b_ir + h @ w_hr.T + b_hr)
+    z = th.sigmoid(x @ w_iz.T + b_iz + h @ w_hz.T + b_hz)
+    n = th.tanh(x @ w_in.T + b_in + r * (h @ w_hn.T + b_hn))
+    return (1 - z) * n + z * h
+
+
+def by_hand_mlp(x, linears):
+    for i, layer in enumerate(linears):
+        x = F.linear(x, layer.weight, layer.bias)
+        if i < len(linears) - 1:
+            x = th.relu(x)
+    return x
+
+
+def test_actor_loss_by_hand():
+    seq_len, batch, action_dim = 3, 5, 2
+    model = SRL(
+        "MlpSequencePolicy",
+        CadenceEnv(action_dim=action_dim),
+        seq_len=seq_len,
+        policy_kwargs=dict(net_arch=dict(pi=[6], qf=[7]), gru_hidden_size=4),
+        dynamics_net_arch=(8,),
+        seed=0,
+        device="cpu",
+    )
+    fixed = FixedModel()
+    model.dynamics_learner.dynamics_target = fixed
+    gen = th.Generator().manual_seed(1)
+    data = SequenceReplayBufferSamples(
+        observations=th.randn(batch, 3, generator=gen),
+        actions=th.rand(batch, action_dim, generator=gen) * 2 - 1,
+        next_observations=th.randn(batch, 3, generator=gen),
+        dones=th.zeros(batch, 1),
+        rewards=th.zeros(batch, 1),
+        prev_actions=th.rand(batch, action_dim, generator=gen) * 2 - 1,
+    )
+    alpha = th.tensor(0.37)
+
+    th.manual_seed(123)
+    loss, log_prob = model.actor_loss(data, alpha)
+    loss.backward()
+
+    # --- by hand ---
+    actor, critic = model.actor, model.critic
+    encoder = [m for m in actor.encoder if isinstance(m, nn.Linear)]
+    q_nets = [[m for m in q if isinstance(m, nn.Linear)] for q in critic.q_networks]
+    th.manual_seed(123)
+    with th.no_grad():
+        h = by_hand_mlp(data.observations, encoder)
+        a = data.prev_actions
+        s = data.observations
+        expected, expected_log_probs = 0.0, []
+        for j in range(seq_len):
+            h = by_hand_gru(a, h, actor.gru)
+            mean = F.linear(h, actor.mu.weight, actor.mu.bias)
+            log_std = F.linear(h, actor.log_std.weight, actor.log_std.bias).clamp(-20, 2)
+            eps = th.randn(batch, action_dim)
+            u = mean + log_std.exp() * eps
+            a = th.tanh(u)
+            logp = th.distributions.Normal(mean, log_std.exp()).log_prob(u).sum(1) - th.log(1 - a**2 + 1e-6).sum(1)
+            q = th.min(*[by_hand_mlp(th.cat([s, a], 1), net) for net in q_nets]).squeeze(1)
+            expected += (alpha * logp - q).mean()
+            expected_log_probs.append(logp)
+            s = 0.9 * s + 0.5 * a.sum(1, keepdim=True)
+
+    np.testing.assert_allclose(loss.item(), expected.item(), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(log_prob.detach().numpy(), th.stack(expected_log_probs, 1).numpy(), rtol=1e-5, atol=1e-5)
+    # no gradient through the model; the actor gets one
+    assert fixed.scale.grad is None
+    assert actor.gru.weight_hh.grad is not None and actor.gru.weight_hh.grad.abs().sum() > 0
+    # the actor step moves the actor only, and computes no gradient for the critic's weights
+    critic.zero_grad(set_to_none=True)
+    critic_before = [p.clone() for p in critic.parameters()]
+    gru_before = actor.gru.weight_hh.clone()
+    model._actor_step(data, alpha)
+    assert all(p.grad is None for p in critic.parameters())
+    assert all(th.equal(a, b) for a, b in zip(critic_before, critic.parameters()))
+    assert all(p.requires_grad for p in critic.parameters())
+    assert not th.equal(gru_before, actor.gru.weight_hh)
+
+
+def test_policy_delay_and_entropy_target():
+    model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=2, policy_delay=3, learning_starts=0, batch_size=8,
+                policy_kwargs=dict(net_arch=[8], gru_hidden_size=8), dynamics_net_arch=(8,), seed=0)
+    assert model.target_entropy == -2.0  # -d per primitive action
+    model.learn(10)  # fills the buffer and runs 10 gradient steps (updates 0..9)
+    actor_steps = []
+    step = model._actor_step
+    model._actor_step = lambda data, ent_coef: actor_steps.append(model._n_updates) or step(data, ent_coef)
+    log_alpha = model.log_ent_coef.item()
+    model.train(gradient_steps=7, batch_size=8)
+    # global counter: updates 10..16, actor on those divisible by 3
+    assert actor_steps == [12, 15]
+    assert model.log_ent_coef.item() != log_alpha

@@ -1,0 +1,40 @@
+"""SRL-4 learns Pendulum-v1 with a modest budget.
+
+Threshold: mean deterministic return over 10 episodes > -700, where a uniform random policy scores
+about -1200 (measured in the test). Observed when the test was written (5,000 steps, 1 torch thread):
+seed 0 -218 +- 125 and seed 1 -235 +- 157, i.e. a margin of about 470 over the threshold.
+"""
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_srl import SRL
+
+THRESHOLD = -700.0
+
+
+class RandomPolicy:
+    def __init__(self, action_space):
+        self.action_space = action_space
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        return np.array([self.action_space.sample() for _ in range(len(obs))]), state
+
+
+def test_srl4_beats_random_on_pendulum():
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    try:
+        model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=1000, seed=0)
+        model.learn(5000)
+        eval_env = make_vec_env("Pendulum-v1", n_envs=1, seed=100)
+        srl_mean, _ = evaluate_policy(model, eval_env, n_eval_episodes=10, deterministic=True)
+        eval_env.action_space.seed(0)
+        random_mean, _ = evaluate_policy(RandomPolicy(eval_env.action_space), eval_env, n_eval_episodes=10)
+    finally:
+        th.set_num_threads(threads)
+    print(f"SRL-4 {srl_mean:.0f}, random {random_mean:.0f}")
+    assert random_mean < -900
+    assert srl_mean > THRESHOLD, f"SRL-4 mean return {srl_mean:.0f} <= {THRESHOLD} (random policy: {random_mean:.0f})"

@@ -1,0 +1,260 @@
+"""The SRL algorithm: shapes, decision cadence, replay buffer, save/load, determinism, logging."""
+
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+from sb3_srl import SRL, DynamicsModelLearner, SequenceReplayBuffer
+from tests.envs import CadenceEnv
+
+TINY = dict(policy_kwargs=dict(net_arch=dict(pi=[16], qf=[16]), gru_hidden_size=16), dynamics_net_arch=(16,))
+
+
+def make_cadence_vec_env(n_envs: int = 3, action_dim: int = 2) -> DummyVecEnv:
+    return DummyVecEnv([lambda i=i: CadenceEnv(env_id=i, action_dim=action_dim) for i in range(n_envs)])
+
+
+def test_shapes_and_dtypes():
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=3, learning_starts=0, batch_size=16, seed=0, **TINY)
+    obs = model.get_env().reset()
+    action, state = model.predict(obs)
+    assert action.shape == (1, 1) and action.dtype == np.float32
+    queue, step, prev = state
+    assert queue.shape == (1, 3, 1) and step.tolist() == [1] and prev.shape == (1, 1)
+    single_action, _ = model.predict(obs[0])
+    assert single_action.shape == (1,)
+    for k in (1, 3, 7):
+        seq = model.predict_sequence(obs, n_actions=k)
+        assert seq.shape == (1, k, 1) and seq.dtype == np.float32
+        assert np.all(seq >= -2.0) and np.all(seq <= 2.0)
+    assert model.predict_sequence(obs[0], 5).shape == (5, 1)
+    # deterministic sequences are reproducible, stochastic ones are not
+    np.testing.assert_array_equal(model.predict_sequence(obs, 6), model.predict_sequence(obs, 6))
+    assert not np.allclose(model.predict_sequence(obs, 6, deterministic=False), model.predict_sequence(obs, 6, deterministic=False))
+    # the first actions of a longer deterministic unroll are the shorter unroll
+    np.testing.assert_allclose(model.predict_sequence(obs, 9)[:, :3], model.predict_sequence(obs, 3), atol=1e-6)
+
+    obs_t = th.as_tensor(obs)
+    actions, log_prob = model.actor.rollout(obs_t, th.zeros(1, 1), 4, with_log_prob=True)
+    assert actions.shape == (1, 4, 1) and log_prob.shape == (1, 4)
+    assert actions.dtype == th.float32 and log_prob.dtype == th.float32
+
+    model.learn(64)
+    assert model.replay_buffer.prev_actions.shape == model.replay_buffer.actions.shape
+
+
+def test_num_timesteps_and_monitor_count_primitive_steps():
+    env = make_vec_env(lambda: CadenceEnv(env_id=1), n_envs=2)
+    model = SRL("MlpSequencePolicy", env, seq_len=4, learning_starts=10, batch_size=8, **TINY)
+    model.learn(40)
+    assert model.num_timesteps == 40
+    lengths = sorted({int(info["l"]) for info in model.ep_info_buffer})
+    assert lengths and set(lengths) <= {CadenceEnv(1).episode_length(e) for e in range(6)}
+
+
+@pytest.mark.parametrize("seq_len", [1, 4])
+def test_decision_cadence_and_no_leak_across_episodes(seq_len):
+    env = make_cadence_vec_env(3)
+    model = SRL("MlpSequencePolicy", env, seq_len=seq_len, learning_starts=0, batch_size=8, seed=1, **TINY)
+    planned = {}  # (env_id, episode, t) -> planned sequence in env units
+    calls = []
+    plan = model.policy.plan
+
+    def spy(obs, prev_action, n_actions, deterministic):
+        out = plan(obs, prev_action, n_actions, deterministic)
+        calls.append(len(obs))
+        for row, seq, prev in zip(obs.cpu().numpy(), model.policy.unscale_action(out.cpu().numpy()), prev_action.cpu().numpy()):
+            key = tuple(int(v) for v in (row[0], row[2], row[1]))
+            assert key not in planned
+            planned[key] = (seq, prev)
+        return out
+
+    model.policy.plan = spy
+    model.learn(90)
+    n_decisions = 0
+    for env_id in range(3):
+        log = env.envs[env_id].log
+        assert len(log) == 30
+        for episode, t, action in log:
+            start = t - t % seq_len
+            # the policy was consulted exactly at t = 0, J, 2J, ... of each episode ...
+            assert (env_id, episode, start) in planned
+            seq, prev = planned[(env_id, episode, start)]
+            # ... and every executed action is the matching action of that episode's own sequence
+            np.testing.assert_allclose(action, seq[t % seq_len], rtol=1e-5, atol=1e-5)
+            if t == 0:
+                np.testing.assert_array_equal(prev, 0.0)
+            n_decisions += t % seq_len == 0
+    assert len(planned) == n_decisions == sum(calls)
+
+
+def test_replay_buffer_contents():
+    env = make_cadence_vec_env(3, action_dim=2)
+    model = SRL("MlpSequencePolicy", env, seq_len=4, learning_starts=0, batch_size=8, seed=2, **TINY)
+    model.learn(60)
+    buffer = model.replay_buffer
+    assert isinstance(buffer, SequenceReplayBuffer) and buffer.pos == 20
+    for env_id in range(3):
+        log = env.envs[env_id].log
+        low, high = np.array([-2.0, -2.0]), np.array([3.0, 3.0])
+        for row, (episode, t, action) in enumerate(log):
+            np.testing.assert_array_equal(buffer.observations[row, env_id], [env_id, t, episode])
+            scaled = 2.0 * (action - low) / (high - low) - 1.0
+            np.testing.assert_allclose(buffer.actions[row, env_id], scaled, atol=1e-5)
+            expected_prev = np.zeros(2) if t == 0 else buffer.actions[row - 1, env_id]
+            np.testing.assert_allclose(buffer.prev_actions[row, env_id], expected_prev, atol=1e-6)
+            end = t + 1 == CadenceEnv(env_id).episode_length(episode)
+            # next obs of a finished episode is its terminal observation, not the reset one
+            np.testing.assert_array_equal(buffer.next_observations[row, env_id], [env_id, t + 1, episode])
+            assert buffer.dones[row, env_id] == float(end)
+            assert buffer.timeouts[row, env_id] == float(end and episode % 2 == 1)
+    sample = buffer.sample(32)
+    assert sample.prev_actions.shape == sample.actions.shape == (32, 2)
+
+
+def test_replay_buffer_requires_prev_action():
+    env = CadenceEnv()
+    buffer = SequenceReplayBuffer(10, env.observation_space, env.action_space)
+    with pytest.raises(ValueError, match="prev_action"):
+        buffer.add(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 2)), np.zeros(1), np.zeros(1), [{}])
+
+
+def test_save_load_round_trip(tmp_path):
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=50, batch_size=32, seed=3, **TINY)
+    model.learn(150)
+    obs = np.array([[0.3, -0.9, 1.5], [1.0, 0.0, 0.0]], dtype=np.float32)
+    path = tmp_path / "srl.zip"
+    model.save(path)
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+
+    loaded = SRL.load(path)  # no env needed
+    assert loaded.seq_len == 4 and loaded.policy_delay == 4
+    np.testing.assert_array_equal(model.predict_sequence(obs, 10), loaded.predict_sequence(obs, 10))
+    for name in ("dynamics", "dynamics_target"):
+        for a, b in zip(getattr(model.dynamics_learner, name).parameters(), getattr(loaded.dynamics_learner, name).parameters()):
+            th.testing.assert_close(a, b, rtol=0, atol=0)
+    for a, b in zip(model.critic_target.parameters(), loaded.critic_target.parameters()):
+        th.testing.assert_close(a, b, rtol=0, atol=0)
+    th.testing.assert_close(model.log_ent_coef, loaded.log_ent_coef)
+    assert loaded.dynamics_learner.optimizer.state_dict()["state"], "the model's optimizer state was lost"
+    assert str(loaded.dynamics_learner.optimizer.state_dict()["state"][0]["step"]) == str(
+        model.dynamics_learner.optimizer.state_dict()["state"][0]["step"]
+    )
+
+    loaded.set_env(make_vec_env("Pendulum-v1", n_envs=1))
+    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
+    np.testing.assert_array_equal(loaded.replay_buffer.prev_actions, model.replay_buffer.prev_actions)
+    before = [p.clone() for p in loaded.dynamics.parameters()]
+    loaded.learn(40, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 190
+    assert any(not th.equal(a, b) for a, b in zip(before, loaded.dynamics.parameters())), "training did not continue"
+
+
+def test_load_on_cpu_from_other_device(tmp_path):
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", device="cpu", **TINY)
+    model.save(tmp_path / "m.zip")
+    loaded = SRL.load(tmp_path / "m.zip", device="cpu")
+    assert loaded.device.type == "cpu" and next(loaded.dynamics.parameters()).device.type == "cpu"
+
+
+def run_for_determinism(seed):
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=30, batch_size=16, seed=seed, device="cpu", **TINY)
+    model.set_logger(configure(None, []))
+    losses = []
+    train = model.train
+
+    def recording_train(gradient_steps, batch_size):
+        train(gradient_steps, batch_size)
+        losses.append(dict(model.logger.name_to_value))
+
+    model.train = recording_train
+    model.learn(100)
+    return model.replay_buffer.actions[: model.replay_buffer.pos].copy(), losses
+
+
+def test_determinism():
+    actions_a, losses_a = run_for_determinism(7)
+    actions_b, losses_b = run_for_determinism(7)
+    actions_c, _ = run_for_determinism(8)
+    np.testing.assert_array_equal(actions_a, actions_b)
+    assert losses_a == losses_b and len(losses_a) == 70
+    assert not np.array_equal(actions_a, actions_c)
+
+
+def test_evaluate_policy_and_subproc_vec_env():
+    env = SubprocVecEnv([lambda: gym.make("Pendulum-v1") for _ in range(2)])
+    try:
+        model = SRL("MlpSequencePolicy", env, seq_len=4, learning_starts=20, batch_size=16, **TINY)
+        model.learn(60)
+        assert model.num_timesteps == 60
+        mean, std = evaluate_policy(model, env, n_eval_episodes=2)
+        assert np.isfinite(mean) and -2000 < mean <= 0
+    finally:
+        env.close()
+
+
+def test_logging_tensorboard_and_progress_bar(tmp_path):
+    model = SRL(
+        "MlpSequencePolicy", "Pendulum-v1", learning_starts=100, batch_size=16, tensorboard_log=str(tmp_path), **TINY
+    )
+    model.learn(400, progress_bar=True, log_interval=1)
+    assert any("events.out.tfevents" in f for _, _, files in os.walk(tmp_path) for f in files)
+    csv_model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=100, batch_size=16, **TINY)
+    csv_model.set_logger(configure(str(tmp_path / "csv"), ["csv"]))
+    csv_model.learn(600, log_interval=1)
+    header = (tmp_path / "csv" / "progress.csv").read_text().splitlines()[0].split(",")
+    for key in (
+        "train/actor_loss",
+        "train/critic_loss",
+        "train/dynamics_loss",
+        "train/ent_coef",
+        "train/ent_coef_loss",
+        "rollout/ep_rew_mean",
+        "rollout/ep_len_mean",
+        "time/fps",
+        "time/total_timesteps",
+    ):
+        assert key in header, key
+
+
+def test_user_callbacks_do_not_remove_the_model_learner():
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=10, batch_size=8, **TINY)
+    before = [p.clone() for p in model.dynamics.parameters()]
+    model.learn(30, callback=CheckpointCallback(10**6, "/tmp/unused"))
+    assert any(not th.equal(a, b) for a, b in zip(before, model.dynamics.parameters()))
+
+
+def test_dynamics_learner_next_to_sac(tmp_path):
+    sac = SAC("MlpPolicy", "Pendulum-v1", learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[16]), seed=0)
+    learner = DynamicsModelLearner(net_arch=(32,), learning_rate=1e-3)
+    learner.build(sac.observation_space, sac.action_space)
+    untrained = [p.clone() for p in learner.dynamics.parameters()]
+    updates = []
+    train_step = learner.train_step
+    learner.train_step = lambda data: updates.append(1) or train_step(data)
+    sac.learn(250, callback=learner)
+    # one model update per SAC gradient step
+    assert len(updates) == sac._n_updates == 200
+    data = sac.replay_buffer.sample(256)
+    with th.no_grad():
+        mse = th.mean((learner.dynamics(data.observations, data.actions) - data.next_observations) ** 2).item()
+        for p, p0 in zip(learner.dynamics.parameters(), untrained):
+            p.copy_(p0)
+        untrained_mse = th.mean((learner.dynamics(data.observations, data.actions) - data.next_observations) ** 2).item()
+    assert mse < 0.5 * untrained_mse, (mse, untrained_mse)
+
+    learner.save(tmp_path / "dyn.pt")
+    other = DynamicsModelLearner()
+    other.load(tmp_path / "dyn.pt", sac.observation_space, sac.action_space)
+    obs, act = data.observations.numpy()[:5], data.actions.numpy()[:5]
+    np.testing.assert_array_equal(learner.predict(obs, act), other.predict(obs, act))
