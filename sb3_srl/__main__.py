@@ -18,7 +18,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--learning-starts", type=int, default=1000, help="random steps before learning (default: 1000)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     parser.add_argument("--eval-episodes", type=int, default=10, help="evaluation episodes (default: 10)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads; 1 is fastest for small nets on CPU (default: 1)")
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch threads; 1 is fastest for small nets on CPU (default: 1)"
+    )
     parser.add_argument("--device", default="auto", help="torch device (default: auto)")
     parser.add_argument("--save", default=None, help="where to save the trained model (.zip), optional")
     args = parser.parse_args(argv)
@@ -39,7 +41,9 @@ def main(argv: list[str] | None = None) -> None:
         model.save(args.save)
     eval_env = make_vec_env(args.env, n_envs=1, seed=args.seed + 1000)
     mean, std = evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
-    print(f"SRL-{args.seq_len} on {args.env}: {args.timesteps} steps in {elapsed:.0f}s ({args.timesteps / elapsed:.0f} steps/s)")
+    print(
+        f"SRL-{args.seq_len} on {args.env}: {args.timesteps} steps in {elapsed:.0f}s ({args.timesteps / elapsed:.0f} steps/s)"
+    )
     print(f"mean return over {args.eval_episodes} episodes, one decision every {args.seq_len} steps: {mean:.1f} +- {std:.1f}")
 
 

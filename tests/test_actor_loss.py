@@ -79,7 +79,7 @@ def test_actor_loss_by_hand():
         a = data.prev_actions
         s = data.observations
         expected, expected_log_probs = 0.0, []
-        for j in range(seq_len):
+        for _ in range(seq_len):
             h = by_hand_gru(a, h, actor.gru)
             mean = F.linear(h, actor.mu.weight, actor.mu.bias)
             log_std = F.linear(h, actor.log_std.weight, actor.log_std.bias).clamp(-20, 2)
@@ -109,8 +109,17 @@ def test_actor_loss_by_hand():
 
 
 def test_policy_delay_and_entropy_target():
-    model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=2, policy_delay=3, learning_starts=0, batch_size=8,
-                policy_kwargs=dict(net_arch=[8], gru_hidden_size=8), dynamics_net_arch=(8,), seed=0)
+    model = SRL(
+        "MlpSequencePolicy",
+        CadenceEnv(),
+        seq_len=2,
+        policy_delay=3,
+        learning_starts=0,
+        batch_size=8,
+        policy_kwargs=dict(net_arch=[8], gru_hidden_size=8),
+        dynamics_net_arch=(8,),
+        seed=0,
+    )
     assert model.target_entropy == -2.0  # -d per primitive action
     model.learn(10)  # fills the buffer and runs 10 gradient steps (updates 0..9)
     actor_steps = []

@@ -38,7 +38,9 @@ def test_shapes_and_dtypes():
     assert model.predict_sequence(obs[0], 5).shape == (5, 1)
     # deterministic sequences are reproducible, stochastic ones are not
     np.testing.assert_array_equal(model.predict_sequence(obs, 6), model.predict_sequence(obs, 6))
-    assert not np.allclose(model.predict_sequence(obs, 6, deterministic=False), model.predict_sequence(obs, 6, deterministic=False))
+    assert not np.allclose(
+        model.predict_sequence(obs, 6, deterministic=False), model.predict_sequence(obs, 6, deterministic=False)
+    )
     # the first actions of a longer deterministic unroll are the shorter unroll
     np.testing.assert_allclose(model.predict_sequence(obs, 9)[:, :3], model.predict_sequence(obs, 3), atol=1e-6)
 
@@ -71,7 +73,9 @@ def test_decision_cadence_and_no_leak_across_episodes(seq_len):
     def spy(obs, prev_action, n_actions, deterministic):
         out = plan(obs, prev_action, n_actions, deterministic)
         calls.append(len(obs))
-        for row, seq, prev in zip(obs.cpu().numpy(), model.policy.unscale_action(out.cpu().numpy()), prev_action.cpu().numpy()):
+        for row, seq, prev in zip(
+            obs.cpu().numpy(), model.policy.unscale_action(out.cpu().numpy()), prev_action.cpu().numpy()
+        ):
             key = tuple(int(v) for v in (row[0], row[2], row[1]))
             assert key not in planned
             planned[key] = (seq, prev)
@@ -139,7 +143,9 @@ def test_save_load_round_trip(tmp_path):
     assert loaded.seq_len == 4 and loaded.policy_delay == 4
     np.testing.assert_array_equal(model.predict_sequence(obs, 10), loaded.predict_sequence(obs, 10))
     for name in ("dynamics", "dynamics_target"):
-        for a, b in zip(getattr(model.dynamics_learner, name).parameters(), getattr(loaded.dynamics_learner, name).parameters()):
+        for a, b in zip(
+            getattr(model.dynamics_learner, name).parameters(), getattr(loaded.dynamics_learner, name).parameters()
+        ):
             th.testing.assert_close(a, b, rtol=0, atol=0)
     for a, b in zip(model.critic_target.parameters(), loaded.critic_target.parameters()):
         th.testing.assert_close(a, b, rtol=0, atol=0)
@@ -166,7 +172,9 @@ def test_load_on_cpu_from_other_device(tmp_path):
 
 
 def run_for_determinism(seed):
-    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=30, batch_size=16, seed=seed, device="cpu", **TINY)
+    model = SRL(
+        "MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=30, batch_size=16, seed=seed, device="cpu", **TINY
+    )
     model.set_logger(configure(None, []))
     losses = []
     train = model.train
@@ -202,9 +210,7 @@ def test_evaluate_policy_and_subproc_vec_env():
 
 
 def test_logging_tensorboard_and_progress_bar(tmp_path):
-    model = SRL(
-        "MlpSequencePolicy", "Pendulum-v1", learning_starts=100, batch_size=16, tensorboard_log=str(tmp_path), **TINY
-    )
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=100, batch_size=16, tensorboard_log=str(tmp_path), **TINY)
     model.learn(400, progress_bar=True, log_interval=1)
     assert any("events.out.tfevents" in f for _, _, files in os.walk(tmp_path) for f in files)
     csv_model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=100, batch_size=16, **TINY)

@@ -325,9 +325,7 @@ class SRL(SAC):
         # Mean over the batch, sum over the sequence: no discount over j, no division by J
         return (ent_coef * log_prob - min_q).mean(dim=0).sum(), log_prob
 
-    def _actor_step(
-        self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor
-    ) -> tuple[th.Tensor, th.Tensor | None]:
+    def _actor_step(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
         # The critic's weights need no gradient from the actor loss (it only flows into the actions)
         self.critic.requires_grad_(False)
         try:

@@ -1,0 +1,156 @@
+"""FASEvalCallback: periodic FAS evaluation during training."""
+
+import os
+from collections.abc import Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback, EventCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_srl.common.fas import DEFAULT_ASLS, _spec_id, check_asls, evaluate_fas, fas_constants
+
+
+class FASEvalCallback(EventCallback):
+    """
+    Evaluates the Frequency-Averaged Score every ``eval_freq`` timesteps, logs it, keeps an npz history and
+    saves the model with the best FAS.
+
+    It needs no env: without ``eval_env`` it builds one from ``env_id`` or, failing that, from the training
+    env's Gymnasium id, so an RL Zoo YAML can attach it with kwargs only.
+
+    Logged: ``eval/fas`` and ``eval_fas/return_asl_{k}`` for every ASL k. Written to ``save_path``:
+    ``fas_evaluations.npz`` (timesteps, asls, fas, mean_returns, std_returns) and ``best_fas_model.zip``.
+
+    :param eval_env: Env to evaluate on: id, gymnasium Env, factory, or DummyVecEnv/SubprocVecEnv (default: built)
+    :param env_id: Gymnasium id to build the eval env from, and for the FAS constants
+    :param eval_freq: Period in the algorithm's timesteps (primitive steps for SRL and SAC)
+    :param asls: Action-sequence lengths to evaluate (default 1, 2, 4, ..., 30)
+    :param n_eval_episodes: Episodes per ASL
+    :param deterministic: Deterministic actions
+    :param offset: FAS offset (default: the env's known constant)
+    :param max_reward: FAS normaliser (default: the env's known constant)
+    :param save_path: Folder for the npz history and the best model (default: the logger's folder, if any;
+        RL Zoo runs: the experiment's folder)
+    :param n_envs: Number of eval envs when built here
+    :param seed: Seed of the eval envs
+    :param callback_on_new_best: Callback to trigger when there is a new best FAS
+    :param verbose: Verbosity level: 0 no output, 1 one line per evaluation
+    """
+
+    def __init__(
+        self,
+        eval_env: VecEnv | gym.Env | str | Callable[[], gym.Env] | None = None,
+        env_id: str | None = None,
+        eval_freq: int = 10_000,
+        asls: Sequence[int] = DEFAULT_ASLS,
+        n_eval_episodes: int = 10,
+        deterministic: bool = True,
+        offset: float | None = None,
+        max_reward: float | None = None,
+        save_path: str | None = None,
+        n_envs: int = 1,
+        seed: int = 0,
+        callback_on_new_best: BaseCallback | None = None,
+        verbose: int = 1,
+    ):
+        super().__init__(callback_on_new_best, verbose=verbose)
+        if isinstance(eval_freq, bool) or not isinstance(eval_freq, (int, np.integer)) or eval_freq < 1:
+            raise ValueError(f"`eval_freq` must be an integer >= 1 (timesteps between evaluations), got {eval_freq!r}.")
+        if isinstance(n_eval_episodes, bool) or not isinstance(n_eval_episodes, (int, np.integer)) or n_eval_episodes < 1:
+            raise ValueError(f"`n_eval_episodes` must be an integer >= 1, got {n_eval_episodes!r}.")
+        self.asls = check_asls(asls)
+        if env_id is None and isinstance(eval_env, str):
+            env_id = eval_env
+        if env_id is not None:
+            fas_constants(env_id, offset, max_reward)
+        self.eval_env = eval_env
+        self.env_id = env_id
+        self.eval_freq = int(eval_freq)
+        self.n_eval_episodes = int(n_eval_episodes)
+        self.deterministic = deterministic
+        self.offset = offset
+        self.max_reward = max_reward
+        self.save_path = save_path
+        self.n_envs = n_envs
+        self.seed = seed
+        self.best_fas = -np.inf
+        self.last_fas: float | None = None
+        self._last_eval_timesteps = 0
+        self.evaluations_timesteps: list[int] = []
+        self.evaluations_fas: list[float] = []
+        self.evaluations_means: list[list[float]] = []
+        self.evaluations_stds: list[list[float]] = []
+
+    def _init_callback(self) -> None:
+        if self.env_id is None:
+            self.env_id = _spec_id(self.eval_env) if isinstance(self.eval_env, (VecEnv, gym.Env)) else None
+        if self.env_id is None:
+            self.env_id = _spec_id(self.training_env)
+        if self.eval_env is None:
+            if self.env_id is None:
+                raise ValueError("FASEvalCallback could not tell the training env's id: give `env_id` or `eval_env`.")
+            self.eval_env = make_vec_env(self.env_id, n_envs=self.n_envs, seed=self.seed)
+        elif isinstance(self.eval_env, str) or (callable(self.eval_env) and not isinstance(self.eval_env, (VecEnv, gym.Env))):
+            self.eval_env = make_vec_env(self.eval_env, n_envs=self.n_envs, seed=self.seed)  # type: ignore[arg-type]
+        # Missing constants are an error now, not after the first evaluation
+        fas_constants(self.env_id, self.offset, self.max_reward)
+        if self.save_path is None:
+            self.save_path = self.logger.get_dir()
+        if self.save_path is not None:
+            os.makedirs(self.save_path, exist_ok=True)
+        self._last_eval_timesteps = self.num_timesteps
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps - self._last_eval_timesteps < self.eval_freq:
+            return True
+        self._last_eval_timesteps = self.num_timesteps
+        return self.evaluate()
+
+    def evaluate(self) -> bool:
+        """
+        Run one FAS evaluation now: log it, save the history and the best model.
+
+        :return: Whether training should continue (from ``callback_on_new_best``)
+        """
+        result = evaluate_fas(
+            self.model,
+            self.eval_env,  # type: ignore[arg-type]
+            asls=self.asls,
+            n_eval_episodes=self.n_eval_episodes,
+            deterministic=self.deterministic,
+            env_id=self.env_id,
+            offset=self.offset,
+            max_reward=self.max_reward,
+            seed=self.seed,
+        )
+        self.last_fas = result.fas
+        self.logger.record("eval/fas", result.fas)
+        for k, mean in zip(result.asls, result.mean_returns):
+            self.logger.record(f"eval_fas/return_asl_{k}", mean)
+        self.evaluations_timesteps.append(self.num_timesteps)
+        self.evaluations_fas.append(result.fas)
+        self.evaluations_means.append(result.mean_returns)
+        self.evaluations_stds.append(result.std_returns)
+        if self.save_path is not None:
+            np.savez(
+                os.path.join(self.save_path, "fas_evaluations.npz"),
+                timesteps=np.array(self.evaluations_timesteps),
+                asls=np.array(self.asls),
+                fas=np.array(self.evaluations_fas),
+                mean_returns=np.array(self.evaluations_means),
+                std_returns=np.array(self.evaluations_stds),
+            )
+        if self.verbose >= 1:
+            best = max(self.best_fas, result.fas)
+            print(f"FAS evaluation at {self.num_timesteps} timesteps: FAS={result.fas:.3f} (best {best:.3f})")
+        continue_training = True
+        if result.fas > self.best_fas:
+            self.best_fas = result.fas
+            if self.save_path is not None:
+                self.model.save(os.path.join(self.save_path, "best_fas_model"))
+            if self.callback is not None:
+                continue_training = self.callback.on_step()
+        self.logger.dump(self.num_timesteps)
+        return continue_training

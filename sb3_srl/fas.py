@@ -1,0 +1,279 @@
+"""
+``python -m sb3_srl.fas``: evaluate saved models side by side at every action-sequence length (ASL), print
+a table, write JSON and CSV, and plot performance against ASL with the Frequency-Averaged Score (FAS).
+
+Examples::
+
+    python -m sb3_srl.fas srl_pendulum.zip sac:sac_pendulum.zip --env Pendulum-v1
+    python -m sb3_srl.fas logs/ --algo srl --env Pendulum-v1 --stochastic
+"""
+
+import argparse
+import glob
+import json
+import os
+import sys
+import zipfile
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sb3_srl.common.fas import DEFAULT_ASLS, FAS_CONSTANTS, check_asls, evaluate_fas, fas_constants, run_episodes
+from sb3_srl.common.sequence_wrapper import uniform_steps
+
+
+def algorithm_classes() -> dict[str, type]:
+    """:return: The algorithms the CLI can load, by RL Zoo name."""
+    from sb3_contrib import ARS, TQC, TRPO, CrossQ, RecurrentPPO
+    from stable_baselines3 import A2C, DDPG, PPO, SAC, TD3
+
+    from sb3_srl import SRL
+
+    return {
+        "srl": SRL,
+        "sac": SAC,
+        "td3": TD3,
+        "ddpg": DDPG,
+        "ppo": PPO,
+        "a2c": A2C,
+        "tqc": TQC,
+        "crossq": CrossQ,
+        "trpo": TRPO,
+        "ars": ARS,
+        "ppo_lstm": RecurrentPPO,
+    }
+
+
+@dataclass
+class ModelSpec:
+    """A model to evaluate: its label, algorithm name and zip file."""
+
+    label: str
+    algo: str
+    path: str
+
+
+def latest_zoo_model(folder: str, algo: str, env_id: str, which: str = "last") -> str:
+    """
+    The model of the latest RL Zoo experiment in ``folder`` (``folder/algo/env_id_N/``).
+
+    :param folder: RL Zoo log folder (``-f``)
+    :param algo: Algorithm name
+    :param env_id: Env id
+    :param which: ``last`` (the final model), ``best`` (EvalCallback's) or ``best-fas`` (FASEvalCallback's)
+    :return: Path of the zip file
+    """
+    runs = []
+    for path in glob.glob(os.path.join(folder, algo, f"{env_id}_*")):
+        suffix = path.rsplit("_", 1)[-1]
+        if suffix.isdigit() and os.path.isdir(path):
+            runs.append((int(suffix), path))
+    if not runs:
+        raise FileNotFoundError(f"No RL Zoo experiment {os.path.join(folder, algo, env_id)}_N found (check -f/--algo/--env).")
+    run = max(runs)[1]
+    name = {"last": f"{env_id}.zip", "best": "best_model.zip", "best-fas": "best_fas_model.zip"}[which]
+    path = os.path.join(run, name)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path} does not exist (the run may not have finished, or saved no '{which}' model).")
+    if os.path.isfile(os.path.join(run, env_id, "vecnormalize.pkl")):
+        raise ValueError(f"{run} was trained with VecNormalize; FAS evaluation of normalised models is not supported yet.")
+    return path
+
+
+def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
+    """Turn the positional ``[ALGO:]PATH`` arguments into model specs."""
+    known = set(algorithm_classes())
+    specs = []
+    for i, item in enumerate(args.models):
+        algo, path = args.algo, item
+        head, sep, tail = item.partition(":")
+        if sep and head.lower() in known:
+            algo, path = head.lower(), tail
+        if algo not in known:
+            raise ValueError(f"Unknown algorithm {algo!r}: use one of {', '.join(sorted(known))}.")
+        if os.path.isdir(path):
+            path = latest_zoo_model(path, algo, args.env, args.which)
+        elif not os.path.isfile(path):
+            raise FileNotFoundError(f"Model file {path!r} does not exist.")
+        label = args.labels[i] if args.labels else f"{algo}:{os.path.splitext(os.path.basename(path))[0]}"
+        specs.append(ModelSpec(label, algo, path))
+    if args.labels and len(args.labels) != len(specs):
+        raise ValueError(f"Got {len(args.labels)} labels for {len(specs)} models.")
+    return specs
+
+
+def load_model(spec: ModelSpec, device: str) -> Any:
+    """Load a model, with a clear error for a missing or corrupt file."""
+    cls = algorithm_classes()[spec.algo]
+    if not zipfile.is_zipfile(spec.path):
+        raise ValueError(f"{spec.path} is not a saved SB3 model (not a zip file, or corrupt).")
+    try:
+        return cls.load(spec.path, device=device)
+    except Exception as error:
+        raise ValueError(f"Could not load {spec.path} as a {spec.algo} model: {error}") from error
+
+
+def plot(results: list[dict[str, Any]], env_id: str, path: str) -> None:
+    """Performance against ASL, one curve per model with error bars, FAS in the legend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for res in results:
+        ax.errorbar(
+            res["asls"],
+            res["mean_returns"],
+            yerr=res["std_returns"],
+            marker="o",
+            ms=3,
+            capsize=3,
+            label=f"{res['label']} (FAS {res['fas']:.2f})",
+        )
+    ax.set_xlabel("action-sequence length (primitive steps per observation)")
+    ax.set_ylabel("mean episode return")
+    ax.set_title(f"{env_id}: performance vs. decision interval")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def print_table(results: list[dict[str, Any]], stochastic: bool) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="Frequency-Averaged Score")
+    table.add_column("model")
+    table.add_column("FAS", justify="right")
+    shown = sorted({1, 2, 4, 8, 16, 30} & set(results[0]["asls"])) or results[0]["asls"][:6]
+    for k in shown:
+        table.add_column(f"ASL {k}", justify="right")
+    if stochastic:
+        table.add_column("stochastic 1..16", justify="right")
+    for res in results:
+        row = [res["label"], f"{res['fas']:.3f}"]
+        row += [f"{res['mean_returns'][res['asls'].index(k)]:.1f}" for k in shown]
+        if stochastic:
+            row.append(f"{res['stochastic']['mean']:.1f} +- {res['stochastic']['std']:.1f}")
+        table.add_row(*row)
+    Console(width=max(100, 12 * (len(shown) + 3))).print(table)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_srl.fas", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("models", nargs="+", help="saved models: [ALGO:]PATH, PATH a .zip file or an RL Zoo log folder")
+    parser.add_argument("--env", required=True, help="Gymnasium env id to evaluate on (also selects the FAS constants)")
+    parser.add_argument("--algo", default="srl", help="algorithm of models given without ALGO: (default: srl)")
+    parser.add_argument("--labels", nargs="+", default=None, help="one label per model for the table and plot")
+    parser.add_argument(
+        "--which",
+        choices=["last", "best", "best-fas"],
+        default="last",
+        help="for RL Zoo folders: the final model, EvalCallback's best or FASEvalCallback's best (default: last)",
+    )
+    parser.add_argument(
+        "--asls",
+        type=int,
+        nargs="+",
+        default=list(DEFAULT_ASLS),
+        help="action-sequence lengths, increasing (default: 1 2 4 6 ... 30)",
+    )
+    parser.add_argument("--n-eval-episodes", type=int, default=10, help="episodes per ASL (default: 10)")
+    parser.add_argument("--n-envs", type=int, default=1, help="parallel eval envs (default: 1)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the eval envs (default: 0)")
+    parser.add_argument(
+        "--stochastic",
+        action="store_true",
+        help="also run the stochastic-timestep test: decision intervals drawn uniformly from 1..16",
+    )
+    parser.add_argument("--offset", type=float, default=None, help="FAS offset (default: the env's known constant)")
+    parser.add_argument("--max-reward", type=float, default=None, help="FAS normaliser (default: the env's known constant)")
+    parser.add_argument("--out", default="fas_results", help="output folder for results.json, results.csv, fas.png")
+    parser.add_argument("--device", default="cpu", help="torch device for the models (default: cpu)")
+    parser.add_argument("--no-plot", action="store_true", help="skip the PNG plot")
+    parser.epilog = "Known FAS constants (offset, max_reward): " + ", ".join(f"{k} {v}" for k, v in FAS_CONSTANTS.items())
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from tqdm.auto import tqdm
+
+    try:
+        asls = check_asls(args.asls)
+        fas_constants(args.env, args.offset, args.max_reward)
+        specs = parse_models(args)
+        models = [load_model(spec, args.device) for spec in specs]
+    except (ValueError, FileNotFoundError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+
+    os.makedirs(args.out, exist_ok=True)
+    results = []
+    total = len(specs) * (len(asls) + int(args.stochastic))
+    with tqdm(total=total, desc="FAS evaluation", unit="ASL") as bar:
+        for spec, model in zip(specs, models):
+            bar.set_postfix_str(spec.label)
+            try:
+                res = evaluate_fas(
+                    model,
+                    args.env,
+                    asls,
+                    args.n_eval_episodes,
+                    env_id=args.env,
+                    offset=args.offset,
+                    max_reward=args.max_reward,
+                    n_envs=args.n_envs,
+                    seed=args.seed,
+                    progress=bar.update,
+                )
+            except ValueError as error:
+                print(f"error: {spec.path}: {error}", file=sys.stderr)
+                return 2
+            entry = {"label": spec.label, "algo": spec.algo, "path": spec.path, "env": args.env, **res.to_dict()}
+            if args.stochastic:
+                from stable_baselines3.common.env_util import make_vec_env
+
+                env = make_vec_env(args.env, n_envs=args.n_envs, seed=args.seed)
+                returns, decisions = run_episodes(
+                    model, env, None, args.n_eval_episodes, step_sampler=uniform_steps(1, 16), seed=args.seed
+                )
+                env.close()
+                entry["stochastic"] = {
+                    "mean": float(np.mean(returns)),
+                    "std": float(np.std(returns)),
+                    "decisions_per_episode": float(np.mean(decisions)),
+                    "returns": returns.tolist(),
+                }
+                bar.update(1)
+            results.append(entry)
+
+    summary: dict[str, Any] = {"env": args.env, "asls": list(asls), "n_eval_episodes": args.n_eval_episodes, "models": results}
+    if args.stochastic and len(results) >= 3:
+        fas_values = [r["fas"] for r in results]
+        stochastic_means = [r["stochastic"]["mean"] for r in results]
+        summary["pearson_fas_stochastic"] = float(np.corrcoef(fas_values, stochastic_means)[0, 1])
+    with open(os.path.join(args.out, "results.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    with open(os.path.join(args.out, "results.csv"), "w") as f:
+        f.write("label,algo,path,asl,mean_return,std_return,decisions_per_episode,fas\n")
+        for r in results:
+            for k, m, s, d in zip(r["asls"], r["mean_returns"], r["std_returns"], r["decisions_per_episode"]):
+                f.write(f"{r['label']},{r['algo']},{r['path']},{k},{m:.4f},{s:.4f},{d:.2f},{r['fas']:.6f}\n")
+    print_table(results, args.stochastic)
+    if "pearson_fas_stochastic" in summary:
+        print(f"Pearson correlation of FAS with the stochastic-timestep return: {summary['pearson_fas_stochastic']:.2f}")
+    if not args.no_plot:
+        plot(results, args.env, os.path.join(args.out, "fas.png"))
+    print(f"Wrote {os.path.join(args.out, 'results.json')}, results.csv" + ("" if args.no_plot else " and fas.png"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
