@@ -161,7 +161,7 @@ def run_episodes(
     :param deterministic: Deterministic actions
     :param step_sampler: Draws the interval per decision (stochastic timesteps)
     :param delay: Actuation delay in primitive steps
-    :param seed: Seed of the step sampler
+    :param seed: Seed of the env's initial states (re-seeded here) and of the step sampler
     :return: Undiscounted return and number of decisions of each episode
     """
     sequential = uses_sequences(model)
@@ -178,6 +178,9 @@ def run_episodes(
     prev_action: np.ndarray | None = None
     state = None
     episode_start = np.ones(n_envs, dtype=bool)
+    if seed is not None:
+        # Every ASL starts from the same initial states
+        env.seed(seed)
     obs = wrapper.reset()
     while (counts < targets).any():
         if sequential:

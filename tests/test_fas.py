@@ -1,0 +1,204 @@
+"""FAS: the score, evaluate_fas on SRL and SAC, FASEvalCallback, the CLI."""
+
+import json
+import math
+import os
+import shutil
+
+import numpy as np
+import pytest
+from stable_baselines3 import SAC
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_srl import DEFAULT_ASLS, SRL, FASEvalCallback, evaluate_fas, fas
+from sb3_srl.fas import main as fas_main
+
+TINY = dict(policy_kwargs=dict(net_arch=dict(pi=[16], qf=[16]), gru_hidden_size=16), dynamics_net_arch=(16,))
+
+
+def test_default_asls():
+    assert DEFAULT_ASLS == (1, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30)
+
+
+def test_worked_example():
+    for env_id, (offset, max_reward) in [("Pendulum-v1", (1550, 1350)), ("Hopper-v5", (0, 3600))]:
+        returns = [max_reward - offset] * 16
+        assert fas(returns, env_id=env_id) == pytest.approx(29 / 30)
+
+
+def test_fas_by_hand_with_offset():
+    asls = [1, 2, 4, 6]
+    returns = [-150.0, -300.0, -600.0, -900.0]
+    # Pendulum: offset 1550, max 1350; trapezoids of widths 1, 2, 2
+    shifted = [1400.0, 1250.0, 950.0, 650.0]
+    area = 1 * (1400 + 1250) / 2 + 2 * (1250 + 950) / 2 + 2 * (950 + 650) / 2
+    assert area == sum(w * (a + b) / 2 for w, a, b in zip([1, 2, 2], shifted, shifted[1:]))
+    assert fas(returns, asls, env_id="Pendulum-v1") == pytest.approx(area / (1350 * 30))
+
+
+def test_fas_by_hand_without_offset_and_custom_constants():
+    asls = [1, 2, 10]
+    returns = [3000.0, 1500.0, 200.0]
+    area = 1 * (3000 + 1500) / 2 + 8 * (1500 + 200) / 2
+    assert fas(returns, asls, env_id="Hopper-v5") == pytest.approx(area / (3600 * 30))
+    assert fas(returns, asls, env_id="Hopper-v5", max_reward=1000) == pytest.approx(area / (1000 * 30))
+    # Reacher's offset of +65
+    assert fas([-5.0, -10.0], [1, 2], env_id="Reacher-v5") == pytest.approx(1 * (60 + 55) / 2 / (60 * 30))
+    assert fas([10.0, 20.0], [1, 3], offset=5.0, max_reward=100.0) == pytest.approx(2 * (15 + 25) / 2 / 3000)
+    assert fas([-100.0], [4], env_id="Pendulum-v1") == pytest.approx(1450 / 1350)
+
+
+@pytest.mark.parametrize(
+    "asls, match",
+    [([], "empty"), ([1, 4, 2], "strictly increasing"), ([1, 1, 2], "strictly increasing"), ([0, 1], "positive integers"),
+     ([-2, 1], "positive integers"), ([1, 2.5], "positive integers")],
+)
+def test_bad_asls(asls, match):
+    with pytest.raises(ValueError, match=match):
+        fas([0.0] * len(asls), asls, env_id="Pendulum-v1")
+
+
+def test_missing_constants():
+    with pytest.raises(ValueError, match="No FAS constants are known for env 'MountainCarContinuous-v0'.*max_reward"):
+        fas([1.0, 2.0], [1, 2], env_id="MountainCarContinuous-v0")
+    with pytest.raises(ValueError, match="give offset"):
+        fas([1.0, 2.0], [1, 2], env_id="Foo-v0", max_reward=10)
+    with pytest.raises(ValueError, match="max_reward"):
+        fas([1.0, 2.0], [1, 2], offset=0, max_reward=0)
+    with pytest.raises(ValueError, match="2 mean returns for 3 ASLs"):
+        fas([1.0, 2.0], [1, 2, 3], env_id="Pendulum-v1")
+
+
+@pytest.fixture(scope="module")
+def srl_model():
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=100, batch_size=32, seed=0, **TINY)
+    return model.learn(300)
+
+
+@pytest.fixture(scope="module")
+def sac_model():
+    model = SAC("MlpPolicy", "Pendulum-v1", learning_starts=100, batch_size=32, policy_kwargs=dict(net_arch=[16]), seed=0)
+    return model.learn(300)
+
+
+def test_evaluate_fas_srl_matches_predict_at_its_decision_rate(srl_model):
+    asls = (1, 2, 4, 6)
+    result = evaluate_fas(srl_model, "Pendulum-v1", asls=asls, n_eval_episodes=2, seed=5)
+    assert result.asls == list(asls)
+    assert result.decisions_per_episode == [math.ceil(200 / k) for k in asls]
+    assert result.fas == pytest.approx(fas(result.mean_returns, asls, env_id="Pendulum-v1"))
+    assert all(len(r) == 2 for r in result.episode_returns)
+    # At ASL = J, unrolling the sequence is exactly what predict() does with its open-loop queue
+    mean, _ = evaluate_policy(srl_model, make_vec_env("Pendulum-v1", n_envs=1, seed=5), n_eval_episodes=2)
+    assert result.mean_returns[asls.index(4)] == pytest.approx(mean, rel=1e-4)
+
+
+def test_evaluate_fas_sac_repeats_actions(sac_model):
+    result = evaluate_fas(sac_model, "Pendulum-v1", asls=(1, 8), n_eval_episodes=2, seed=5, n_envs=2)
+    mean, _ = evaluate_policy(sac_model, make_vec_env("Pendulum-v1", n_envs=1, seed=5), n_eval_episodes=1)
+    assert result.decisions_per_episode == [200, 25]
+    assert np.isfinite(result.fas)
+    single = evaluate_fas(sac_model, "Pendulum-v1", asls=(1,), n_eval_episodes=1, seed=5)
+    assert single.mean_returns[0] == pytest.approx(mean, rel=1e-4)
+
+
+def test_evaluate_fas_bad_input(srl_model):
+    with pytest.raises(ValueError, match="Observation spaces do not match"):
+        evaluate_fas(srl_model, "MountainCarContinuous-v0", asls=(1, 2), offset=0, max_reward=100)
+    with pytest.raises(ValueError, match="No FAS constants"):
+        evaluate_fas(srl_model, "MountainCarContinuous-v0", asls=(1, 2))
+    with pytest.raises(ValueError, match="strictly increasing"):
+        evaluate_fas(srl_model, "Pendulum-v1", asls=(2, 1))
+    with pytest.raises(ValueError, match="n_eval_episodes"):
+        evaluate_fas(srl_model, "Pendulum-v1", n_eval_episodes=0)
+
+
+def test_callback_in_training(tmp_path):
+    callback = FASEvalCallback("Pendulum-v1", eval_freq=100, asls=(1, 2, 4), n_eval_episodes=1, save_path=str(tmp_path), verbose=0)
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=50, batch_size=16, **TINY)
+    model.learn(300, callback=callback)
+    history = np.load(tmp_path / "fas_evaluations.npz")
+    assert history["timesteps"].tolist() == [100, 200, 300]
+    assert history["mean_returns"].shape == (3, 3) and history["asls"].tolist() == [1, 2, 4]
+    assert (tmp_path / "best_fas_model.zip").is_file()
+    assert callback.best_fas == max(history["fas"])
+    assert SRL.load(tmp_path / "best_fas_model.zip").seq_len == 4
+
+
+def test_callback_from_kwargs_only(tmp_path):
+    from stable_baselines3.common.logger import configure
+
+    callback = FASEvalCallback(eval_freq=150, asls=[1, 2], n_eval_episodes=1, verbose=0)
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=50, batch_size=16, **TINY)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(300, callback=callback)
+    assert callback.env_id == "Pendulum-v1" and len(callback.evaluations_fas) == 2
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
+    assert {"eval/fas", "eval_fas/return_asl_1", "eval_fas/return_asl_2"} <= set(header)
+    # with no save_path, the history goes to the logger's folder
+    assert (tmp_path / "fas_evaluations.npz").is_file()
+
+
+def test_callback_bad_input():
+    with pytest.raises(ValueError, match="eval_freq"):
+        FASEvalCallback(eval_freq=0)
+    with pytest.raises(ValueError, match="No FAS constants"):
+        FASEvalCallback(env_id="MountainCarContinuous-v0")
+    with pytest.raises(ValueError, match="empty"):
+        FASEvalCallback(asls=[])
+
+
+def test_cli(tmp_path, srl_model, sac_model, capsys):
+    srl_path, sac_path = tmp_path / "srl.zip", tmp_path / "sac.zip"
+    srl_model.save(srl_path)
+    sac_model.save(sac_path)
+    # an RL Zoo log folder: logs/srl/Pendulum-v1_2 is the latest run
+    for run in (1, 2):
+        os.makedirs(tmp_path / "logs" / "srl" / f"Pendulum-v1_{run}")
+    shutil.copy(srl_path, tmp_path / "logs" / "srl" / "Pendulum-v1_2" / "Pendulum-v1.zip")
+    out = tmp_path / "out"
+    argv = [str(srl_path), f"sac:{sac_path}", str(tmp_path / "logs"), "--env", "Pendulum-v1", "--asls", "1", "2", "4",
+            "--n-eval-episodes", "1", "--out", str(out), "--stochastic"]
+    assert fas_main(argv) == 0
+    summary = json.loads((out / "results.json").read_text())
+    assert [m["algo"] for m in summary["models"]] == ["srl", "sac", "srl"]
+    assert summary["models"][2]["path"].endswith(os.path.join("Pendulum-v1_2", "Pendulum-v1.zip"))
+    for entry in summary["models"]:
+        assert entry["asls"] == [1, 2, 4] and len(entry["mean_returns"]) == 3
+        assert entry["fas"] == pytest.approx(fas(entry["mean_returns"], [1, 2, 4], env_id="Pendulum-v1"))
+        assert np.isfinite(entry["stochastic"]["mean"])
+    # the two SRL entries are the same model on the same seeds
+    assert summary["models"][0]["mean_returns"] == summary["models"][2]["mean_returns"]
+    assert -1 <= summary["pearson_fas_stochastic"] <= 1
+    png = (out / "fas.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and len(png) > 5000
+    assert len((out / "results.csv").read_text().splitlines()) == 1 + 3 * 3
+    assert "Frequency-Averaged Score" in capsys.readouterr().out
+
+
+def test_cli_bad_input(tmp_path, srl_model, capsys):
+    path = tmp_path / "srl.zip"
+    srl_model.save(path)
+    (tmp_path / "corrupt.zip").write_bytes(b"not a zip")
+    cases = [
+        ([str(tmp_path / "missing.zip"), "--env", "Pendulum-v1"], "does not exist"),
+        ([str(tmp_path / "corrupt.zip"), "--env", "Pendulum-v1"], "not a saved SB3 model"),
+        ([str(path), "--env", "Pendulum-v1", "--asls", "4", "2"], "strictly increasing"),
+        ([str(path), "--env", "Pendulum-v1", "--asls", "0", "2"], "positive integers"),
+        ([str(path), "--env", "MountainCarContinuous-v0"], "No FAS constants"),
+        ([str(path), "--env", "MountainCarContinuous-v0", "--offset", "0", "--max-reward", "100"], "spaces do not match"),
+        ([str(tmp_path), "--env", "Pendulum-v1"], "No RL Zoo experiment"),
+        ([f"dqn:{path}", "--env", "Pendulum-v1", "--algo", "nope"], "Unknown algorithm"),
+    ]
+    for argv, message in cases:
+        assert fas_main([*argv, "--out", str(tmp_path / "o")]) == 2, argv
+        assert message in capsys.readouterr().err, message
+
+
+def test_cli_help(capsys):
+    with pytest.raises(SystemExit):
+        fas_main(["--help"])
+    text = capsys.readouterr().out
+    for option in ("--env", "--algo", "--asls", "--n-eval-episodes", "--stochastic", "--offset", "--max-reward", "--out", "--which"):
+        assert option in text

@@ -1,0 +1,26 @@
+"""The README tells the truth about how to test, and its main command runs."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_ci_runs_the_readme_test_command():
+    readme = (ROOT / "README.md").read_text()
+    commands = re.findall(r"^(python -m pip install -e \"\.\[tests\]\" && python -m pytest tests)$", readme, re.M)
+    assert commands, "README has no test command"
+    ci_lines = [line for line in (ROOT / ".ci" / "run").read_text().splitlines() if line and not line.startswith("#")]
+    assert ci_lines[-1] == commands[0]
+
+
+def test_main_command_runs():
+    out = subprocess.run(
+        [sys.executable, "-m", "sb3_srl", "--timesteps", "300", "--learning-starts", "100", "--eval-episodes", "1"],
+        capture_output=True, text=True, timeout=300, cwd=ROOT,
+    )
+    assert out.returncode == 0, out.stderr
+    assert re.search(r"SRL-4 on Pendulum-v1: 300 steps", out.stdout)
+    assert re.search(r"mean return over 1 episodes, one decision every 4 steps: -?\d+\.\d", out.stdout)
