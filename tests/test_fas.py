@@ -51,8 +51,14 @@ def test_fas_by_hand_without_offset_and_custom_constants():
 
 @pytest.mark.parametrize(
     "asls, match",
-    [([], "empty"), ([1, 4, 2], "strictly increasing"), ([1, 1, 2], "strictly increasing"), ([0, 1], "positive integers"),
-     ([-2, 1], "positive integers"), ([1, 2.5], "positive integers")],
+    [
+        ([], "empty"),
+        ([1, 4, 2], "strictly increasing"),
+        ([1, 1, 2], "strictly increasing"),
+        ([0, 1], "positive integers"),
+        ([-2, 1], "positive integers"),
+        ([1, 2.5], "positive integers"),
+    ],
 )
 def test_bad_asls(asls, match):
     with pytest.raises(ValueError, match=match):
@@ -60,7 +66,7 @@ def test_bad_asls(asls, match):
 
 
 def test_missing_constants():
-    with pytest.raises(ValueError, match="No FAS constants are known for env 'MountainCarContinuous-v0'.*max_reward"):
+    with pytest.raises(ValueError, match=r"No FAS constants are known for env 'MountainCarContinuous-v0'.*max_reward"):
         fas([1.0, 2.0], [1, 2], env_id="MountainCarContinuous-v0")
     with pytest.raises(ValueError, match="give offset"):
         fas([1.0, 2.0], [1, 2], env_id="Foo-v0", max_reward=10)
@@ -115,7 +121,9 @@ def test_evaluate_fas_bad_input(srl_model):
 
 
 def test_callback_in_training(tmp_path):
-    callback = FASEvalCallback("Pendulum-v1", eval_freq=100, asls=(1, 2, 4), n_eval_episodes=1, save_path=str(tmp_path), verbose=0)
+    callback = FASEvalCallback(
+        "Pendulum-v1", eval_freq=100, asls=(1, 2, 4), n_eval_episodes=1, save_path=str(tmp_path), verbose=0
+    )
     model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=50, batch_size=16, **TINY)
     model.learn(300, callback=callback)
     history = np.load(tmp_path / "fas_evaluations.npz")
@@ -158,8 +166,22 @@ def test_cli(tmp_path, srl_model, sac_model, capsys):
         os.makedirs(tmp_path / "logs" / "srl" / f"Pendulum-v1_{run}")
     shutil.copy(srl_path, tmp_path / "logs" / "srl" / "Pendulum-v1_2" / "Pendulum-v1.zip")
     out = tmp_path / "out"
-    argv = [str(srl_path), f"sac:{sac_path}", str(tmp_path / "logs"), "--env", "Pendulum-v1", "--asls", "1", "2", "4",
-            "--n-eval-episodes", "1", "--out", str(out), "--stochastic"]
+    argv = [
+        str(srl_path),
+        f"sac:{sac_path}",
+        str(tmp_path / "logs"),
+        "--env",
+        "Pendulum-v1",
+        "--asls",
+        "1",
+        "2",
+        "4",
+        "--n-eval-episodes",
+        "1",
+        "--out",
+        str(out),
+        "--stochastic",
+    ]
     assert fas_main(argv) == 0
     summary = json.loads((out / "results.json").read_text())
     assert [m["algo"] for m in summary["models"]] == ["srl", "sac", "srl"]
@@ -200,5 +222,15 @@ def test_cli_help(capsys):
     with pytest.raises(SystemExit):
         fas_main(["--help"])
     text = capsys.readouterr().out
-    for option in ("--env", "--algo", "--asls", "--n-eval-episodes", "--stochastic", "--offset", "--max-reward", "--out", "--which"):
+    for option in (
+        "--env",
+        "--algo",
+        "--asls",
+        "--n-eval-episodes",
+        "--stochastic",
+        "--offset",
+        "--max-reward",
+        "--out",
+        "--which",
+    ):
         assert option in text

@@ -19,8 +19,17 @@ def test_ci_runs_the_readme_test_command():
 def test_main_command_runs():
     out = subprocess.run(
         [sys.executable, "-m", "sb3_srl", "--timesteps", "300", "--learning-starts", "100", "--eval-episodes", "1"],
-        capture_output=True, text=True, timeout=300, cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
     )
     assert out.returncode == 0, out.stderr
     assert re.search(r"SRL-4 on Pendulum-v1: 300 steps", out.stdout)
     assert re.search(r"mean return over 1 episodes, one decision every 4 steps: -?\d+\.\d", out.stdout)
+
+
+def test_ruff_lint_and_format():
+    for args in (["check", "."], ["format", "--check", "."]):
+        out = subprocess.run([sys.executable, "-m", "ruff", *args], capture_output=True, text=True, cwd=ROOT)
+        assert out.returncode == 0, out.stdout + out.stderr
