@@ -34,6 +34,7 @@ class FASEvalCallback(EventCallback):
     :param save_path: Folder for the npz history and the best model (default: the logger's folder, if any;
         RL Zoo runs: the experiment's folder)
     :param n_envs: Number of eval envs when built here
+    :param env_kwargs: Keyword arguments for ``gymnasium.make`` when the eval env is built here
     :param seed: Seed of the eval envs
     :param callback_on_new_best: Callback to trigger when there is a new best FAS
     :param verbose: Verbosity level: 0 no output, 1 one line per evaluation
@@ -51,6 +52,7 @@ class FASEvalCallback(EventCallback):
         max_reward: float | None = None,
         save_path: str | None = None,
         n_envs: int = 1,
+        env_kwargs: dict | None = None,
         seed: int = 0,
         callback_on_new_best: BaseCallback | None = None,
         verbose: int = 1,
@@ -74,6 +76,7 @@ class FASEvalCallback(EventCallback):
         self.max_reward = max_reward
         self.save_path = save_path
         self.n_envs = n_envs
+        self.env_kwargs = env_kwargs
         self.seed = seed
         self.best_fas = -np.inf
         self.last_fas: float | None = None
@@ -91,9 +94,9 @@ class FASEvalCallback(EventCallback):
         if self.eval_env is None:
             if self.env_id is None:
                 raise ValueError("FASEvalCallback could not tell the training env's id: give `env_id` or `eval_env`.")
-            self.eval_env = make_vec_env(self.env_id, n_envs=self.n_envs, seed=self.seed)
+            self.eval_env = make_vec_env(self.env_id, n_envs=self.n_envs, seed=self.seed, env_kwargs=self.env_kwargs)
         elif isinstance(self.eval_env, str) or (callable(self.eval_env) and not isinstance(self.eval_env, (VecEnv, gym.Env))):
-            self.eval_env = make_vec_env(self.eval_env, n_envs=self.n_envs, seed=self.seed)  # type: ignore[arg-type]
+            self.eval_env = make_vec_env(self.eval_env, n_envs=self.n_envs, seed=self.seed, env_kwargs=self.env_kwargs)  # type: ignore[arg-type]
         # Missing constants are an error now, not after the first evaluation
         fas_constants(self.env_id, self.offset, self.max_reward)
         if self.save_path is None:
