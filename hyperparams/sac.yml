@@ -16,13 +16,11 @@ default: &default
   gradient_steps: 1
   learning_starts: 10000
   policy_kwargs: "dict(net_arch=[256, 256])"
-  # SAC trains about 4x faster than SRL-16 per step (about 10 ms, benchmarks/throughput.py), so its FAS
-  # evaluations are half as frequent: any other env, 10 evaluations of <= 56 s against about 10,000 s
-  # of training (< 6%). For an env without known FAS constants, add offset and max_reward.
-  callback:
-    - sb3_srl.FASEvalCallback:
-        eval_freq: 100000
-        n_eval_episodes: 10
+  # No FASEvalCallback here: FAS needs per-env constants, known only for the paper's tasks. For another
+  # env, add one with its constants, e.g. callback: [{sb3_srl.FASEvalCallback: {eval_freq: 50000,
+  # n_eval_episodes: 10, offset: 0.0, max_reward: 500.0}}] (costs: see the entries below).
+  # SAC trains several times faster than SRL-16 per step, so its FAS evaluations below are half as
+  # frequent as in srl.yml, to stay under about a tenth of its training time.
 
 # 30k steps (about 300 s of training): 6 evaluations x 3 s (6%)
 Pendulum-v1:

@@ -2,8 +2,8 @@
 # sb3_srl.SequenceVecWrapper in repeat mode; otherwise hyperparams/sac.yml.
 #   python -m rl_zoo3.train --algo sac --env ENV -conf hyperparams/sac_j.yml
 # SB3 counts one VecEnv step per decision here, so n_timesteps, learning_starts and eval_freq are the
-# primitive-step values of sac.yml divided by J (same primitive budget). For another J, change seq_len and
-# divide by that J (tests/test_zoo.py checks this file against sac.yml). Generated from sac.yml.
+# primitive-step values of sac.yml divided by J (the same primitive budget). For another J, change seq_len
+# and divide those by that J; tests/test_zoo.py checks this file against sac.yml.
 
 default:
   policy: MlpPolicy
@@ -17,10 +17,6 @@ default:
   gradient_steps: 1
   learning_starts: 2500
   policy_kwargs: dict(net_arch=[256, 256])
-  callback:
-  - sb3_srl.FASEvalCallback:
-      eval_freq: 25000
-      n_eval_episodes: 10
   vec_env_wrapper:
   - sb3_srl.SequenceVecWrapper:
       seq_len: 4
@@ -197,14 +193,14 @@ Ant-v5:
   gradient_steps: 1
   learning_starts: 2500
   policy_kwargs: dict(net_arch=[256, 256])
+  env_kwargs:
+    include_cfrc_ext_in_observation: false
   callback:
   - sb3_srl.FASEvalCallback:
       eval_freq: 62500
       n_eval_episodes: 10
       env_kwargs:
         include_cfrc_ext_in_observation: false
-  env_kwargs:
-    include_cfrc_ext_in_observation: false
   vec_env_wrapper:
   - sb3_srl.SequenceVecWrapper:
       seq_len: 4

@@ -30,12 +30,9 @@ default: &default
   dynamics_learning_rate: !!float 3e-4
   dynamics_tau: 0.005
   policy_kwargs: "dict(net_arch=dict(pi=[256], qf=[256, 256]), gru_hidden_size=256)"
-  # Any other env: 20 evaluations of <= 56 s against 40,000 s of training (< 3%). For an env
-  # without known FAS constants, add offset and max_reward to the callback's kwargs.
-  callback:
-    - sb3_srl.FASEvalCallback:
-        eval_freq: 50000
-        n_eval_episodes: 10
+  # No FASEvalCallback here: FAS needs per-env constants, known only for the paper's tasks. For another
+  # env, add one with its constants, e.g. callback: [{sb3_srl.FASEvalCallback: {eval_freq: 50000,
+  # n_eval_episodes: 10, offset: 0.0, max_reward: 500.0}}] (costs: see the entries below).
 
 # 30k steps (1,200 s of training): 12 evaluations x 6 s = 72 s (6%)
 Pendulum-v1:

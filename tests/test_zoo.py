@@ -1,0 +1,228 @@
+"""RL Zoo integration, through the real command lines (subprocesses, tiny budgets)."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from sb3_srl.common.fas import FAS_CONSTANTS
+
+pytest.importorskip("rl_zoo3")
+
+ROOT = Path(__file__).resolve().parents[1]
+HYPERPARAMS = ROOT / "hyperparams"
+# The paper's budgets in primitive steps (reference, section 5)
+BUDGETS = {
+    "Pendulum-v1": 3e4,
+    "LunarLanderContinuous-v3": 5e5,
+    "Reacher-v5": 5e5,
+    "Hopper-v5": 1e6,
+    "Walker2d-v5": 1e6,
+    "InvertedPendulum-v5": 1e6,
+    "InvertedDoublePendulum-v5": 1e6,
+    "Swimmer-v5": 1e6,
+    "Ant-v5": 5e6,
+    "HalfCheetah-v5": 5e6,
+    "Humanoid-v5": 1e7,
+}
+
+
+def fast(*hyperparams):
+    """Tiny-budget settings (extra ``key:value`` hyperparameters appended)."""
+    return [
+        "--hyperparams",
+        "learning_starts:100",
+        "batch_size:32",
+        *hyperparams,
+        "--eval-freq",
+        "200",
+        "--eval-episodes",
+        "1",
+    ]
+
+
+FAST = fast()
+
+
+def run(args, cwd, timeout=300, module="rl_zoo3.train"):
+    out = subprocess.run([sys.executable, "-m", module, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    return out.stdout + out.stderr
+
+
+def load(name):
+    return yaml.safe_load((HYPERPARAMS / name).read_text())
+
+
+def test_yaml_files():
+    srl, sac, sac_j = load("srl.yml"), load("sac.yml"), load("sac_j.yml")
+    assert set(srl) == set(sac) == set(sac_j) == {"default", *BUDGETS}
+    assert set(BUDGETS) == set(FAS_CONSTANTS)
+    for env_id, hp in srl.items():
+        assert hp["policy"] == "MlpSequencePolicy" and sac[env_id]["policy"] == "MlpPolicy"
+        assert hp["n_timesteps"] == BUDGETS.get(env_id, 1e6) and isinstance(hp["n_timesteps"], float)
+        assert isinstance(hp["learning_rate"], float) and isinstance(hp["dynamics_learning_rate"], float)
+        assert hp["learning_starts"] == (1000 if env_id == "Pendulum-v1" else 10000)
+        assert hp["seq_len"] in (2, 4, 8, 16) and hp["policy_delay"] == 4
+        assert isinstance(hp["policy_kwargs"], str)
+        # the drop-in comparison: every setting SAC has is the same
+        shared = {k: v for k, v in hp.items() if k not in ("policy", "policy_kwargs", "callback") and k in sac[env_id]}
+        assert shared == {k: sac[env_id][k] for k in shared}
+        assert set(sac[env_id]) - set(hp) == set()
+        if env_id != "default":
+            (callback,) = hp["callback"]
+            assert set(callback) == {"sb3_srl.FASEvalCallback"}
+        # SAC-J: the same primitive budget, counted in decisions
+        j = sac_j[env_id]["vec_env_wrapper"][0]["sb3_srl.SequenceVecWrapper"]["seq_len"]
+        assert sac_j[env_id]["vec_env_wrapper"][0]["sb3_srl.SequenceVecWrapper"]["mode"] == "repeat"
+        assert sac_j[env_id]["n_timesteps"] * j == sac[env_id]["n_timesteps"]
+        assert sac_j[env_id]["learning_starts"] * j == sac[env_id]["learning_starts"]
+    assert srl["Ant-v5"]["env_kwargs"] == {"include_cfrc_ext_in_observation": False}
+    assert srl["Ant-v5"]["callback"][0]["sb3_srl.FASEvalCallback"]["env_kwargs"] == srl["Ant-v5"]["env_kwargs"]
+
+
+def test_plain_python_imports_neither_torch_nor_sb3_srl():
+    code = "import sys; print(sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'sb3_srl', 'rl_zoo3', 'zoo_plugin'}))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    # the hook is there (zoo_plugin, standard library only), nothing heavy
+    assert out.stdout.strip() == "['zoo_plugin']"
+    out = subprocess.run([sys.executable, "-X", "importtime", "-c", "pass"], capture_output=True, text=True, check=True)
+    imported = {line.rsplit("|", 1)[-1].strip() for line in out.stderr.splitlines()}
+    assert not any(name.split(".")[0] in ("torch", "sb3_srl", "rl_zoo3", "stable_baselines3") for name in imported)
+
+
+def test_train_enjoy_continue(tmp_path):
+    fas_callback = "callback:[{'sb3_srl.FASEvalCallback': {'eval_freq': 200, 'n_eval_episodes': 1, 'asls': [1, 2]}}]"
+    out = run(
+        ["--algo", "srl", "--env", "Pendulum-v1", "-n", "400", "-f", "logs", "--save-replay-buffer", *fast(fas_callback)],
+        tmp_path,
+    )
+    assert f"Loading hyperparameters from: {HYPERPARAMS / 'srl.yml'}" in out
+    run_dir = tmp_path / "logs" / "srl" / "Pendulum-v1_1"
+    for name in ("Pendulum-v1.zip", "best_model.zip", "replay_buffer.pkl", "fas_evaluations.npz", "best_fas_model.zip"):
+        assert (run_dir / name).is_file(), name
+    assert np.load(run_dir / "fas_evaluations.npz")["timesteps"].tolist() == [200, 400]
+
+    out = run(
+        ["--algo", "srl", "--env", "Pendulum-v1", "-f", "logs", "--no-render", "-n", "250"], tmp_path, module="rl_zoo3.enjoy"
+    )
+    assert "Mean reward" in out and "Episode Length 200" in out
+
+    out = run(
+        ["--algo", "srl", "--env", "Pendulum-v1", "-n", "200", "-f", "logs", "-i", str(run_dir / "Pendulum-v1.zip"), *FAST],
+        tmp_path,
+    )
+    assert "Loading pretrained agent" in out and "Loading replay buffer" in out
+    from sb3_srl import SRL
+
+    first = SRL.load(run_dir / "Pendulum-v1.zip")
+    continued = SRL.load(tmp_path / "logs" / "srl" / "Pendulum-v1_2" / "Pendulum-v1.zip")
+    # the zoo restarts the step counter (as for SAC); the update counter and the weights carry on
+    assert first._n_updates == 300 and continued._n_updates == 300 + 100
+    first_w = next(first.dynamics.parameters()).detach()
+    continued_w = next(continued.dynamics.parameters()).detach()
+    # continued from the saved model: close to it, not a fresh initialisation
+    assert 0 < (continued_w - first_w).abs().max() < 0.1
+
+
+def test_explicit_entry_point_and_default_entry(tmp_path):
+    # MountainCarContinuous-v0 has no entry: the 'default' one is used
+    out = run(
+        ["train", "--algo", "srl", "--env", "MountainCarContinuous-v0", "-n", "300", "-f", "logs", *FAST],
+        tmp_path,
+        module="sb3_srl.zoo",
+    )
+    assert "Using 'default' hyperparameters" in out
+    assert (tmp_path / "logs" / "srl" / "MountainCarContinuous-v0_1" / "MountainCarContinuous-v0.zip").is_file()
+    run(
+        ["enjoy", "--algo", "srl", "--env", "MountainCarContinuous-v0", "-f", "logs", "--no-render", "-n", "100"],
+        tmp_path,
+        module="sb3_srl.zoo",
+    )
+
+
+def test_sac_drop_in_and_sac_j(tmp_path):
+    run(
+        ["--algo", "sac", "--env", "Pendulum-v1", "-n", "300", "-f", "logs", "-conf", str(HYPERPARAMS / "sac.yml"), *FAST],
+        tmp_path,
+    )
+    run(
+        ["--algo", "sac", "--env", "Pendulum-v1", "-n", "100", "-f", "logs", "-conf", str(HYPERPARAMS / "sac_j.yml"), *FAST],
+        tmp_path,
+    )
+    # SAC-J: 100 decisions of 4 primitive steps each, Monitor counts the primitive steps
+    monitor = (tmp_path / "logs" / "sac" / "Pendulum-v1_2" / "0.monitor.csv").read_text().splitlines()[2:]
+    assert [int(float(line.split(",")[1])) for line in monitor] == [200, 200]
+
+
+def test_optimize(tmp_path):
+    out = run(
+        [
+            "--algo",
+            "srl",
+            "--env",
+            "Pendulum-v1",
+            "-n",
+            "300",
+            "-f",
+            "logs",
+            "-optimize",
+            "--n-trials",
+            "2",
+            "--n-evaluations",
+            "1",
+            *FAST,
+        ],
+        tmp_path,
+    )
+    assert "Number of finished trials:  2" in out
+    assert "seq_len" in out and "policy_delay" in out and "dynamics_learning_rate" in out
+
+
+def test_two_workers_share_one_study(tmp_path):
+    import optuna
+
+    storage = str(tmp_path / "study.log")
+    args = [
+        "--algo",
+        "srl",
+        "--env",
+        "Pendulum-v1",
+        "-n",
+        "300",
+        "-f",
+        "logs",
+        "-optimize",
+        "--n-trials",
+        "1",
+        "--n-evaluations",
+        "1",
+        "--study-name",
+        "shared",
+        "--storage",
+        storage,
+        *FAST,
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    workers = [
+        subprocess.Popen(
+            [sys.executable, "-m", "rl_zoo3.train", *args, "--seed", str(seed)],
+            cwd=tmp_path,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        for seed in (1, 2)
+    ]
+    outputs = [worker.communicate(timeout=300)[0] for worker in workers]
+    assert all(worker.returncode == 0 for worker in workers), outputs
+    study = optuna.load_study(
+        study_name="shared", storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage))
+    )
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(complete) == 2 and all("seq_len" in t.params for t in complete)
