@@ -194,7 +194,8 @@ def run_episodes(
         if sequential:
             # The GRU is fed the action executed just before each decision (zeros after a reset)
             prev_action = np.stack([info["primitive_actions"][-1] for info in infos]).astype(np.float32)
-            prev_action[dones] = model.policy.unscale_action(np.zeros_like(prev_action[dones]))
+            # the middle of the bounds is the scaled zero action
+            prev_action[dones] = (model.action_space.low + model.action_space.high) / 2
         for i in np.flatnonzero(dones):
             if counts[i] < targets[i]:
                 returns.append(current_return[i])
