@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from paper_numbers import PAPER_FAS  # noqa: E402
+from paper_numbers import PAPER_FAS
 
 BUDGETS = {
     "Pendulum-v1": 30_000,
@@ -176,7 +176,9 @@ def run(args: argparse.Namespace) -> None:
     budget = args.budget or BUDGETS.get(args.env)
     if budget is None:
         raise SystemExit(f"No default budget for {args.env}: give --budget.")
-    learning_starts = args.learning_starts if args.learning_starts is not None else (1000 if args.env == "Pendulum-v1" else 10_000)
+    learning_starts = (
+        args.learning_starts if args.learning_starts is not None else (1000 if args.env == "Pendulum-v1" else 10_000)
+    )
     eval_freq = args.eval_freq or (2500 if args.env in ("Pendulum-v1", "LunarLanderContinuous-v3") else 5000)
     out = args.out or os.path.join("benchmarks", "results", args.env)
     os.makedirs(out, exist_ok=True)
@@ -186,8 +188,21 @@ def run(args: argparse.Namespace) -> None:
             if algo in ("srl", "chunked") and j == 1:
                 continue  # as in the paper: SRL-J and chunks for J >= 2
             for seed in args.seeds:
-                specs.append(RunSpec(args.env, algo, j, seed, budget, learning_starts, eval_freq, args.eval_episodes,
-                                     args.fas_episodes, algo == "srl" and j in args.planning_js, out))
+                specs.append(
+                    RunSpec(
+                        args.env,
+                        algo,
+                        j,
+                        seed,
+                        budget,
+                        learning_starts,
+                        eval_freq,
+                        args.eval_episodes,
+                        args.fas_episodes,
+                        algo == "srl" and j in args.planning_js,
+                        out,
+                    )
+                )
     todo = [s for s in specs if not (os.path.isfile(s.path()) and (not s.planning or os.path.isfile(s.path("planning"))))]
     # Longest first (SRL with long sequences), so that parallel jobs finish together
     todo.sort(key=lambda s: (s.algo != "srl", -s.j if s.algo == "srl" else s.j))
@@ -224,28 +239,34 @@ def summary(args: argparse.Namespace) -> None:
         groups.setdefault((r["algo"], r["j"]), []).append(r)
     order = sorted(groups, key=lambda key: (["srl", "sac", "chunked", "planning"].index(key[0]), key[1]))
     paper = PAPER_FAS.get(env_id, {})
-    lines = [
-        f"| {env_id} | J | seeds | FAS (mean +- std) | paper FAS | return at ASL 1 | return at ASL 30 | train wall-clock per run | steps/s |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
-    ]
+    columns = ["J", "seeds", "FAS (mean +- std)", "paper FAS", "return at ASL 1", "return at ASL 30", "train s/run", "steps/s"]
+    lines = [f"| {env_id} | " + " | ".join(columns) + " |", "|" + " --- |" * (len(columns) + 1)]
     for algo, j in order:
         rs = groups[(algo, j)]
         fas_values = np.array([r["fas"] for r in rs])
         returns = np.array([r["mean_returns"] for r in rs])
         paper_value = paper.get((algo, j))
-        lines.append(
-            f"| {rs[0]['label']} | {j} | {len(rs)} | {fas_values.mean():.2f} +- {fas_values.std(ddof=0):.2f} | "
-            f"{'' if paper_value is None else f'{paper_value:.2f}'} | {returns[:, 0].mean():.0f} | {returns[:, -1].mean():.0f} | "
-            f"{np.mean([r['train_wall_clock_s'] for r in rs]):.0f} s | {np.mean([r['train_primitive_steps_per_s'] for r in rs]):.0f} |"
-        )
+        cells = [
+            rs[0]["label"],
+            str(j),
+            str(len(rs)),
+            f"{fas_values.mean():.2f} +- {fas_values.std(ddof=0):.2f}",
+            "" if paper_value is None else f"{paper_value:.2f}",
+            f"{returns[:, 0].mean():.0f}",
+            f"{returns[:, -1].mean():.0f}",
+            f"{np.mean([r['train_wall_clock_s'] for r in rs]):.0f}",
+            f"{np.mean([r['train_primitive_steps_per_s'] for r in rs]):.0f}",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
     table = "\n".join(lines)
     print(table)
     first = records[0]
+    machine = first["versions"]
     footer = (
         f"\nBudget {first['budget']} primitive steps, learning_starts {first['learning_starts']}, evaluation every "
-        f"{first['eval_freq']} steps ({first['eval_episodes']} episodes, at the training J), best checkpoint evaluated for FAS "
-        f"({first['fas_episodes']} episodes per ASL). torch threads per run: {first['torch_threads']}. "
-        f"Machine: {first['versions']['machine']}; torch {first['versions']['torch']}, SB3 {first['versions']['stable_baselines3']}.\n"
+        f"{first['eval_freq']} steps ({first['eval_episodes']} episodes, at the training J), best checkpoint evaluated "
+        f"for FAS ({first['fas_episodes']} episodes per ASL). torch threads per run: {first['torch_threads']}. "
+        f"Machine: {machine['machine']}; torch {machine['torch']}, SB3 {machine['stable_baselines3']}.\n"
     )
     with open(os.path.join(args.out, "summary.md"), "w") as f:
         f.write(table + "\n" + footer)
@@ -264,8 +285,15 @@ def plot(groups: dict, order: list, env_id: str, path: str) -> None:
         rs = groups[key]
         returns = np.array([r["mean_returns"] for r in rs])
         fas_values = [r["fas"] for r in rs]
-        ax.errorbar(rs[0]["asls"], returns.mean(axis=0), yerr=returns.std(axis=0), marker="o", ms=3, capsize=2,
-                    label=f"{rs[0]['label']} (FAS {np.mean(fas_values):.2f}, {len(rs)} seeds)")
+        ax.errorbar(
+            rs[0]["asls"],
+            returns.mean(axis=0),
+            yerr=returns.std(axis=0),
+            marker="o",
+            ms=3,
+            capsize=2,
+            label=f"{rs[0]['label']} (FAS {np.mean(fas_values):.2f}, {len(rs)} seeds)",
+        )
     ax.set_xlabel("action-sequence length (primitive steps per observation)")
     ax.set_ylabel("mean episode return")
     ax.set_title(f"{env_id}: return vs. decision interval (mean +- std over seeds)")

@@ -83,7 +83,7 @@ def latest_zoo_model(folder: str, algo: str, env_id: str, which: str = "last") -
 
 def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
     """Turn the positional ``[ALGO:]PATH`` arguments into model specs."""
-    known = set(algorithm_classes())
+    known = set(algorithm_classes()) | set(WRAPPED)
     specs = []
     for i, item in enumerate(args.models):
         algo, path = args.algo, item
@@ -93,7 +93,7 @@ def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
         if algo not in known:
             raise ValueError(f"Unknown algorithm {algo!r}: use one of {', '.join(sorted(known))}.")
         if os.path.isdir(path):
-            path = latest_zoo_model(path, algo, args.env, args.which)
+            path = latest_zoo_model(path, WRAPPED.get(algo, algo), args.env, args.which)
         elif not os.path.isfile(path):
             raise FileNotFoundError(f"Model file {path!r} does not exist.")
         label = args.labels[i] if args.labels else f"{algo}:{os.path.splitext(os.path.basename(path))[0]}"
@@ -103,15 +103,31 @@ def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
     return specs
 
 
-def load_model(spec: ModelSpec, device: str) -> Any:
-    """Load a model, with a clear error for a missing or corrupt file."""
-    cls = algorithm_classes()[spec.algo]
+#: Baselines evaluated through a wrapper: name -> the algorithm the zip was trained with
+WRAPPED = {"planning": "srl", "chunked": "sac"}
+
+
+def load_model(spec: ModelSpec, device: str, env_id: str) -> Any:
+    """Load a model (wrapped for the baselines), with a clear error for a missing or corrupt file."""
+    from sb3_srl.common.baselines import ChunkedPolicy, OnlinePlanningPolicy
+
+    cls = algorithm_classes()[WRAPPED.get(spec.algo, spec.algo)]
     if not zipfile.is_zipfile(spec.path):
         raise ValueError(f"{spec.path} is not a saved SB3 model (not a zip file, or corrupt).")
     try:
-        return cls.load(spec.path, device=device)
+        model = cls.load(spec.path, device=device)
     except Exception as error:
         raise ValueError(f"Could not load {spec.path} as a {spec.algo} model: {error}") from error
+    if spec.algo == "planning":
+        return OnlinePlanningPolicy(model)
+    if spec.algo == "chunked":
+        import gymnasium as gym
+
+        env = gym.make(env_id)
+        action_space = env.action_space
+        env.close()
+        return ChunkedPolicy(model, action_space)
+    return model
 
 
 def plot(results: list[dict[str, Any]], env_id: str, path: str) -> None:
@@ -167,7 +183,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m sb3_srl.fas", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("models", nargs="+", help="saved models: [ALGO:]PATH, PATH a .zip file or an RL Zoo log folder")
+    parser.add_argument(
+        "models",
+        nargs="+",
+        help="saved models: [ALGO:]PATH, PATH a .zip file or an RL Zoo log folder; ALGO one of srl, sac, td3, tqc, crossq, "
+        "ppo, ... or planning (online planning with an SRL model's dynamics model) or chunked (a chunked-SAC zip)",
+    )
     parser.add_argument("--env", required=True, help="Gymnasium env id to evaluate on (also selects the FAS constants)")
     parser.add_argument("--algo", default="srl", help="algorithm of models given without ALGO: (default: srl)")
     parser.add_argument("--labels", nargs="+", default=None, help="one label per model for the table and plot")
@@ -209,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
         asls = check_asls(args.asls)
         fas_constants(args.env, args.offset, args.max_reward)
         specs = parse_models(args)
-        models = [load_model(spec, args.device) for spec in specs]
+        models = [load_model(spec, args.device, args.env) for spec in specs]
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -170,6 +170,7 @@ def test_cli(tmp_path, srl_model, sac_model, capsys):
         str(srl_path),
         f"sac:{sac_path}",
         str(tmp_path / "logs"),
+        f"planning:{srl_path}",
         "--env",
         "Pendulum-v1",
         "--asls",
@@ -184,7 +185,7 @@ def test_cli(tmp_path, srl_model, sac_model, capsys):
     ]
     assert fas_main(argv) == 0
     summary = json.loads((out / "results.json").read_text())
-    assert [m["algo"] for m in summary["models"]] == ["srl", "sac", "srl"]
+    assert [m["algo"] for m in summary["models"]] == ["srl", "sac", "srl", "planning"]
     assert summary["models"][2]["path"].endswith(os.path.join("Pendulum-v1_2", "Pendulum-v1.zip"))
     for entry in summary["models"]:
         assert entry["asls"] == [1, 2, 4] and len(entry["mean_returns"]) == 3
@@ -195,7 +196,9 @@ def test_cli(tmp_path, srl_model, sac_model, capsys):
     assert -1 <= summary["pearson_fas_stochastic"] <= 1
     png = (out / "fas.png").read_bytes()
     assert png.startswith(b"\x89PNG") and len(png) > 5000
-    assert len((out / "results.csv").read_text().splitlines()) == 1 + 3 * 3
+    assert len((out / "results.csv").read_text().splitlines()) == 1 + 4 * 3
+    # online planning uses the model: not the same returns as SRL's open-loop unroll
+    assert summary["models"][3]["mean_returns"] != summary["models"][0]["mean_returns"]
     assert "Frequency-Averaged Score" in capsys.readouterr().out
 
 

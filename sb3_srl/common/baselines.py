@@ -104,8 +104,9 @@ class ChunkReplayBuffer(ReplayBuffer):
         handle_timeout_termination: bool = True,
         gamma: float = 0.99,
     ):
-        super().__init__(buffer_size, observation_space, action_space, device, n_envs, optimize_memory_usage,
-                         handle_timeout_termination)
+        super().__init__(
+            buffer_size, observation_space, action_space, device, n_envs, optimize_memory_usage, handle_timeout_termination
+        )
         self.gamma = gamma
         self.discounts = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
 

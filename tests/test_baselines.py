@@ -1,0 +1,145 @@
+"""Baselines: chunked SAC (buffer, acting), online planning with SRL's model, the reproduction harness."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
+from sb3_srl.common.baselines import ChunkedPolicy, ChunkReplayBuffer, OnlinePlanningPolicy
+from tests.envs import CadenceEnv
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = dict(policy_kwargs=dict(net_arch=dict(pi=[16], qf=[16]), gru_hidden_size=16), dynamics_net_arch=(16,))
+
+
+def test_chunk_buffer_rewards_and_discounts():
+    env = SequenceVecWrapper(DummyVecEnv([lambda i=i: CadenceEnv(env_id=i) for i in range(2)]), seq_len=4)
+    model = SAC(
+        "MlpPolicy",
+        env,
+        replay_buffer_class=ChunkReplayBuffer,
+        replay_buffer_kwargs=dict(gamma=0.9),
+        learning_starts=5,
+        batch_size=4,
+        policy_kwargs=dict(net_arch=[8]),
+        seed=0,
+    )
+    model.learn(12)
+    buffer = model.replay_buffer
+    assert buffer.actions.shape[1:] == (2, 8)  # one chunk of 4 x 2 actions per transition
+    for env_id in range(2):
+        log = env.venv.envs[env_id].log
+        row, t = 0, 0
+        while row < buffer.pos:
+            # the env log splits into chunks: up to 4 actions, cut at episode ends
+            episode = log[t][0]
+            chunk = [entry for entry in log[t : t + 4] if entry[0] == episode]
+            rewards = [-np.sum(np.square(a)) for _, _, a in chunk]
+            expected = sum(0.9**k * r for k, r in enumerate(rewards))
+            np.testing.assert_allclose(buffer.rewards[row, env_id], expected, rtol=1e-5)
+            np.testing.assert_allclose(buffer.discounts[row, env_id], 0.9 ** len(chunk), rtol=1e-6)
+            t += len(chunk)
+            row += 1
+    samples = buffer.sample(8)
+    assert samples.discounts is not None and samples.discounts.shape == (8, 1)
+
+
+def test_chunk_buffer_needs_the_sequence_wrapper():
+    env = CadenceEnv()
+    buffer = ChunkReplayBuffer(10, env.observation_space, env.action_space)
+    with pytest.raises(ValueError, match="SequenceVecWrapper"):
+        buffer.add(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 2)), np.zeros(1), np.zeros(1), [{}])
+
+
+def test_chunked_policy_holds_the_last_action_past_j():
+    venv = make_vec_env("Pendulum-v1", n_envs=1)
+    model = SAC("MlpPolicy", SequenceVecWrapper(venv, seq_len=3), policy_kwargs=dict(net_arch=[8]))
+    policy = ChunkedPolicy(model, venv.action_space)
+    obs = venv.reset()
+    chunk = model.predict(obs, deterministic=True)[0]
+    np.testing.assert_array_equal(policy.predict_sequence(obs, 2), chunk[:, :2])
+    long = policy.predict_sequence(obs, 7)
+    assert long.shape == (1, 7, 1)
+    np.testing.assert_array_equal(long[:, :3], chunk)
+    np.testing.assert_array_equal(long[:, 3:], np.repeat(chunk[:, -1:], 4, axis=1))
+    result = evaluate_fas(policy, "Pendulum-v1", asls=(1, 6), n_eval_episodes=1)
+    assert result.decisions_per_episode == [200, 34]
+    with pytest.raises(ValueError, match="not a chunk"):
+        ChunkedPolicy(SAC("MlpPolicy", "Pendulum-v1"), venv.action_space)
+
+
+def test_online_planning_uses_the_model_between_actions():
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, seed=0, **TINY)
+    planner = OnlinePlanningPolicy(model)
+    obs = np.array([[0.5, 0.8, -1.0]], dtype=np.float32)
+    actions = planner.predict_sequence(obs, 5)
+    # by hand: first action of a fresh sequence at each predicted state, fed the previous action
+    state, prev, expected = th.as_tensor(obs), th.zeros(1, 1), []
+    with th.no_grad():
+        for _ in range(5):
+            action = model.actor(state, prev, 1, deterministic=True)[:, 0]
+            expected.append(model.policy.unscale_action(action.numpy()))
+            state, prev = model.dynamics_learner.dynamics_target(state, action), action
+    np.testing.assert_allclose(actions[0], np.concatenate(expected), rtol=1e-5)
+    # it differs from SRL's own open-loop unroll (which never calls the model)
+    assert not np.allclose(actions, model.predict_sequence(obs, 5))
+    assert np.isfinite(evaluate_fas(planner, "Pendulum-v1", asls=(1, 4), n_eval_episodes=1).fas)
+    with pytest.raises(TypeError, match="SRL model"):
+        OnlinePlanningPolicy(SAC("MlpPolicy", "Pendulum-v1"))
+
+
+def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
+    out = tmp_path / "results"
+    cmd = [
+        sys.executable,
+        str(ROOT / "benchmarks" / "reproduce.py"),
+        "run",
+        "--env",
+        "Pendulum-v1",
+        "--algos",
+        "srl",
+        "sac",
+        "chunked",
+        "--js",
+        "1",
+        "2",
+        "--seeds",
+        "0",
+        "--planning-js",
+        "2",
+        "--budget",
+        "400",
+        "--learning-starts",
+        "100",
+        "--eval-freq",
+        "200",
+        "--eval-episodes",
+        "1",
+        "--fas-episodes",
+        "1",
+        "--jobs",
+        "2",
+        "--out",
+        str(out),
+    ]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert first.returncode == 0, first.stderr[-3000:]
+    names = sorted(p.name for p in out.glob("*.json"))
+    assert names == ["chunked-2-s0.json", "planning-2-s0.json", "sac-1-s0.json", "sac-2-s0.json", "srl-2-s0.json"]
+    record = json.loads((out / "srl-2-s0.json").read_text())
+    assert len(record["mean_returns"]) == 16 and record["budget"] == 400 and record["torch_threads"] == 1
+    assert {"torch", "stable_baselines3", "sb3_srl"} <= set(record["versions"]) and "reproduce.py" in record["command"]
+    assert record["train_primitive_steps_per_s"] > 0
+    summary = (out / "summary.md").read_text()
+    assert "| SRL-2 | 2 | 1 |" in summary and "| online planning-2 |" in summary and "| chunked SAC-2 |" in summary
+    assert (out / "fas_vs_asl.png").read_bytes().startswith(b"\x89PNG")
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert "4 runs, 4 already finished, 0 to do" in second.stdout
