@@ -1,0 +1,135 @@
+"""The optimised training step computes what a plain, unoptimised step computes (to 1e-5)."""
+
+import io
+
+import numpy as np
+import torch as th
+from torch.nn import functional as F
+
+from sb3_srl import SRL
+from tests.envs import CadenceEnv
+
+
+def plain_actor_loss(model, data, ent_coef):
+    """Textbook version: one critic call per step of the sequence, critic weights not frozen."""
+    actor = model.actor
+    h = actor.encoder(actor.extract_features(data.observations, actor.features_extractor))
+    action, state, loss = data.prev_actions, data.observations, 0.0
+    log_probs = []
+    for _ in range(model.seq_len):
+        h = actor.gru(action, h)
+        mean = actor.mu(h)
+        log_std = th.clamp(actor.log_std(h), -20, 2)
+        gaussian = th.distributions.Normal(mean, log_std.exp())
+        u = gaussian.rsample()
+        action = th.tanh(u)
+        log_prob = gaussian.log_prob(u).sum(1) - th.log(1 - action**2 + 1e-6).sum(1)
+        q = th.min(th.cat(model.critic(state, action), dim=1), dim=1).values
+        loss = loss + (ent_coef * log_prob - q).mean()
+        log_probs.append(log_prob)
+        with th.no_grad():
+            state = model.dynamics_learner.dynamics_target(state, action)
+    return loss, th.stack(log_probs, 1)
+
+
+def clone(model):
+    """An independent copy of the model's networks and optimisers (save/load round trip), sharing its buffer."""
+    buffer = io.BytesIO()
+    model.save(buffer)
+    buffer.seek(0)
+    copy = SRL.load(buffer, device="cpu")
+    copy.replay_buffer = model.replay_buffer
+    copy.set_logger(model.logger)
+    return copy
+
+
+def make_model():
+    model = SRL(
+        "MlpSequencePolicy",
+        CadenceEnv(),
+        seq_len=5,
+        learning_starts=0,
+        batch_size=32,
+        seed=3,
+        policy_kwargs=dict(net_arch=dict(pi=[32], qf=[32, 32]), gru_hidden_size=24),
+        dynamics_net_arch=(32,),
+    )
+    model.learn(64)  # a filled buffer and trained (non-initial) weights
+    return model
+
+
+def test_actor_loss_and_gradients_match_plain_version():
+    model = make_model()
+    data = model.replay_buffer.sample(32)
+    ent_coef = model._current_ent_coef()
+
+    th.manual_seed(0)
+    loss, log_prob = model.actor_loss(data, ent_coef)
+    model.actor.optimizer.zero_grad()
+    loss.backward()
+    grads = [p.grad.clone() for p in model.actor.parameters()]
+
+    reference = clone(model)
+    th.manual_seed(0)
+    ref_loss, ref_log_prob = plain_actor_loss(reference, data, ent_coef)
+    reference.actor.optimizer.zero_grad()
+    ref_loss.backward()
+    np.testing.assert_allclose(loss.item(), ref_loss.item(), rtol=1e-5, atol=1e-5)
+    th.testing.assert_close(log_prob, ref_log_prob, rtol=1e-5, atol=1e-5)
+    for grad, ref in zip(grads, reference.actor.parameters()):
+        th.testing.assert_close(grad, ref.grad, rtol=1e-5, atol=1e-5)
+
+
+def test_training_step_matches_plain_sac_style_updates():
+    """One full gradient step (critic, model, actor, alpha, targets) against a plain re-implementation."""
+    model = make_model()
+    reference = clone(model)
+    model._n_updates = reference._n_updates = 0  # an actor step this time
+
+    state = th.random.get_rng_state()
+    np_state = np.random.get_state()
+    model.train(gradient_steps=1, batch_size=32)
+
+    th.random.set_rng_state(state)
+    np.random.set_state(np_state)
+    ref = reference
+    data = ref.replay_buffer.sample(32)
+    alpha = th.exp(ref.log_ent_coef.detach())
+    with th.no_grad():
+        next_actions, next_log_prob = ref.actor.rollout(data.next_observations, data.actions, 1, with_log_prob=True)
+        next_q = th.min(th.cat(ref.critic_target(data.next_observations, next_actions[:, 0]), 1), 1, keepdim=True).values
+        target = data.rewards + (1 - data.dones) * ref.gamma * (next_q - alpha * next_log_prob)
+    critic_loss = 0.5 * sum(F.mse_loss(q, target) for q in ref.critic(data.observations, data.actions))
+    ref.critic.optimizer.zero_grad()
+    critic_loss.backward()
+    ref.critic.optimizer.step()
+    model_data = ref.replay_buffer.sample(32)
+    learner = ref.dynamics_learner
+    dyn_loss = F.mse_loss(learner.dynamics(model_data.observations, model_data.actions), model_data.next_observations)
+    learner.optimizer.zero_grad()
+    dyn_loss.backward()
+    learner.optimizer.step()
+    with th.no_grad():
+        for p, tp in zip(learner.dynamics.parameters(), learner.dynamics_target.parameters()):
+            tp.mul_(1 - learner.tau).add_(learner.tau * p)
+    actor_loss, log_prob = plain_actor_loss(ref, model_data, alpha)
+    ref.actor.optimizer.zero_grad()
+    actor_loss.backward()
+    ref.actor.optimizer.step()
+    alpha_loss = -(ref.log_ent_coef * (log_prob.detach().mean(1) + ref.target_entropy)).mean()
+    ref.ent_coef_optimizer.zero_grad()
+    alpha_loss.backward()
+    ref.ent_coef_optimizer.step()
+    with th.no_grad():
+        for p, tp in zip(ref.critic.parameters(), ref.critic_target.parameters()):
+            tp.mul_(1 - ref.tau).add_(ref.tau * p)
+
+    for module in ("actor", "critic", "critic_target"):
+        for a, b in zip(getattr(model, module).parameters(), getattr(ref, module).parameters()):
+            th.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    for module in ("dynamics", "dynamics_target"):
+        for a, b in zip(getattr(model.dynamics_learner, module).parameters(), getattr(learner, module).parameters()):
+            th.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    th.testing.assert_close(model.log_ent_coef, ref.log_ent_coef, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(model.logger.name_to_value["train/critic_loss"], critic_loss.item(), rtol=1e-5)
+    np.testing.assert_allclose(model.logger.name_to_value["train/actor_loss"], actor_loss.item(), rtol=1e-5)
