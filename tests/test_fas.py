@@ -237,3 +237,11 @@ def test_cli_help(capsys):
         "--which",
     ):
         assert option in text
+
+
+def test_evaluate_fas_any_sb3_model():
+    from stable_baselines3 import PPO, TD3
+
+    for model in (PPO("MlpPolicy", "Pendulum-v1", n_steps=64, seed=0), TD3("MlpPolicy", "Pendulum-v1", seed=0)):
+        result = evaluate_fas(model, "Pendulum-v1", asls=(1, 10), n_eval_episodes=1)
+        assert result.decisions_per_episode == [200, 20] and np.isfinite(result.fas)

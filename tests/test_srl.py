@@ -264,3 +264,21 @@ def test_dynamics_learner_next_to_sac(tmp_path):
     other.load(tmp_path / "dyn.pt", sac.observation_space, sac.action_space)
     obs, act = data.observations.numpy()[:5], data.actions.numpy()[:5]
     np.testing.assert_array_equal(learner.predict(obs, act), other.predict(obs, act))
+
+
+def test_policy_kwargs_shape_the_networks():
+    from torch import nn
+
+    model = SRL(
+        "MlpSequencePolicy",
+        "Pendulum-v1",
+        policy_kwargs=dict(net_arch=dict(pi=[32, 16], qf=[24]), gru_hidden_size=12, activation_fn=nn.Tanh, n_critics=3),
+        dynamics_net_arch=(20, 10),
+    )
+    encoder = [m for m in model.actor.encoder if isinstance(m, nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in encoder] == [(3, 32), (32, 16), (16, 12)]
+    assert any(isinstance(m, nn.Tanh) for m in model.actor.encoder)
+    assert model.actor.gru.hidden_size == 12 and model.actor.gru.input_size == 1
+    assert len(model.critic.q_networks) == 3 and model.critic.q_networks[0][0].out_features == 24
+    dynamics = [m for m in model.dynamics.net if isinstance(m, nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in dynamics] == [(4, 20), (20, 10), (10, 3)]

@@ -226,3 +226,20 @@ def test_two_workers_share_one_study(tmp_path):
     )
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert len(complete) == 2 and all("seq_len" in t.params for t in complete)
+
+
+def test_wheel_ships_the_hook_and_the_yamls(tmp_path):
+    import zipfile
+
+    out = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    (wheel,) = tmp_path.glob("sb3_srl-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    assert "sb3_srl_zoo.pth" in names
+    assert {f"zoo_plugin/hyperparams/{name}.yml" for name in ("srl", "sac", "sac_j")} <= names
+    assert "sb3_srl/srl/srl.py" in names and "zoo_plugin/registration.py" in names

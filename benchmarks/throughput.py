@@ -1,0 +1,148 @@
+"""
+Training throughput, inference latency and peak memory of SRL against SB3 SAC, measured side by side.
+
+Each measurement runs in a fresh subprocess (so peak resident memory is its own), alternating SAC and
+SRL runs, with the same torch thread setting for every run of a row. Training: ``--updates`` gradient
+steps after ``learning_starts`` (one update per env step, as in the paper), env steps/s over that phase.
+Inference: median latency of one ``predict_sequence`` decision at batch 1 and its cost per primitive
+action, against SAC's ``predict`` per step.
+
+    python benchmarks/throughput.py --envs Pendulum-v1 Hopper-v5 --threads 1 default
+"""
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+LEARNING_STARTS = 1000
+
+
+def worker(algo: str, j: int, env_id: str, threads: str, updates: int, buffer_size: int) -> dict:
+    import torch as th
+
+    if threads != "default":
+        th.set_num_threads(int(threads))
+    from stable_baselines3 import SAC
+
+    from sb3_srl import SRL
+
+    common = dict(learning_starts=LEARNING_STARTS, buffer_size=buffer_size, seed=0, device="cpu")
+    if algo == "sac":
+        model = SAC("MlpPolicy", env_id, **common)
+    else:
+        model = SRL("MlpSequencePolicy", env_id, seq_len=j, policy_delay=4, **common)
+    model.learn(LEARNING_STARTS)
+    start = time.perf_counter()
+    model.learn(updates, reset_num_timesteps=False)
+    elapsed = time.perf_counter() - start
+    obs = model.get_env().reset()
+    latencies: dict[str, float] = {}
+    if algo == "sac":
+        latencies["predict_per_step_us"] = _median_us(lambda: model.predict(obs, deterministic=True))
+    else:
+        for k in (16, 30):
+            latencies[f"decision_{k}_us"] = _median_us(lambda k=k: model.predict_sequence(obs, n_actions=k))
+            latencies[f"per_action_{k}_us"] = latencies[f"decision_{k}_us"] / k
+    return {
+        "algo": algo,
+        "j": j,
+        "env": env_id,
+        "threads": th.get_num_threads(),
+        "steps_per_s": updates / elapsed,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        **latencies,
+    }
+
+
+def _median_us(call, n: int = 300) -> float:
+    for _ in range(20):
+        call()
+    times = []
+    for _ in range(n):
+        start = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times) * 1e6)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=["Pendulum-v1", "Hopper-v5"])
+    parser.add_argument("--js", nargs="+", type=int, default=[4, 16])
+    parser.add_argument("--threads", nargs="+", default=["1", "default"], help="torch thread settings, e.g. 1 default")
+    parser.add_argument("--updates", type=int, default=2000, help="timed gradient steps after learning_starts")
+    parser.add_argument("--buffer-size", type=int, default=1_000_000)
+    parser.add_argument("--repeats", type=int, default=1, help="alternating rounds (SAC, SRL-J..., SAC, ...)")
+    parser.add_argument("--json", default=None, help="also write the raw results here")
+    parser.add_argument(
+        "--worker", nargs=6, metavar=("ALGO", "J", "ENV", "THREADS", "UPDATES", "BUFFER"), help=argparse.SUPPRESS
+    )
+    args = parser.parse_args()
+    if args.worker:
+        algo, j, env_id, threads, updates, buffer_size = args.worker
+        print(json.dumps(worker(algo, int(j), env_id, threads, int(updates), int(buffer_size))))
+        return
+
+    results = []
+    for env_id in args.envs:
+        for threads in args.threads:
+            for _ in range(args.repeats):
+                for algo, j in [("sac", 1), *[("srl", j) for j in args.js]]:
+                    cmd = [
+                        sys.executable,
+                        __file__,
+                        "--worker",
+                        algo,
+                        str(j),
+                        env_id,
+                        threads,
+                        str(args.updates),
+                        str(args.buffer_size),
+                    ]
+                    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+                    results.append(json.loads(out.stdout.strip().splitlines()[-1]))
+                    print(
+                        f"  measured {env_id} {algo}-{j} threads={threads}: {results[-1]['steps_per_s']:.1f} steps/s",
+                        file=sys.stderr,
+                    )
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=1)
+
+    print(
+        f"\nTraining: {args.updates} updates after {LEARNING_STARTS} random steps, buffer {args.buffer_size}, "
+        f"mean over {args.repeats} alternating round(s)"
+    )
+    print(f"{'env':<14}{'threads':>8}{'algo':>8}{'steps/s':>10}{'SRL/SAC':>9}{'peak RSS MB':>13}{'RSS/SAC':>9}")
+    for env_id in args.envs:
+        for threads in {r["threads"] for r in results if r["env"] == env_id}:
+            rows = [r for r in results if r["env"] == env_id and r["threads"] == threads]
+            sac = [r for r in rows if r["algo"] == "sac"]
+            sac_speed, sac_rss = np.mean([r["steps_per_s"] for r in sac]), np.mean([r["peak_rss_mb"] for r in sac])
+            for algo, j in [("sac", 1), *[("srl", j) for j in args.js]]:
+                group = [r for r in rows if r["algo"] == algo and r["j"] == j]
+                speed, rss = np.mean([r["steps_per_s"] for r in group]), np.mean([r["peak_rss_mb"] for r in group])
+                name = "SAC" if algo == "sac" else f"SRL-{j}"
+                ratios = f"{speed / sac_speed:>9.2f}{rss:>13.0f}{rss / sac_rss:>9.2f}"
+                print(f"{env_id:<14}{threads:>8}{name:>8}{speed:>10.1f}{ratios}")
+    print("\nInference at batch 1 (median microseconds)")
+    print(
+        f"{'env':<14}{'threads':>8}{'algo':>8}{'decision k=16':>15}{'per action':>12}{'decision k=30':>15}{'per action':>12}"
+    )
+    for r in results:
+        if r["algo"] == "sac":
+            print(f"{r['env']:<14}{r['threads']:>8}{'SAC':>8}{'':>15}{r['predict_per_step_us']:>12.0f}")
+        else:
+            print(
+                f"{r['env']:<14}{r['threads']:>8}{'SRL-' + str(r['j']):>8}{r['decision_16_us']:>15.0f}"
+                f"{r['per_action_16_us']:>12.0f}{r['decision_30_us']:>15.0f}{r['per_action_30_us']:>12.0f}"
+            )
+
+
+if __name__ == "__main__":
+    main()
