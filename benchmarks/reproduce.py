@@ -275,33 +275,15 @@ def summary(args: argparse.Namespace) -> None:
 
 
 def plot(groups: dict, order: list, env_id: str, path: str) -> None:
-    import matplotlib
+    from sb3_srl.common.plotting import Curve, plot_fas_curves
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(8, 5))
+    curves = []
     for key in order:
         rs = groups[key]
         returns = np.array([r["mean_returns"] for r in rs])
-        fas_values = [r["fas"] for r in rs]
-        ax.errorbar(
-            rs[0]["asls"],
-            returns.mean(axis=0),
-            yerr=returns.std(axis=0),
-            marker="o",
-            ms=3,
-            capsize=2,
-            label=f"{rs[0]['label']} (FAS {np.mean(fas_values):.2f}, {len(rs)} seeds)",
-        )
-    ax.set_xlabel("action-sequence length (primitive steps per observation)")
-    ax.set_ylabel("mean episode return")
-    ax.set_title(f"{env_id}: return vs. decision interval (mean +- std over seeds)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+        label = f"{rs[0]['label']} (FAS {np.mean([r['fas'] for r in rs]):.2f}, {len(rs)} seeds)"
+        curves.append(Curve(label, rs[0]["asls"], returns.mean(axis=0), returns.std(axis=0)))
+    plot_fas_curves(curves, f"{env_id}: return vs. decision interval (mean +- std over seeds)", path)
 
 
 def main() -> None:

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from sb3_srl.common.fas import DEFAULT_ASLS, FAS_CONSTANTS, check_asls, evaluate_fas, fas_constants, run_episodes
+from sb3_srl.common.plotting import Curve, plot_fas_curves
 from sb3_srl.common.sequence_wrapper import uniform_steps
 
 
@@ -132,30 +133,8 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> Any:
 
 def plot(results: list[dict[str, Any]], env_id: str, path: str) -> None:
     """Performance against ASL, one curve per model with error bars, FAS in the legend."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for res in results:
-        ax.errorbar(
-            res["asls"],
-            res["mean_returns"],
-            yerr=res["std_returns"],
-            marker="o",
-            ms=3,
-            capsize=3,
-            label=f"{res['label']} (FAS {res['fas']:.2f})",
-        )
-    ax.set_xlabel("action-sequence length (primitive steps per observation)")
-    ax.set_ylabel("mean episode return")
-    ax.set_title(f"{env_id}: performance vs. decision interval")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    curves = [Curve(f"{r['label']} (FAS {r['fas']:.2f})", r["asls"], r["mean_returns"], r["std_returns"]) for r in results]
+    plot_fas_curves(curves, f"{env_id}: performance vs. decision interval", path)
 
 
 def print_table(results: list[dict[str, Any]], stochastic: bool) -> None:

@@ -55,12 +55,8 @@ class OnlinePlanningPolicy:
         policy = self.policy
         policy.set_training_mode(False)
         obs, _ = policy.obs_to_tensor(observation)
-        batch, action_dim = obs.shape[0], self.model.actor.action_dim
-        if prev_action is None:
-            prev = th.zeros(batch, action_dim, device=policy.device)
-        else:
-            scaled = policy.scale_action(np.asarray(prev_action, dtype=np.float32).reshape(batch, *self.action_space.shape))
-            prev = th.as_tensor(scaled.reshape(batch, action_dim), device=policy.device)
+        batch = obs.shape[0]
+        prev = policy.prev_action_tensor(prev_action, batch)
         state = obs.float()
         target_model = self.model.dynamics_learner.dynamics_target
         actions = []

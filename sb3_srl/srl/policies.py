@@ -272,6 +272,19 @@ class SequencePolicy(BasePolicy):
         """
         return self.actor(obs, prev_action, n_actions, deterministic)
 
+    def prev_action_tensor(self, prev_action: np.ndarray | None, batch: int) -> th.Tensor:
+        """
+        :param prev_action: Previous actions in env units, or None (an episode start)
+        :param batch: Number of envs
+        :return: The scaled previous actions the GRU is fed, shape (batch, action_dim); zeros for None
+        """
+        action_dim = get_action_dim(self.action_space)
+        if prev_action is None:
+            return th.zeros(batch, action_dim, device=self.device)
+        shape = (batch, *self.action_space.shape)  # type: ignore[misc]
+        scaled = self.scale_action(np.asarray(prev_action, dtype=np.float32).reshape(shape))
+        return th.as_tensor(scaled.reshape(batch, action_dim), device=self.device)
+
     def predict_sequence(
         self,
         observation: np.ndarray,
@@ -293,12 +306,7 @@ class SequencePolicy(BasePolicy):
         self.set_training_mode(False)
         obs_tensor, vectorized = self.obs_to_tensor(observation)
         batch = obs_tensor.shape[0]  # type: ignore[union-attr]
-        action_dim = get_action_dim(self.action_space)
-        if prev_action is None:
-            prev = th.zeros(batch, action_dim, device=self.device)
-        else:
-            scaled_prev = self.scale_action(np.asarray(prev_action, dtype=np.float32).reshape(batch, *self.action_space.shape))  # type: ignore[misc]
-            prev = th.as_tensor(scaled_prev.reshape(batch, action_dim), device=self.device)
+        prev = self.prev_action_tensor(prev_action, batch)
         scaled = self.plan(obs_tensor, prev, int(n_actions), deterministic).cpu().numpy()
         actions = self.unscale_action(scaled.reshape(batch, int(n_actions), *self.action_space.shape))  # type: ignore[misc]
         return actions if vectorized else actions[0]
