@@ -5,9 +5,15 @@ Where SRL's training time goes: milliseconds per critic, model and actor update,
 """
 
 import argparse
+import os
+import sys
 import time
 
 import torch as th
+
+# The plain, unoptimised actor loss of the equivalence test, as the "before" of the optimised one
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from tests.test_equivalence import plain_actor_loss
 
 
 def timeit(call, n: int = 30) -> float:
@@ -38,12 +44,19 @@ def main() -> None:
         actions, log_prob = model.actor.rollout(data.observations, data.prev_actions, args.seq_len, with_log_prob=True)
         (actions.sum() + log_prob.sum()).backward()
 
+    def plain_actor_step() -> None:
+        loss, _ = plain_actor_loss(model, data, ent_coef)
+        model.actor.optimizer.zero_grad()
+        loss.backward()
+        model.actor.optimizer.step()
+
     sac = SAC("MlpPolicy", args.env, learning_starts=300, seed=0)
     sac.learn(300)
     print(f"torch threads {th.get_num_threads()}, {args.env}, batch 256, J={args.seq_len}")
     print(f"SRL critic update      {timeit(lambda: model._critic_step(data, ent_coef)):8.2f} ms")
     print(f"SRL model update       {timeit(lambda: model.dynamics_learner.train_step(data)):8.2f} ms")
     print(f"SRL actor update       {timeit(lambda: model._actor_step(data, ent_coef)):8.2f} ms (every policy_delay steps)")
+    print(f"  plain version        {timeit(plain_actor_step):8.2f} ms (per-step critic calls, critic weights not frozen)")
     print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms")
     print(f"SRL gradient step      {timeit(lambda: model.train(4, 256)) / 4:8.2f} ms (mean over policy_delay=4 steps)")
     print(f"SAC gradient step      {timeit(lambda: sac.train(1, 256)):8.2f} ms")
