@@ -35,7 +35,8 @@ def main() -> None:
         start = time.perf_counter()
         result = evaluate_fas(model, env_id, n_eval_episodes=args.episodes, offset=0.0, max_reward=1.0)
         per_episode_asl = (time.perf_counter() - start) / (args.episodes * len(result.asls))
-        mean_len = sum(d * k for d, k in zip(result.decisions_per_episode, result.asls)) / len(result.asls)
+        # At ASL 1 there is one decision per primitive step: decisions per episode = episode length
+        mean_len = result.decisions_per_episode[0]
         print(f"{env_id:<28}{per_step:>14.4f}{per_episode_asl:>16.3f}{mean_len:>14.0f}")
 
 
