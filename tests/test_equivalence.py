@@ -1,12 +1,15 @@
 """The optimised training step computes what a plain, unoptimised step computes (to 1e-5)."""
 
 import io
+import weakref
 
 import numpy as np
 import torch as th
 from torch.nn import functional as F
 
 from sb3_srl import SRL
+from sb3_srl.common.gru import GRUCellFunction, gru_cell
+from sb3_srl.common.min_q import min_q_values
 from tests.envs import CadenceEnv
 
 
@@ -133,3 +136,71 @@ def test_training_step_matches_plain_sac_style_updates():
     th.testing.assert_close(model.log_ent_coef, ref.log_ent_coef, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(model.logger.name_to_value["train/critic_loss"], critic_loss.item(), rtol=1e-5)
     np.testing.assert_allclose(model.logger.name_to_value["train/actor_loss"], actor_loss.item(), rtol=1e-5)
+
+
+def test_lean_gru_cell_matches_nn_gru_cell():
+    th.manual_seed(0)
+    cell = th.nn.GRUCell(3, 8).double()
+    x = th.randn(5, 3, dtype=th.double, requires_grad=True)
+    h = th.randn(5, 8, dtype=th.double, requires_grad=True)
+    params = (cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh)
+    assert th.autograd.gradcheck(GRUCellFunction.apply, (x, h, *params))
+
+    cell = th.nn.GRUCell(2, 16)
+    x, h = th.randn(7, 2, requires_grad=True), th.randn(7, 16, requires_grad=True)
+    weights = th.randn(7, 16)
+    grads = th.autograd.grad((gru_cell(cell, x, h) * weights).sum(), (x, h, *cell.parameters()))
+    ref_out = cell(x, h)
+    ref_grads = th.autograd.grad((ref_out * weights).sum(), (x, h, *cell.parameters()))
+    th.testing.assert_close(gru_cell(cell, x, h), ref_out, rtol=1e-5, atol=1e-6)
+    for grad, ref in zip(grads, ref_grads):
+        th.testing.assert_close(grad, ref, rtol=1e-5, atol=1e-5)
+    with th.no_grad():  # no graph: the cell itself
+        th.testing.assert_close(gru_cell(cell, x, h), ref_out, rtol=1e-5, atol=1e-6)
+
+
+def test_chunked_min_q_matches_one_critic_call():
+    model = make_model()
+    critic = model.critic
+    th.manual_seed(1)
+    states = th.randn(11, *model.observation_space.shape)
+    actions = (th.rand(11, model.actor.action_dim) * 2 - 1).requires_grad_(True)
+    weights = th.randn(11)
+    value = min_q_values(critic, states, actions, chunk_rows=4)  # 3 chunks, the last one short
+    (grad,) = th.autograd.grad((value * weights).sum(), actions)
+    ref_value = th.min(th.cat(critic(states, actions), dim=1), dim=1).values
+    (ref_grad,) = th.autograd.grad((ref_value * weights).sum(), actions)
+    th.testing.assert_close(value, ref_value, rtol=1e-6, atol=1e-6)
+    th.testing.assert_close(grad, ref_grad, rtol=1e-5, atol=1e-6)
+    # the critic's weights get no gradient from it, although they require one
+    critic.zero_grad(set_to_none=True)
+    min_q_values(critic, states, actions, chunk_rows=4).sum().backward()
+    assert all(p.requires_grad and p.grad is None for p in critic.parameters())
+    with th.no_grad():
+        th.testing.assert_close(min_q_values(critic, states, actions), ref_value)
+
+
+def test_actor_loss_graph_keeps_four_hidden_sized_tensors_per_step():
+    """Memory: per sequence step the rollout keeps r and z, n, the candidate's hidden part and h; no critic activations."""
+    model = make_model()
+    data = model.replay_buffer.sample(32)
+    params = {p.untyped_storage().data_ptr() for module in (model.actor, model.critic) for p in module.parameters()}
+    packed = []
+
+    def pack(tensor):
+        packed.append(weakref.ref(tensor))
+        return tensor
+
+    with th.autograd.graph.saved_tensors_hooks(pack, lambda tensor: tensor):
+        loss, _ = model.actor_loss(data, model._current_ent_coef())
+    # What the graph still holds (the critic's chunk graphs are gone once their dQ/da is taken)
+    alive = {ref().untyped_storage().data_ptr(): ref().untyped_storage().nbytes() for ref in packed if ref() is not None}
+    for ptr in params:
+        alive.pop(ptr, None)
+    hidden_bytes = 32 * model.actor.gru_hidden_size * 4
+    critic_width = model.critic.q_networks[0][0].out_features
+    assert 32 * model.seq_len * critic_width * 4 not in alive.values()  # no critic activations over all pairs
+    # Per step r|z (two units), n and the candidate's hidden part; h_0..h_J; the encoder's hidden layer (< 2 units)
+    hidden_sized = sum(nbytes for nbytes in alive.values() if nbytes >= hidden_bytes)
+    assert hidden_sized <= (5 * model.seq_len + 3) * hidden_bytes
+    loss.backward()

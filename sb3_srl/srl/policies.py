@@ -18,6 +18,8 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
 from torch import nn
 
+from sb3_srl.common.gru import gru_cell
+
 # Same epsilon as SB3's TanhBijector, so log-probs match SAC's
 _TANH_EPS = 1e-6
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
@@ -107,7 +109,7 @@ class SequenceActor(BasePolicy):
         action = prev_action.to(h.dtype)
         actions, log_probs = [], []
         for _ in range(n_actions):
-            h = self.gru(action, h)
+            h = gru_cell(self.gru, action, h)
             mean = self.mu(h)
             if deterministic:
                 action = th.tanh(mean)

@@ -19,6 +19,7 @@ from torch.nn import functional as F
 
 from sb3_srl.common.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples
 from sb3_srl.common.dynamics import DynamicsModelLearner
+from sb3_srl.common.min_q import min_q_values
 from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
 
 SelfSRL = TypeVar("SelfSRL", bound="SRL")
@@ -317,24 +318,19 @@ class SRL(SAC):
         with th.no_grad():
             for j in range(self.seq_len - 1):
                 states.append(target_model(states[-1], actions[:, j]))  # type: ignore[misc]
-        # All J (state, action) pairs through the critic in one batched call
+        # All J (state, action) pairs through the critic in batched calls, differentiable in the actions only
         batch = actions.shape[0]
         flat_states = th.stack(states, dim=1).flatten(0, 1)
-        q_values = th.cat(self.critic(flat_states, actions.flatten(0, 1)), dim=1)
-        min_q = th.min(q_values, dim=1).values.view(batch, self.seq_len)
+        min_q = min_q_values(self.critic, flat_states, actions.flatten(0, 1)).view(batch, self.seq_len)
         # Mean over the batch, sum over the sequence: no discount over j, no division by J
         return (ent_coef * log_prob - min_q).mean(dim=0).sum(), log_prob
 
     def _actor_step(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
-        # The critic's weights need no gradient from the actor loss (it only flows into the actions)
-        self.critic.requires_grad_(False)
-        try:
-            actor_loss, log_prob = self.actor_loss(replay_data, ent_coef)
-            self.actor.optimizer.zero_grad()
-            actor_loss.backward()
-            self.actor.optimizer.step()
-        finally:
-            self.critic.requires_grad_(True)
+        # The critic's weights get no gradient from the actor loss (min_q_values differentiates the actions only)
+        actor_loss, log_prob = self.actor_loss(replay_data, ent_coef)
+        self.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor.optimizer.step()
         ent_coef_loss = None
         if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
             assert isinstance(self.target_entropy, float)
