@@ -95,7 +95,6 @@ def test_plain_python_imports_neither_torch_nor_sb3_srl():
     assert not any(name.split(".")[0] in ("torch", "sb3_srl", "rl_zoo3", "stable_baselines3") for name in imported)
 
 
-
 def test_hook_line_is_silent_where_zoo_plugin_is_gone(tmp_path):
     """A stale install (an editable checkout deleted or moved) must not print a traceback at every start."""
     line = (ROOT / "zoo_plugin" / "sb3_srl_zoo.pth").read_text().strip()
@@ -110,6 +109,7 @@ def test_hook_line_is_silent_where_zoo_plugin_is_gone(tmp_path):
         cwd=ROOT,
     )
     assert found.stdout.strip() == "zoo_plugin", found.stderr
+
 
 def test_train_enjoy_continue(tmp_path):
     fas_callback = "callback:[{'sb3_srl.FASEvalCallback': {'eval_freq': 200, 'n_eval_episodes': 1, 'asls': [1, 2]}}]"
