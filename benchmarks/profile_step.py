@@ -1,5 +1,7 @@
 """
-Where SRL's training time goes: milliseconds per critic, model and actor update, against one SAC update.
+Where SRL's training time goes: milliseconds per critic, model and actor update, against one SAC update,
+and the floor the matrix products alone set: the FLOPs of one gradient step (counted by torch's
+a dispatch mode) at the best matrix-product rate measured on this machine.
 
     python benchmarks/profile_step.py --threads 1 --seq-len 16
 """
@@ -10,6 +12,7 @@ import sys
 import time
 
 import torch as th
+from torch.utils._python_dispatch import TorchDispatchMode
 
 # The plain, unoptimised actor loss of the equivalence test, as the "before" of the optimised one
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -22,6 +25,39 @@ def timeit(call, n: int = 30) -> float:
     for _ in range(n):
         call()
     return (time.perf_counter() - start) / n * 1000
+
+
+class MatmulCounter(TorchDispatchMode):
+    """Counts the FLOPs of the matrix products that run under it, forward and backward (2 per multiply-add)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.flops = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):  # type: ignore[no-untyped-def]
+        if func in (th.ops.aten.mm.default, th.ops.aten.addmm.default):
+            (m, k), n = args[-2].shape, args[-1].shape[1]
+            self.flops += 2 * m * k * n
+        elif func in (th.ops.aten.bmm.default, th.ops.aten.baddbmm.default):
+            (b, m, k), n = args[-2].shape, args[-1].shape[2]
+            self.flops += 2 * b * m * k * n
+        return func(*args, **(kwargs or {}))
+
+
+def matmul_gflop(call) -> float:
+    """GFLOP of the matrix products (forward and backward) one call runs."""
+    with MatmulCounter() as counter:
+        call()
+    return counter.flops / 1e9
+
+
+def matmul_rate() -> float:
+    """Best GFLOP/s of this machine's matrix products at the shapes of the actor update (batch 256, width 256)."""
+    rates = []
+    for m, k, n in [(4096, 256, 256), (256, 256, 768), (768, 256, 256)]:
+        a, b = th.randn(m, k), th.randn(k, n)
+        rates.append(2 * m * k * n / timeit(lambda a=a, b=b: a @ b, n=50) / 1e6)
+    return max(rates)
 
 
 def main() -> None:
@@ -58,8 +94,19 @@ def main() -> None:
     print(f"SRL actor update       {timeit(lambda: model._actor_step(data, ent_coef)):8.2f} ms (every policy_delay steps)")
     print(f"  plain version        {timeit(plain_actor_step):8.2f} ms (per-step critic calls, critic weights not frozen)")
     print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms")
-    print(f"SRL gradient step      {timeit(lambda: model.train(4, 256)) / 4:8.2f} ms (mean over policy_delay=4 steps)")
-    print(f"SAC gradient step      {timeit(lambda: sac.train(1, 256)):8.2f} ms")
+    srl_ms = timeit(lambda: model.train(4, 256)) / 4
+    sac_ms = timeit(lambda: sac.train(1, 256))
+    print(f"SRL gradient step      {srl_ms:8.2f} ms (mean over policy_delay=4 steps)")
+    print(f"SAC gradient step      {sac_ms:8.2f} ms")
+
+    srl_gflop = matmul_gflop(lambda: model.train(4, 256)) / 4
+    sac_gflop = matmul_gflop(lambda: sac.train(1, 256))
+    rate = matmul_rate()
+    floor_ms = srl_gflop / rate * 1000
+    print(f"\nMatrix products per gradient step: SRL {srl_gflop:.3f} GFLOP, SAC {sac_gflop:.3f} GFLOP")
+    print(f"Best matrix-product rate here      {rate:8.1f} GFLOP/s ({th.get_num_threads()} thread(s))")
+    print(f"SRL floor (products only, at that rate) {floor_ms:6.2f} ms per gradient step")
+    print(f"Best SRL/SAC step-speed ratio with SAC as measured: {sac_ms / floor_ms:.2f} (measured: {sac_ms / srl_ms:.2f})")
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ Inference: median latency of one ``predict_sequence`` decision at batch 1 and it
 action, against SAC's ``predict`` per step.
 
     python benchmarks/throughput.py --envs Pendulum-v1 Hopper-v5 --threads 1 default
+    python benchmarks/throughput.py --resident-buffer   # peak memory once the 1e6 buffer is filled
 """
 
 import argparse
@@ -22,7 +23,14 @@ import numpy as np
 LEARNING_STARTS = 1000
 
 
-def worker(algo: str, j: int, env_id: str, threads: str, updates: int, buffer_size: int) -> dict:
+def touch_unused_buffer(buffer) -> None:
+    """Make the whole replay buffer resident, as it is once a long run has filled it (the unused rows stay zeros)."""
+    for value in vars(buffer).values():
+        if isinstance(value, np.ndarray) and value.ndim >= 1 and len(value) == buffer.buffer_size:
+            value[buffer.pos :] = 0
+
+
+def worker(algo: str, j: int, env_id: str, threads: str, updates: int, buffer_size: int, resident_buffer: bool) -> dict:
     import torch as th
 
     if threads != "default":
@@ -37,6 +45,8 @@ def worker(algo: str, j: int, env_id: str, threads: str, updates: int, buffer_si
     else:
         model = SRL("MlpSequencePolicy", env_id, seq_len=j, policy_delay=4, **common)
     model.learn(LEARNING_STARTS)
+    if resident_buffer:
+        touch_unused_buffer(model.replay_buffer)
     start = time.perf_counter()
     model.learn(updates, reset_num_timesteps=False)
     elapsed = time.perf_counter() - start
@@ -78,14 +88,19 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=2000, help="timed gradient steps after learning_starts")
     parser.add_argument("--buffer-size", type=int, default=1_000_000)
     parser.add_argument("--repeats", type=int, default=1, help="alternating rounds (SAC, SRL-J..., SAC, ...)")
+    parser.add_argument(
+        "--resident-buffer",
+        action="store_true",
+        help="touch every row of every run's replay buffer first: peak memory as in a run that has filled it",
+    )
     parser.add_argument("--json", default=None, help="also write the raw results here")
     parser.add_argument(
-        "--worker", nargs=6, metavar=("ALGO", "J", "ENV", "THREADS", "UPDATES", "BUFFER"), help=argparse.SUPPRESS
+        "--worker", nargs=7, metavar=("ALGO", "J", "ENV", "THREADS", "UPDATES", "BUFFER", "RESIDENT"), help=argparse.SUPPRESS
     )
     args = parser.parse_args()
     if args.worker:
-        algo, j, env_id, threads, updates, buffer_size = args.worker
-        print(json.dumps(worker(algo, int(j), env_id, threads, int(updates), int(buffer_size))))
+        algo, j, env_id, threads, updates, buffer_size, resident = args.worker
+        print(json.dumps(worker(algo, int(j), env_id, threads, int(updates), int(buffer_size), resident == "1")))
         return
 
     results = []
@@ -103,6 +118,7 @@ def main() -> None:
                         threads,
                         str(args.updates),
                         str(args.buffer_size),
+                        str(int(args.resident_buffer)),
                     ]
                     out = subprocess.run(cmd, capture_output=True, text=True, check=True)
                     results.append(json.loads(out.stdout.strip().splitlines()[-1]))
@@ -115,8 +131,8 @@ def main() -> None:
             json.dump(results, f, indent=1)
 
     print(
-        f"\nTraining: {args.updates} updates after {LEARNING_STARTS} random steps, buffer {args.buffer_size}, "
-        f"mean over {args.repeats} alternating round(s)"
+        f"\nTraining: {args.updates} updates after {LEARNING_STARTS} random steps, buffer {args.buffer_size}"
+        f"{' (made resident first)' if args.resident_buffer else ''}, mean over {args.repeats} alternating round(s)"
     )
     print(f"{'env':<14}{'threads':>8}{'algo':>8}{'steps/s':>10}{'SRL/SAC':>9}{'peak RSS MB':>13}{'RSS/SAC':>9}")
     for env_id in args.envs:

@@ -1,5 +1,6 @@
 """The optimised training step computes what a plain, unoptimised step computes (to 1e-5)."""
 
+import copy
 import io
 import weakref
 
@@ -8,7 +9,7 @@ import torch as th
 from torch.nn import functional as F
 
 from sb3_srl import SRL
-from sb3_srl.common.gru import GRUCellFunction, gru_cell
+from sb3_srl.common.gru_rollout import GRURolloutFunction, sample_sequence
 from sb3_srl.common.min_q import min_q_values
 from tests.envs import CadenceEnv
 
@@ -138,25 +139,59 @@ def test_training_step_matches_plain_sac_style_updates():
     np.testing.assert_allclose(model.logger.name_to_value["train/actor_loss"], actor_loss.item(), rtol=1e-5)
 
 
-def test_lean_gru_cell_matches_nn_gru_cell():
-    th.manual_seed(0)
-    cell = th.nn.GRUCell(3, 8).double()
-    x = th.randn(5, 3, dtype=th.double, requires_grad=True)
-    h = th.randn(5, 8, dtype=th.double, requires_grad=True)
-    params = (cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh)
-    assert th.autograd.gradcheck(GRUCellFunction.apply, (x, h, *params))
+def step_by_step_rollout(actor, h, action, noise):
+    """The loop the rollout node replaces, in autograd: nn.GRUCell, the heads, the squashed-Gaussian log-prob."""
+    actions, log_probs = [], []
+    for eps in noise:
+        h = actor.gru(action, h)
+        mean = actor.mu(h)
+        log_std = th.clamp(actor.log_std(h), -20, 2)
+        action = th.tanh(mean + log_std.exp() * eps)
+        gaussian = (-0.5 * eps.pow(2) - log_std - 0.5 * np.log(2 * np.pi)).sum(1)
+        log_probs.append(gaussian - th.log(1 - action.pow(2) + 1e-6).sum(1))
+        actions.append(action)
+    return th.stack(actions, 1), th.stack(log_probs, 1)
 
-    cell = th.nn.GRUCell(2, 16)
-    x, h = th.randn(7, 2, requires_grad=True), th.randn(7, 16, requires_grad=True)
-    weights = th.randn(7, 16)
-    grads = th.autograd.grad((gru_cell(cell, x, h) * weights).sum(), (x, h, *cell.parameters()))
-    ref_out = cell(x, h)
-    ref_grads = th.autograd.grad((ref_out * weights).sum(), (x, h, *cell.parameters()))
-    th.testing.assert_close(gru_cell(cell, x, h), ref_out, rtol=1e-5, atol=1e-6)
+
+def compare_rollouts(actor, dtype, rtol, atol):
+    th.manual_seed(0)
+    batch, steps = 6, 7
+    h0 = th.randn(batch, actor.gru_hidden_size, dtype=dtype, requires_grad=True)
+    prev = (th.rand(batch, actor.action_dim, dtype=dtype) * 2 - 1).requires_grad_(True)
+    noise = th.randn(steps, batch, actor.action_dim, dtype=dtype)
+    weights_a, weights_lp = th.randn(batch, steps, actor.action_dim, dtype=dtype), th.randn(batch, steps, dtype=dtype)
+    inputs = (h0, prev, *actor.gru.parameters(), *actor.mu.parameters(), *actor.log_std.parameters())
+
+    def loss(actions, log_prob):
+        return (actions * weights_a).sum() + (log_prob * weights_lp).sum()
+
+    actions, log_prob = sample_sequence(actor.gru, actor.mu, actor.log_std, h0, prev, noise)
+    grads = th.autograd.grad(loss(actions, log_prob), inputs)
+    ref_actions, ref_log_prob = step_by_step_rollout(actor, h0, prev, noise)
+    ref_grads = th.autograd.grad(loss(ref_actions, ref_log_prob), inputs)
+    th.testing.assert_close(actions, ref_actions, rtol=rtol, atol=atol)
+    th.testing.assert_close(log_prob, ref_log_prob, rtol=rtol, atol=atol)
     for grad, ref in zip(grads, ref_grads):
-        th.testing.assert_close(grad, ref, rtol=1e-5, atol=1e-5)
-    with th.no_grad():  # no graph: the cell itself
-        th.testing.assert_close(gru_cell(cell, x, h), ref_out, rtol=1e-5, atol=1e-6)
+        th.testing.assert_close(grad, ref, rtol=rtol, atol=atol)
+    # only one of the two outputs used
+    (grad_h0,) = th.autograd.grad(sample_sequence(actor.gru, actor.mu, actor.log_std, h0, prev, noise)[1].sum(), h0)
+    (ref_h0,) = th.autograd.grad(step_by_step_rollout(actor, h0, prev, noise)[1].sum(), h0)
+    th.testing.assert_close(grad_h0, ref_h0, rtol=rtol, atol=atol)
+    return h0, prev, noise
+
+
+def test_rollout_node_matches_step_by_step_autograd():
+    actor = make_model().actor
+    compare_rollouts(actor, th.float32, rtol=1e-5, atol=1e-5)
+    double = copy.deepcopy(actor).double()
+    h0, prev, noise = compare_rollouts(double, th.float64, rtol=1e-9, atol=1e-9)
+    params = (*double.gru.parameters(), *double.mu.parameters(), *double.log_std.parameters())
+    assert th.autograd.gradcheck(GRURolloutFunction.apply, (h0, prev, noise[:3], *params))
+    # log-stds past the clamp bounds get no gradient there (tanh saturates, so only in double precision)
+    with th.no_grad():
+        double.log_std.bias[0] = 2.5
+        double.log_std.bias[-1] = -21.0
+    compare_rollouts(double, th.float64, rtol=1e-9, atol=1e-9)
 
 
 def test_chunked_min_q_matches_one_critic_call():

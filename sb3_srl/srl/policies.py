@@ -1,6 +1,5 @@
 """Policies for SRL: a GRU sequence actor and SB3's twin critic."""
 
-import math
 from typing import Any
 
 import numpy as np
@@ -15,14 +14,9 @@ from stable_baselines3.common.torch_layers import (
     get_actor_critic_arch,
 )
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
-from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
 from torch import nn
 
-from sb3_srl.common.gru import gru_cell
-
-# Same epsilon as SB3's TanhBijector, so log-probs match SAC's
-_TANH_EPS = 1e-6
-_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+from sb3_srl.common.gru_rollout import sample_sequence
 
 
 class SequenceActor(BasePolicy):
@@ -107,23 +101,18 @@ class SequenceActor(BasePolicy):
         """
         h = self.encoder(self.extract_features(obs, self.features_extractor))
         action = prev_action.to(h.dtype)
-        actions, log_probs = [], []
+        if not deterministic:
+            # Sampled sequences (training, stochastic acting) in one autograd node that keeps little memory
+            noise = th.stack([th.randn_like(action) for _ in range(n_actions)])
+            actions, log_prob = sample_sequence(self.gru, self.mu, self.log_std, h, action, noise)
+            return actions, log_prob if with_log_prob else None
+        # Deterministic: the mean action is fed back
+        actions = []
         for _ in range(n_actions):
-            h = gru_cell(self.gru, action, h)
-            mean = self.mu(h)
-            if deterministic:
-                action = th.tanh(mean)
-            else:
-                log_std = th.clamp(self.log_std(h), LOG_STD_MIN, LOG_STD_MAX)
-                noise = th.randn_like(mean)
-                # Reparameterisation trick; the sampled action is fed back with its gradient
-                action = th.tanh(mean + log_std.exp() * noise)
-                if with_log_prob:
-                    gaussian_log_prob = (-0.5 * noise.pow(2) - log_std - _HALF_LOG_2PI).sum(dim=1)
-                    log_probs.append(gaussian_log_prob - th.log(1 - action.pow(2) + _TANH_EPS).sum(dim=1))
+            h = self.gru(action, h)
+            action = th.tanh(self.mu(h))
             actions.append(action)
-        log_prob = th.stack(log_probs, dim=1) if log_probs else None
-        return th.stack(actions, dim=1), log_prob
+        return th.stack(actions, dim=1), None
 
     def forward(self, obs: PyTorchObs, prev_action: th.Tensor, n_actions: int = 1, deterministic: bool = False) -> th.Tensor:
         return self.rollout(obs, prev_action, n_actions, deterministic)[0]

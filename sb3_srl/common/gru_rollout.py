@@ -1,0 +1,165 @@
+"""The training-time GRU rollout of the sequence actor as one autograd node with a hand-written backward pass."""
+
+import math
+
+import torch as th
+from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
+from torch import nn
+
+# Same epsilon as SB3's TanhBijector, so log-probs match SAC's
+TANH_EPS = 1e-6
+HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+
+
+class GRURolloutFunction(th.autograd.Function):
+    """
+    J steps of ``h_j = GRUCell(a_{j-1}, h_{j-1})``, ``a_j = tanh(mu(h_j) + exp(clamp(log_std(h_j))) * noise_j)``
+    and the squashed-Gaussian log-probability of each a_j, with the sampled a_j fed back (and differentiated
+    through), exactly as the step-by-step loop of :meth:`~sb3_srl.srl.policies.SequenceActor.rollout`.
+
+    Why one node: autograd's graph of the loop holds about seven hidden-sized tensors per step (among them
+    the 3 * hidden gate matrix) in hundreds of small allocations, and accumulates the weight gradients
+    step by step through separate additions. This node keeps five hidden-sized rows per step (h, r and z,
+    n, the candidate's hidden part) in a few preallocated tensors and accumulates the weight gradients in
+    place. PyTorch's gate order (r, z, n) and clamp semantics (gradient passes at the bounds) are kept.
+    """
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: th.autograd.function.FunctionCtx,
+        h0: th.Tensor,
+        prev_action: th.Tensor,
+        noise: th.Tensor,
+        weight_ih: th.Tensor,
+        weight_hh: th.Tensor,
+        bias_ih: th.Tensor,
+        bias_hh: th.Tensor,
+        weight_mu: th.Tensor,
+        bias_mu: th.Tensor,
+        weight_log_std: th.Tensor,
+        bias_log_std: th.Tensor,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        n_steps, batch, action_dim = noise.shape
+        hidden = h0.shape[1]
+        hs = h0.new_empty(n_steps + 1, batch, hidden)
+        rz = h0.new_empty(n_steps, batch, 2 * hidden)
+        ns = h0.new_empty(n_steps, batch, hidden)
+        hidden_ns = h0.new_empty(n_steps, batch, hidden)
+        actions = h0.new_empty(n_steps + 1, batch, action_dim)
+        log_std_raw = h0.new_empty(n_steps, batch, action_dim)
+        log_prob = h0.new_empty(n_steps, batch)
+        hs[0] = h0
+        actions[0] = prev_action
+        for j in range(n_steps):
+            h = hs[j]
+            gates_x = th.addmm(bias_ih, actions[j], weight_ih.t())
+            gates_h_rz = th.addmm(bias_hh[: 2 * hidden], h, weight_hh[: 2 * hidden].t())
+            th.addmm(bias_hh[2 * hidden :], h, weight_hh[2 * hidden :].t(), out=hidden_ns[j])
+            th.add(gates_x[:, : 2 * hidden], gates_h_rz, out=rz[j]).sigmoid_()
+            r, z = rz[j, :, :hidden], rz[j, :, hidden:]
+            n = th.addcmul(gates_x[:, 2 * hidden :], r, hidden_ns[j], out=ns[j]).tanh_()
+            h_new = th.addcmul(n, z, h - n, out=hs[j + 1])  # (1 - z) * n + z * h
+            mean = th.addmm(bias_mu, h_new, weight_mu.t())
+            th.addmm(bias_log_std, h_new, weight_log_std.t(), out=log_std_raw[j])
+            log_std = log_std_raw[j].clamp(LOG_STD_MIN, LOG_STD_MAX)
+            action = th.tanh(mean + log_std.exp() * noise[j], out=actions[j + 1])
+            gaussian = (-0.5 * noise[j].pow(2) - log_std - HALF_LOG_2PI).sum(dim=1)
+            log_prob[j] = gaussian - th.log(1 - action.pow(2) + TANH_EPS).sum(dim=1)
+        ctx.save_for_backward(
+            noise, weight_ih, weight_hh, weight_mu, weight_log_std, hs, rz, ns, hidden_ns, actions, log_std_raw
+        )
+        # Batch first, as the actor returns them
+        return actions[1:].transpose(0, 1).contiguous(), log_prob.t().contiguous()
+
+    @staticmethod
+    def backward(  # type: ignore[override]
+        ctx: th.autograd.function.FunctionCtx, grad_actions: th.Tensor | None, grad_log_prob: th.Tensor | None
+    ) -> tuple[th.Tensor | None, ...]:
+        noise, weight_ih, weight_hh, weight_mu, weight_log_std, hs, rz, ns, hidden_ns, actions, log_std_raw = ctx.saved_tensors  # type: ignore[attr-defined]
+        n_steps, batch, action_dim = noise.shape
+        hidden = hs.shape[2]
+        grad_weight_ih, grad_weight_hh = th.zeros_like(weight_ih), th.zeros_like(weight_hh)
+        grad_weight_mu, grad_weight_log_std = th.zeros_like(weight_mu), th.zeros_like(weight_log_std)
+        grad_bias_ih = hs.new_zeros(3 * hidden)
+        grad_bias_hh = hs.new_zeros(3 * hidden)
+        grad_bias_mu, grad_bias_log_std = hs.new_zeros(action_dim), hs.new_zeros(action_dim)
+        grad_h = hs.new_zeros(batch, hidden)
+        grad_next_input = hs.new_zeros(batch, action_dim)  # d loss / d a_j through the GRU input of step j + 1
+        for j in reversed(range(n_steps)):
+            action = actions[j + 1]
+            grad_action = grad_next_input
+            if grad_actions is not None:
+                grad_action = grad_action + grad_actions[:, j]
+            one_minus_a2 = 1 - action.pow(2)
+            raw = log_std_raw[j]
+            log_std = raw.clamp(LOG_STD_MIN, LOG_STD_MAX)
+            if grad_log_prob is not None:
+                grad_lp = grad_log_prob[:, j : j + 1]
+                # log_prob = sum(-0.5 noise^2 - log_std - c) - sum(log(1 - a^2 + eps)), noise held fixed
+                grad_action = grad_action + grad_lp * 2 * action / (one_minus_a2 + TANH_EPS)
+            grad_u = grad_action * one_minus_a2
+            grad_log_std = grad_u * noise[j] * log_std.exp()
+            if grad_log_prob is not None:
+                grad_log_std = grad_log_std - grad_lp
+            grad_raw = grad_log_std * ((raw >= LOG_STD_MIN) & (raw <= LOG_STD_MAX))
+            h_new = hs[j + 1]
+            grad_weight_mu.addmm_(grad_u.t(), h_new)
+            grad_weight_log_std.addmm_(grad_raw.t(), h_new)
+            grad_bias_mu += grad_u.sum(dim=0)
+            grad_bias_log_std += grad_raw.sum(dim=0)
+            grad_h = grad_h.addmm(grad_u, weight_mu).addmm_(grad_raw, weight_log_std)
+            # GRU cell of step j: h_new = n + z * (h - n), n = tanh(x_n + r * hidden_n), r|z = sigmoid(...)
+            h, n, hidden_n = hs[j], ns[j], hidden_ns[j]
+            r, z = rz[j, :, :hidden], rz[j, :, hidden:]
+            grad_n_pre = grad_h * (1 - z) * (1 - n * n)
+            grad_rz_pre = th.cat([grad_n_pre * hidden_n, grad_h * (h - n)], dim=1) * rz[j] * (1 - rz[j])
+            grad_gates_x = th.cat([grad_rz_pre, grad_n_pre], dim=1)
+            grad_gates_h = th.cat([grad_rz_pre, grad_n_pre * r], dim=1)
+            grad_weight_ih.addmm_(grad_gates_x.t(), actions[j])
+            grad_weight_hh.addmm_(grad_gates_h.t(), h)
+            grad_bias_ih += grad_gates_x.sum(dim=0)
+            grad_bias_hh += grad_gates_h.sum(dim=0)
+            grad_next_input = grad_gates_x @ weight_ih
+            grad_h = th.addmm(grad_h * z, grad_gates_h, weight_hh)
+        needs = ctx.needs_input_grad  # type: ignore[attr-defined]
+        grads = (
+            grad_h,
+            grad_next_input,
+            None,
+            grad_weight_ih,
+            grad_weight_hh,
+            grad_bias_ih,
+            grad_bias_hh,
+            grad_weight_mu,
+            grad_bias_mu,
+            grad_weight_log_std,
+            grad_bias_log_std,
+        )
+        return tuple(grad if need else None for grad, need in zip(grads, needs))
+
+
+def sample_sequence(
+    gru: nn.GRUCell, mu: nn.Linear, log_std: nn.Linear, h0: th.Tensor, prev_action: th.Tensor, noise: th.Tensor
+) -> tuple[th.Tensor, th.Tensor]:
+    """
+    :param gru: The actor's GRU cell
+    :param mu: Mean head
+    :param log_std: Log-std head (clamped to SB3's bounds)
+    :param h0: Initial hidden state, shape (batch, hidden)
+    :param prev_action: Scaled action before the decision, shape (batch, action_dim)
+    :param noise: Standard normal noise, shape (n_actions, batch, action_dim)
+    :return: Scaled sampled actions (batch, n_actions, action_dim) and their log-probs (batch, n_actions)
+    """
+    return GRURolloutFunction.apply(  # type: ignore[no-any-return]
+        h0,
+        prev_action,
+        noise,
+        gru.weight_ih,
+        gru.weight_hh,
+        gru.bias_ih,
+        gru.bias_hh,
+        mu.weight,
+        mu.bias,
+        log_std.weight,
+        log_std.bias,
+    )
