@@ -19,12 +19,16 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from tests.test_equivalence import plain_actor_loss
 
 
-def timeit(call, n: int = 30) -> float:
+def timeit(call, n: int = 10, rounds: int = 5) -> float:
+    """Milliseconds per call: the best of ``rounds`` means over ``n`` calls (the least disturbed round, as timeit does)."""
     call()
-    start = time.perf_counter()
-    for _ in range(n):
-        call()
-    return (time.perf_counter() - start) / n * 1000
+    means = []
+    for _ in range(rounds):
+        start = time.perf_counter()
+        for _ in range(n):
+            call()
+        means.append((time.perf_counter() - start) / n * 1000)
+    return min(means)
 
 
 class MatmulCounter(TorchDispatchMode):
@@ -35,12 +39,15 @@ class MatmulCounter(TorchDispatchMode):
         self.flops = 0
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):  # type: ignore[no-untyped-def]
-        if func in (th.ops.aten.mm.default, th.ops.aten.addmm.default):
-            (m, k), n = args[-2].shape, args[-1].shape[1]
-            self.flops += 2 * m * k * n
-        elif func in (th.ops.aten.bmm.default, th.ops.aten.baddbmm.default):
-            (b, m, k), n = args[-2].shape, args[-1].shape[2]
-            self.flops += 2 * b * m * k * n
+        # Every overload (out=, in-place addmm_ of the hand-written backward passes) of the products
+        packet = func.overloadpacket
+        if packet in (th.ops.aten.mm, th.ops.aten.bmm):
+            a, b = args[0], args[1]
+        elif packet in (th.ops.aten.addmm, th.ops.aten.addmm_, th.ops.aten.baddbmm, th.ops.aten.baddbmm_):
+            a, b = args[1], args[2]
+        else:
+            return func(*args, **(kwargs or {}))
+        self.flops += 2 * a.shape[:-1].numel() * a.shape[-1] * b.shape[-1]
         return func(*args, **(kwargs or {}))
 
 
@@ -56,7 +63,7 @@ def matmul_rate() -> float:
     rates = []
     for m, k, n in [(4096, 256, 256), (256, 256, 768), (768, 256, 256)]:
         a, b = th.randn(m, k), th.randn(k, n)
-        rates.append(2 * m * k * n / timeit(lambda a=a, b=b: a @ b, n=50) / 1e6)
+        rates.append(2 * m * k * n / timeit(lambda a=a, b=b: a @ b, n=20) / 1e6)
     return max(rates)
 
 

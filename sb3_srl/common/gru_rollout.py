@@ -85,6 +85,7 @@ class GRURolloutFunction(th.autograd.Function):
         grad_bias_mu, grad_bias_log_std = hs.new_zeros(action_dim), hs.new_zeros(action_dim)
         grad_h = hs.new_zeros(batch, hidden)
         grad_next_input = hs.new_zeros(batch, action_dim)  # d loss / d a_j through the GRU input of step j + 1
+        grad_gates_h = hs.new_empty(batch, 3 * hidden)  # rewritten at every step
         for j in reversed(range(n_steps)):
             action = actions[j + 1]
             grad_action = grad_next_input
@@ -112,14 +113,22 @@ class GRURolloutFunction(th.autograd.Function):
             h, n, hidden_n = hs[j], ns[j], hidden_ns[j]
             r, z = rz[j, :, :hidden], rz[j, :, hidden:]
             grad_n_pre = grad_h * (1 - z) * (1 - n * n)
-            grad_rz_pre = th.cat([grad_n_pre * hidden_n, grad_h * (h - n)], dim=1) * rz[j] * (1 - rz[j])
-            grad_gates_x = th.cat([grad_rz_pre, grad_n_pre], dim=1)
-            grad_gates_h = th.cat([grad_rz_pre, grad_n_pre * r], dim=1)
-            grad_weight_ih.addmm_(grad_gates_x.t(), actions[j])
+            # Gradient of the hidden-side gates (h W_hh^T + b_hh); the input side shares its r|z part and
+            # its candidate part is grad_n_pre itself (r multiplies only the hidden side)
+            grad_rz = grad_gates_h[:, : 2 * hidden]
+            th.mul(grad_n_pre, hidden_n, out=grad_rz[:, :hidden])
+            th.mul(grad_h, h - n, out=grad_rz[:, hidden:])
+            grad_rz.mul_(rz[j] * (1 - rz[j]))
+            th.mul(grad_n_pre, r, out=grad_gates_h[:, 2 * hidden :])
             grad_weight_hh.addmm_(grad_gates_h.t(), h)
-            grad_bias_ih += grad_gates_x.sum(dim=0)
-            grad_bias_hh += grad_gates_h.sum(dim=0)
-            grad_next_input = grad_gates_x @ weight_ih
+            grad_weight_ih[: 2 * hidden].addmm_(grad_rz.t(), actions[j])
+            grad_weight_ih[2 * hidden :].addmm_(grad_n_pre.t(), actions[j])
+            grad_rz_sum = grad_rz.sum(dim=0)
+            grad_bias_hh[: 2 * hidden] += grad_rz_sum
+            grad_bias_hh[2 * hidden :] += grad_gates_h[:, 2 * hidden :].sum(dim=0)
+            grad_bias_ih[: 2 * hidden] += grad_rz_sum
+            grad_bias_ih[2 * hidden :] += grad_n_pre.sum(dim=0)
+            grad_next_input = th.addmm(grad_n_pre @ weight_ih[2 * hidden :], grad_rz, weight_ih[: 2 * hidden])
             grad_h = th.addmm(grad_h * z, grad_gates_h, weight_hh)
         needs = ctx.needs_input_grad  # type: ignore[attr-defined]
         grads = (
