@@ -5,6 +5,7 @@ import io
 import weakref
 
 import numpy as np
+import pytest
 import torch as th
 from torch.nn import functional as F
 
@@ -47,7 +48,7 @@ def clone(model):
     return copy
 
 
-def make_model():
+def make_model(**policy_kwargs):
     model = SRL(
         "MlpSequencePolicy",
         CadenceEnv(),
@@ -55,15 +56,16 @@ def make_model():
         learning_starts=0,
         batch_size=32,
         seed=3,
-        policy_kwargs=dict(net_arch=dict(pi=[32], qf=[32, 32]), gru_hidden_size=24),
+        policy_kwargs=dict(net_arch=dict(pi=[32], qf=[32, 32]), gru_hidden_size=24, **policy_kwargs),
         dynamics_net_arch=(32,),
     )
     model.learn(64)  # a filled buffer and trained (non-initial) weights
     return model
 
 
-def test_actor_loss_and_gradients_match_plain_version():
-    model = make_model()
+@pytest.mark.parametrize("recompute", [False, True])
+def test_actor_loss_and_gradients_match_plain_version(recompute):
+    model = make_model(recompute_rollout=recompute)
     data = model.replay_buffer.sample(32)
     ent_coef = model._current_ent_coef()
 
@@ -153,7 +155,7 @@ def step_by_step_rollout(actor, h, action, noise):
     return th.stack(actions, 1), th.stack(log_probs, 1)
 
 
-def compare_rollouts(actor, dtype, rtol, atol):
+def compare_rollouts(actor, dtype, rtol, atol, recompute):
     th.manual_seed(0)
     batch, steps = 6, 7
     h0 = th.randn(batch, actor.gru_hidden_size, dtype=dtype, requires_grad=True)
@@ -165,7 +167,7 @@ def compare_rollouts(actor, dtype, rtol, atol):
     def loss(actions, log_prob):
         return (actions * weights_a).sum() + (log_prob * weights_lp).sum()
 
-    actions, log_prob = sample_sequence(actor.gru, actor.mu, actor.log_std, h0, prev, noise)
+    actions, log_prob = sample_sequence(actor.gru, actor.mu, actor.log_std, h0, prev, noise, recompute)
     grads = th.autograd.grad(loss(actions, log_prob), inputs)
     ref_actions, ref_log_prob = step_by_step_rollout(actor, h0, prev, noise)
     ref_grads = th.autograd.grad(loss(ref_actions, ref_log_prob), inputs)
@@ -174,24 +176,26 @@ def compare_rollouts(actor, dtype, rtol, atol):
     for grad, ref in zip(grads, ref_grads):
         th.testing.assert_close(grad, ref, rtol=rtol, atol=atol)
     # only one of the two outputs used
-    (grad_h0,) = th.autograd.grad(sample_sequence(actor.gru, actor.mu, actor.log_std, h0, prev, noise)[1].sum(), h0)
+    log_prob_only = sample_sequence(actor.gru, actor.mu, actor.log_std, h0, prev, noise, recompute)[1]
+    (grad_h0,) = th.autograd.grad(log_prob_only.sum(), h0)
     (ref_h0,) = th.autograd.grad(step_by_step_rollout(actor, h0, prev, noise)[1].sum(), h0)
     th.testing.assert_close(grad_h0, ref_h0, rtol=rtol, atol=atol)
     return h0, prev, noise
 
 
-def test_rollout_node_matches_step_by_step_autograd():
+@pytest.mark.parametrize("recompute", [False, True])
+def test_rollout_node_matches_step_by_step_autograd(recompute):
     actor = make_model().actor
-    compare_rollouts(actor, th.float32, rtol=1e-5, atol=1e-5)
+    compare_rollouts(actor, th.float32, rtol=1e-5, atol=1e-5, recompute=recompute)
     double = copy.deepcopy(actor).double()
-    h0, prev, noise = compare_rollouts(double, th.float64, rtol=1e-9, atol=1e-9)
+    h0, prev, noise = compare_rollouts(double, th.float64, rtol=1e-9, atol=1e-9, recompute=recompute)
     params = (*double.gru.parameters(), *double.mu.parameters(), *double.log_std.parameters())
-    assert th.autograd.gradcheck(GRURolloutFunction.apply, (h0, prev, noise[:3], *params))
+    assert th.autograd.gradcheck(lambda *args: GRURolloutFunction.apply(*args, recompute), (h0, prev, noise[:3], *params))
     # log-stds past the clamp bounds get no gradient there (tanh saturates, so only in double precision)
     with th.no_grad():
         double.log_std.bias[0] = 2.5
         double.log_std.bias[-1] = -21.0
-    compare_rollouts(double, th.float64, rtol=1e-9, atol=1e-9)
+    compare_rollouts(double, th.float64, rtol=1e-9, atol=1e-9, recompute=recompute)
 
 
 def test_chunked_min_q_matches_one_critic_call():
@@ -215,9 +219,10 @@ def test_chunked_min_q_matches_one_critic_call():
         th.testing.assert_close(min_q_values(critic, states, actions), ref_value)
 
 
-def test_actor_loss_graph_keeps_four_hidden_sized_tensors_per_step():
-    """Memory: per sequence step the rollout keeps r and z, n, the candidate's hidden part and h; no critic activations."""
-    model = make_model()
+@pytest.mark.parametrize("recompute", [False, True])
+def test_actor_loss_graph_keeps_few_hidden_sized_tensors(recompute):
+    """Memory: per step the graph keeps h, plus r|z, n and hidden n unless recomputed; no critic activations."""
+    model = make_model(recompute_rollout=recompute)
     data = model.replay_buffer.sample(32)
     params = {p.untyped_storage().data_ptr() for module in (model.actor, model.critic) for p in module.parameters()}
     packed = []
@@ -235,7 +240,17 @@ def test_actor_loss_graph_keeps_four_hidden_sized_tensors_per_step():
     hidden_bytes = 32 * model.actor.gru_hidden_size * 4
     critic_width = model.critic.q_networks[0][0].out_features
     assert 32 * model.seq_len * critic_width * 4 not in alive.values()  # no critic activations over all pairs
-    # Per step r|z (two units), n and the candidate's hidden part; h_0..h_J; the encoder's hidden layer (< 2 units)
+    # h_0..h_J and the encoder's hidden layer (< 2 units); without recompute also r|z (two units), n and the
+    # candidate's hidden part of every step
     hidden_sized = sum(nbytes for nbytes in alive.values() if nbytes >= hidden_bytes)
-    assert hidden_sized <= (5 * model.seq_len + 3) * hidden_bytes
+    per_step = 1 if recompute else 5
+    assert hidden_sized <= (per_step * model.seq_len + 3) * hidden_bytes
     loss.backward()
+
+
+def test_recompute_rollout_is_saved_and_loaded():
+    model = make_model(recompute_rollout=True)
+    assert model.actor.recompute_rollout and model.policy.recompute_rollout
+    copy_ = clone(model)
+    assert copy_.actor.recompute_rollout and copy_.policy.recompute_rollout
+    assert not make_model().actor.recompute_rollout

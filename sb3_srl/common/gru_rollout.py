@@ -11,6 +11,26 @@ TANH_EPS = 1e-6
 HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
 
+def _gates(
+    h: th.Tensor,
+    x: th.Tensor,
+    weight_ih: th.Tensor,
+    weight_hh: th.Tensor,
+    bias_ih: th.Tensor,
+    bias_hh: th.Tensor,
+    rz: th.Tensor,
+    n: th.Tensor,
+    hidden_n: th.Tensor,
+) -> None:
+    """One GRU cell's gates, written into ``rz`` (sigmoid r|z), ``n`` (candidate) and ``hidden_n`` (W_hn h + b_hn)."""
+    hidden = h.shape[1]
+    gates_x = th.addmm(bias_ih, x, weight_ih.t())
+    gates_h_rz = th.addmm(bias_hh[: 2 * hidden], h, weight_hh[: 2 * hidden].t())
+    th.addmm(bias_hh[2 * hidden :], h, weight_hh[2 * hidden :].t(), out=hidden_n)
+    th.add(gates_x[:, : 2 * hidden], gates_h_rz, out=rz).sigmoid_()
+    th.addcmul(gates_x[:, 2 * hidden :], rz[:, :hidden], hidden_n, out=n).tanh_()
+
+
 class GRURolloutFunction(th.autograd.Function):
     """
     J steps of ``h_j = GRUCell(a_{j-1}, h_{j-1})``, ``a_j = tanh(mu(h_j) + exp(clamp(log_std(h_j))) * noise_j)``
@@ -21,7 +41,9 @@ class GRURolloutFunction(th.autograd.Function):
     the 3 * hidden gate matrix) in hundreds of small allocations, and accumulates the weight gradients
     step by step through separate additions. This node keeps five hidden-sized rows per step (h, r and z,
     n, the candidate's hidden part) in a few preallocated tensors and accumulates the weight gradients in
-    place. PyTorch's gate order (r, z, n) and clamp semantics (gradient passes at the bounds) are kept.
+    place. With ``recompute`` it keeps only h and recomputes the gates of each step in the backward pass
+    (one more forward product per step: less memory, a slower backward). PyTorch's gate order (r, z, n) and
+    clamp semantics (gradient passes at the bounds) are kept.
     """
 
     @staticmethod
@@ -38,26 +60,25 @@ class GRURolloutFunction(th.autograd.Function):
         bias_mu: th.Tensor,
         weight_log_std: th.Tensor,
         bias_log_std: th.Tensor,
+        recompute: bool,
     ) -> tuple[th.Tensor, th.Tensor]:
         n_steps, batch, action_dim = noise.shape
         hidden = h0.shape[1]
         hs = h0.new_empty(n_steps + 1, batch, hidden)
-        rz = h0.new_empty(n_steps, batch, 2 * hidden)
-        ns = h0.new_empty(n_steps, batch, hidden)
-        hidden_ns = h0.new_empty(n_steps, batch, hidden)
+        # The gates of every step for the backward pass, or of one step at a time when it recomputes them
+        kept = 1 if recompute else n_steps
+        rz = h0.new_empty(kept, batch, 2 * hidden)
+        ns = h0.new_empty(kept, batch, hidden)
+        hidden_ns = h0.new_empty(kept, batch, hidden)
         actions = h0.new_empty(n_steps + 1, batch, action_dim)
         log_std_raw = h0.new_empty(n_steps, batch, action_dim)
         log_prob = h0.new_empty(n_steps, batch)
         hs[0] = h0
         actions[0] = prev_action
         for j in range(n_steps):
-            h = hs[j]
-            gates_x = th.addmm(bias_ih, actions[j], weight_ih.t())
-            gates_h_rz = th.addmm(bias_hh[: 2 * hidden], h, weight_hh[: 2 * hidden].t())
-            th.addmm(bias_hh[2 * hidden :], h, weight_hh[2 * hidden :].t(), out=hidden_ns[j])
-            th.add(gates_x[:, : 2 * hidden], gates_h_rz, out=rz[j]).sigmoid_()
-            r, z = rz[j, :, :hidden], rz[j, :, hidden:]
-            n = th.addcmul(gates_x[:, 2 * hidden :], r, hidden_ns[j], out=ns[j]).tanh_()
+            h, k = hs[j], 0 if recompute else j
+            _gates(h, actions[j], weight_ih, weight_hh, bias_ih, bias_hh, rz[k], ns[k], hidden_ns[k])
+            n, z = ns[k], rz[k, :, hidden:]
             h_new = th.addcmul(n, z, h - n, out=hs[j + 1])  # (1 - z) * n + z * h
             mean = th.addmm(bias_mu, h_new, weight_mu.t())
             th.addmm(bias_log_std, h_new, weight_log_std.t(), out=log_std_raw[j])
@@ -65,9 +86,10 @@ class GRURolloutFunction(th.autograd.Function):
             action = th.tanh(mean + log_std.exp() * noise[j], out=actions[j + 1])
             gaussian = (-0.5 * noise[j].pow(2) - log_std - HALF_LOG_2PI).sum(dim=1)
             log_prob[j] = gaussian - th.log(1 - action.pow(2) + TANH_EPS).sum(dim=1)
-        ctx.save_for_backward(
-            noise, weight_ih, weight_hh, weight_mu, weight_log_std, hs, rz, ns, hidden_ns, actions, log_std_raw
-        )
+        ctx.recompute = recompute  # type: ignore[attr-defined]
+        gates = () if recompute else (rz, ns, hidden_ns)
+        weights = (weight_ih, weight_hh, bias_ih, bias_hh, weight_mu, weight_log_std)
+        ctx.save_for_backward(noise, *weights, hs, actions, log_std_raw, *gates)
         # Batch first, as the actor returns them
         return actions[1:].transpose(0, 1).contiguous(), log_prob.t().contiguous()
 
@@ -75,9 +97,15 @@ class GRURolloutFunction(th.autograd.Function):
     def backward(  # type: ignore[override]
         ctx: th.autograd.function.FunctionCtx, grad_actions: th.Tensor | None, grad_log_prob: th.Tensor | None
     ) -> tuple[th.Tensor | None, ...]:
-        noise, weight_ih, weight_hh, weight_mu, weight_log_std, hs, rz, ns, hidden_ns, actions, log_std_raw = ctx.saved_tensors  # type: ignore[attr-defined]
+        noise, weight_ih, weight_hh, bias_ih, bias_hh, weight_mu, weight_log_std, hs, actions, log_std_raw, *gates = (
+            ctx.saved_tensors  # type: ignore[attr-defined]
+        )
+        recompute = ctx.recompute  # type: ignore[attr-defined]
         n_steps, batch, action_dim = noise.shape
         hidden = hs.shape[2]
+        if recompute:  # one step's gates at a time
+            gates = [hs.new_empty(1, batch, 2 * hidden), hs.new_empty(1, batch, hidden), hs.new_empty(1, batch, hidden)]
+        rz_all, ns_all, hidden_ns_all = gates
         grad_weight_ih, grad_weight_hh = th.zeros_like(weight_ih), th.zeros_like(weight_hh)
         grad_weight_mu, grad_weight_log_std = th.zeros_like(weight_mu), th.zeros_like(weight_log_std)
         grad_bias_ih = hs.new_zeros(3 * hidden)
@@ -110,15 +138,18 @@ class GRURolloutFunction(th.autograd.Function):
             grad_bias_log_std += grad_raw.sum(dim=0)
             grad_h = grad_h.addmm(grad_u, weight_mu).addmm_(grad_raw, weight_log_std)
             # GRU cell of step j: h_new = n + z * (h - n), n = tanh(x_n + r * hidden_n), r|z = sigmoid(...)
-            h, n, hidden_n = hs[j], ns[j], hidden_ns[j]
-            r, z = rz[j, :, :hidden], rz[j, :, hidden:]
+            h, k = hs[j], 0 if recompute else j
+            rz, n, hidden_n = rz_all[k], ns_all[k], hidden_ns_all[k]
+            if recompute:
+                _gates(h, actions[j], weight_ih, weight_hh, bias_ih, bias_hh, rz, n, hidden_n)
+            r, z = rz[:, :hidden], rz[:, hidden:]
             grad_n_pre = grad_h * (1 - z) * (1 - n * n)
             # Gradient of the hidden-side gates (h W_hh^T + b_hh); the input side shares its r|z part and
             # its candidate part is grad_n_pre itself (r multiplies only the hidden side)
             grad_rz = grad_gates_h[:, : 2 * hidden]
             th.mul(grad_n_pre, hidden_n, out=grad_rz[:, :hidden])
             th.mul(grad_h, h - n, out=grad_rz[:, hidden:])
-            grad_rz.mul_(rz[j] * (1 - rz[j]))
+            grad_rz.mul_(rz * (1 - rz))
             th.mul(grad_n_pre, r, out=grad_gates_h[:, 2 * hidden :])
             grad_weight_hh.addmm_(grad_gates_h.t(), h)
             grad_weight_ih[: 2 * hidden].addmm_(grad_rz.t(), actions[j])
@@ -143,12 +174,19 @@ class GRURolloutFunction(th.autograd.Function):
             grad_bias_mu,
             grad_weight_log_std,
             grad_bias_log_std,
+            None,
         )
         return tuple(grad if need else None for grad, need in zip(grads, needs))
 
 
 def sample_sequence(
-    gru: nn.GRUCell, mu: nn.Linear, log_std: nn.Linear, h0: th.Tensor, prev_action: th.Tensor, noise: th.Tensor
+    gru: nn.GRUCell,
+    mu: nn.Linear,
+    log_std: nn.Linear,
+    h0: th.Tensor,
+    prev_action: th.Tensor,
+    noise: th.Tensor,
+    recompute: bool = False,
 ) -> tuple[th.Tensor, th.Tensor]:
     """
     :param gru: The actor's GRU cell
@@ -157,6 +195,7 @@ def sample_sequence(
     :param h0: Initial hidden state, shape (batch, hidden)
     :param prev_action: Scaled action before the decision, shape (batch, action_dim)
     :param noise: Standard normal noise, shape (n_actions, batch, action_dim)
+    :param recompute: Keep only the hidden states for the backward pass and recompute the gates there
     :return: Scaled sampled actions (batch, n_actions, action_dim) and their log-probs (batch, n_actions)
     """
     return GRURolloutFunction.apply(  # type: ignore[no-any-return]
@@ -171,4 +210,5 @@ def sample_sequence(
         mu.bias,
         log_std.weight,
         log_std.bias,
+        recompute,
     )

@@ -37,6 +37,9 @@ class SequenceActor(BasePolicy):
     :param gru_hidden_size: Size of the GRU's hidden state
     :param activation_fn: Activation function of the encoder
     :param normalize_images: Whether to normalize images or not, dividing by 255.0
+    :param recompute_rollout: Keep only the GRU's hidden states for the actor update's backward pass and
+        recompute the gates there: the same gradients, one hidden-sized row per step kept instead of five,
+        a slower actor update (see docs/performance.md)
     """
 
     def __init__(
@@ -49,6 +52,7 @@ class SequenceActor(BasePolicy):
         gru_hidden_size: int = 256,
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = True,
+        recompute_rollout: bool = False,
     ):
         super().__init__(
             observation_space,
@@ -61,6 +65,7 @@ class SequenceActor(BasePolicy):
         self.features_dim = features_dim
         self.gru_hidden_size = gru_hidden_size
         self.activation_fn = activation_fn
+        self.recompute_rollout = recompute_rollout
         action_dim = get_action_dim(action_space)
         self.action_dim = action_dim
         self.encoder = nn.Sequential(*create_mlp(features_dim, gru_hidden_size, net_arch, activation_fn))
@@ -77,6 +82,7 @@ class SequenceActor(BasePolicy):
                 gru_hidden_size=self.gru_hidden_size,
                 activation_fn=self.activation_fn,
                 features_extractor=self.features_extractor,
+                recompute_rollout=self.recompute_rollout,
             )
         )
         return data
@@ -104,7 +110,7 @@ class SequenceActor(BasePolicy):
         if not deterministic:
             # Sampled sequences (training, stochastic acting) in one autograd node that keeps little memory
             noise = th.stack([th.randn_like(action) for _ in range(n_actions)])
-            actions, log_prob = sample_sequence(self.gru, self.mu, self.log_std, h, action, noise)
+            actions, log_prob = sample_sequence(self.gru, self.mu, self.log_std, h, action, noise, self.recompute_rollout)
             return actions, log_prob if with_log_prob else None
         # Deterministic: the mean action is fed back
         actions = []
@@ -145,6 +151,8 @@ class SequencePolicy(BasePolicy):
     :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
     :param n_critics: Number of critic networks to create
     :param share_features_extractor: Whether to share the features extractor between actor and critic
+    :param recompute_rollout: Recompute the actor's GRU gates in the actor update's backward pass instead of
+        keeping them: the same gradients with less memory, a slower actor update (see docs/performance.md)
     """
 
     actor: SequenceActor
@@ -166,6 +174,7 @@ class SequencePolicy(BasePolicy):
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 2,
         share_features_extractor: bool = False,
+        recompute_rollout: bool = False,
     ):
         super().__init__(
             observation_space,
@@ -185,13 +194,19 @@ class SequencePolicy(BasePolicy):
         self.net_arch = net_arch
         self.activation_fn = activation_fn
         self.gru_hidden_size = gru_hidden_size
+        self.recompute_rollout = bool(recompute_rollout)
         self.net_args = {
             "observation_space": self.observation_space,
             "action_space": self.action_space,
             "activation_fn": self.activation_fn,
             "normalize_images": normalize_images,
         }
-        self.actor_kwargs = {**self.net_args, "net_arch": actor_arch, "gru_hidden_size": gru_hidden_size}
+        self.actor_kwargs = {
+            **self.net_args,
+            "net_arch": actor_arch,
+            "gru_hidden_size": gru_hidden_size,
+            "recompute_rollout": self.recompute_rollout,
+        }
         self.critic_kwargs = {
             **self.net_args,
             "net_arch": critic_arch,
@@ -230,6 +245,7 @@ class SequencePolicy(BasePolicy):
                 features_extractor_class=self.features_extractor_class,
                 features_extractor_kwargs=self.features_extractor_kwargs,
                 share_features_extractor=self.share_features_extractor,
+                recompute_rollout=self.recompute_rollout,
             )
         )
         return data
