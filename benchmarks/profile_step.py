@@ -4,6 +4,7 @@ and the floor the matrix products alone set: the FLOPs of one gradient step (cou
 a dispatch mode) at the best matrix-product rate measured on this machine.
 
     python benchmarks/profile_step.py --threads 1 --seq-len 16
+    python benchmarks/profile_step.py --threads 1 --recompute-rollout
 """
 
 import argparse
@@ -72,13 +73,15 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seq-len", type=int, default=16)
     parser.add_argument("--env", default="Pendulum-v1")
+    parser.add_argument("--recompute-rollout", action="store_true", help="SRL with policy_kwargs=dict(recompute_rollout=True)")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     from stable_baselines3 import SAC
 
     from sb3_srl import SRL
 
-    model = SRL("MlpSequencePolicy", args.env, seq_len=args.seq_len, learning_starts=300, seed=0)
+    policy_kwargs = dict(recompute_rollout=args.recompute_rollout)
+    model = SRL("MlpSequencePolicy", args.env, seq_len=args.seq_len, learning_starts=300, seed=0, policy_kwargs=policy_kwargs)
     model.learn(300)
     data = model.replay_buffer.sample(256)
     ent_coef = model._current_ent_coef()
@@ -95,7 +98,8 @@ def main() -> None:
 
     sac = SAC("MlpPolicy", args.env, learning_starts=300, seed=0)
     sac.learn(300)
-    print(f"torch threads {th.get_num_threads()}, {args.env}, batch 256, J={args.seq_len}")
+    recompute = ", recompute_rollout=True" if args.recompute_rollout else ""
+    print(f"torch threads {th.get_num_threads()}, {args.env}, batch 256, J={args.seq_len}{recompute}")
     print(f"SRL critic update      {timeit(lambda: model._critic_step(data, ent_coef)):8.2f} ms")
     print(f"SRL model update       {timeit(lambda: model.dynamics_learner.train_step(data)):8.2f} ms")
     print(f"SRL actor update       {timeit(lambda: model._actor_step(data, ent_coef)):8.2f} ms (every policy_delay steps)")

@@ -24,11 +24,12 @@ def _gates(
 ) -> None:
     """One GRU cell's gates, written into ``rz`` (sigmoid r|z), ``n`` (candidate) and ``hidden_n`` (W_hn h + b_hn)."""
     hidden = h.shape[1]
-    gates_x = th.addmm(bias_ih, x, weight_ih.t())
-    gates_h_rz = th.addmm(bias_hh[: 2 * hidden], h, weight_hh[: 2 * hidden].t())
+    # Straight into the outputs, no temporaries: this runs once per step, twice with recompute
+    th.addmm(bias_hh[: 2 * hidden], h, weight_hh[: 2 * hidden].t(), out=rz)
+    rz.addmm_(x, weight_ih[: 2 * hidden].t()).add_(bias_ih[: 2 * hidden]).sigmoid_()
     th.addmm(bias_hh[2 * hidden :], h, weight_hh[2 * hidden :].t(), out=hidden_n)
-    th.add(gates_x[:, : 2 * hidden], gates_h_rz, out=rz).sigmoid_()
-    th.addcmul(gates_x[:, 2 * hidden :], rz[:, :hidden], hidden_n, out=n).tanh_()
+    th.addmm(bias_ih[2 * hidden :], x, weight_ih[2 * hidden :].t(), out=n)
+    n.addcmul_(rz[:, :hidden], hidden_n).tanh_()
 
 
 class GRURolloutFunction(th.autograd.Function):
