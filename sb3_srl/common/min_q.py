@@ -3,9 +3,10 @@
 import torch as th
 from stable_baselines3.common.policies import ContinuousCritic
 
-# Rows of (state, action) pairs per critic call: at 1024 rows x 256 units one activation is 1 MB, which
-# keeps the critics' graph small and the elementwise work in cache without slowing the matrix products
-CHUNK_ROWS = 1024
+# Rows of (state, action) pairs per critic call. 256 rows x 256 units is 256 KB per activation: measured on
+# SRL-16 (batch 256), 1,024-row chunks raised the run's peak RSS by about 27 MB (glibc keeps the larger
+# blocks) for an actor update at most 3% faster; see docs/performance.md
+CHUNK_ROWS = 256
 
 
 class ChunkedMinQ(th.autograd.Function):
