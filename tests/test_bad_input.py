@@ -67,6 +67,8 @@ def test_unsupported_options():
         SRL("MlpSequencePolicy", CadenceEnv(), dynamics_tau=0.0)
     with pytest.raises(ValueError, match="gru_hidden_size"):
         SRL("MlpSequencePolicy", CadenceEnv(), policy_kwargs=dict(gru_hidden_size=0))
+    with pytest.raises(ValueError, match="recompute_rollout"):
+        SRL("MlpSequencePolicy", CadenceEnv(), policy_kwargs=dict(recompute_rollout="yes"))
 
 
 def test_bad_prediction_state_and_n_actions():

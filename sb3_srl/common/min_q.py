@@ -4,9 +4,13 @@ import torch as th
 from stable_baselines3.common.policies import ContinuousCritic
 
 # Rows of (state, action) pairs per critic call. 256 rows x 256 units is 256 KB per activation: measured on
-# SRL-16 (batch 256), 1,024-row chunks raised the run's peak RSS by about 27 MB (glibc keeps the larger
-# blocks) for an actor update at most 3% faster; see docs/performance.md
+# SRL-16 (batch 256, benchmarks/actor_memory.py), 1,024-row chunks raised the run's peak RSS by 14-29 MB
+# (glibc keeps the larger blocks) for an actor update 1-10% faster; see docs/performance.md
 CHUNK_ROWS = 256
+
+
+def _min_q(critic: ContinuousCritic, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    return th.min(th.cat(critic(states, actions), dim=1), dim=1).values
 
 
 class ChunkedMinQ(th.autograd.Function):
@@ -31,8 +35,7 @@ class ChunkedMinQ(th.autograd.Function):
         for start in range(0, actions.shape[0], chunk_rows):
             with th.enable_grad():
                 chunk_actions = actions[start : start + chunk_rows].detach().requires_grad_(True)
-                q_values = th.cat(critic(states[start : start + chunk_rows], chunk_actions), dim=1)
-                min_q = th.min(q_values, dim=1).values
+                min_q = _min_q(critic, states[start : start + chunk_rows], chunk_actions)
                 (grad,) = th.autograd.grad(min_q.sum(), chunk_actions)
             values.append(min_q.detach())
             grads.append(grad)
@@ -45,14 +48,14 @@ class ChunkedMinQ(th.autograd.Function):
         return grad_min_q.unsqueeze(1) * grad_actions, None, None, None
 
 
-def min_q_values(critic: ContinuousCritic, states: th.Tensor, actions: th.Tensor, chunk_rows: int = CHUNK_ROWS) -> th.Tensor:
+def min_q_values(critic: ContinuousCritic, states: th.Tensor, actions: th.Tensor, chunk_rows: int | None = None) -> th.Tensor:
     """
     :param critic: The twin critic
     :param states: States, shape (rows, *obs_shape), no gradient needed
     :param actions: Scaled actions, shape (rows, action_dim)
-    :param chunk_rows: Rows per critic call
+    :param chunk_rows: Rows per critic call (default: the module's ``CHUNK_ROWS``)
     :return: ``min_k Q_k(s, a)``, shape (rows,); differentiable with respect to ``actions`` when they require grad
     """
     if not (th.is_grad_enabled() and actions.requires_grad):
-        return th.min(th.cat(critic(states, actions), dim=1), dim=1).values
-    return ChunkedMinQ.apply(actions, states, critic, chunk_rows)  # type: ignore[no-any-return]
+        return _min_q(critic, states, actions)
+    return ChunkedMinQ.apply(actions, states, critic, CHUNK_ROWS if chunk_rows is None else chunk_rows)  # type: ignore[no-any-return]

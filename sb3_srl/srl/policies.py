@@ -108,7 +108,8 @@ class SequenceActor(BasePolicy):
         h = self.encoder(self.extract_features(obs, self.features_extractor))
         action = prev_action.to(h.dtype)
         if not deterministic:
-            # Sampled sequences (training, stochastic acting) in one autograd node that keeps little memory
+            # Sampled sequences (training, stochastic acting) in one autograd node that keeps little memory.
+            # One draw per step, in step order: the same random stream as sampling inside a step-by-step loop
             noise = th.stack([th.randn_like(action) for _ in range(n_actions)])
             actions, log_prob = sample_sequence(self.gru, self.mu, self.log_std, h, action, noise, self.recompute_rollout)
             return actions, log_prob if with_log_prob else None
@@ -194,7 +195,9 @@ class SequencePolicy(BasePolicy):
         self.net_arch = net_arch
         self.activation_fn = activation_fn
         self.gru_hidden_size = gru_hidden_size
-        self.recompute_rollout = bool(recompute_rollout)
+        if not isinstance(recompute_rollout, bool):
+            raise ValueError(f"`recompute_rollout` must be True or False, got {recompute_rollout!r}.")
+        self.recompute_rollout = recompute_rollout
         self.net_args = {
             "observation_space": self.observation_space,
             "action_space": self.action_space,
