@@ -45,9 +45,12 @@ def test_unsupported_spaces(observation_space, action_space, match):
         SRL("MlpSequencePolicy", SpacesEnv(observation_space, action_space))
 
 
-@pytest.mark.parametrize("name", ["seq_len", "policy_delay"])
+@pytest.mark.parametrize("name", ["seq_len", "policy_delay", "actor_micro_batch_size"])
 @pytest.mark.parametrize("value", [0, -1, 2.5, "4", True, None])
 def test_bad_integers(name, value):
+    if name == "actor_micro_batch_size" and value is None:
+        assert SRL("MlpSequencePolicy", CadenceEnv(), actor_micro_batch_size=None, **TINY).actor_micro_batch_size is None
+        return
     with pytest.raises(ValueError, match=f"`{name}` must be an integer >= 1"):
         SRL("MlpSequencePolicy", CadenceEnv(), **{name: value})
 

@@ -12,21 +12,22 @@ from torch.nn import functional as F
 from sb3_srl import SRL
 from sb3_srl.common.gru_rollout import GRURolloutFunction, sample_sequence
 from sb3_srl.common.min_q import min_q_values
+from sb3_srl.srl import srl as srl_module
 from tests.envs import CadenceEnv
 
 
-def plain_actor_loss(model, data, ent_coef):
-    """Textbook version: one critic call per step of the sequence, critic weights not frozen."""
+def plain_actor_loss(model, data, ent_coef, noise=None):
+    """Textbook version: one critic call per step of the sequence, critic weights not frozen, the whole batch at once."""
     actor = model.actor
     h = actor.encoder(actor.extract_features(data.observations, actor.features_extractor))
     action, state, loss = data.prev_actions, data.observations, 0.0
     log_probs = []
-    for _ in range(model.seq_len):
+    for j in range(model.seq_len):
         h = actor.gru(action, h)
         mean = actor.mu(h)
         log_std = th.clamp(actor.log_std(h), -20, 2)
         gaussian = th.distributions.Normal(mean, log_std.exp())
-        u = gaussian.rsample()
+        u = gaussian.rsample() if noise is None else mean + log_std.exp() * noise[j]
         action = th.tanh(u)
         log_prob = gaussian.log_prob(u).sum(1) - th.log(1 - action**2 + 1e-6).sum(1)
         q = th.min(th.cat(model.critic(state, action), dim=1), dim=1).values
@@ -139,6 +140,47 @@ def test_training_step_matches_plain_sac_style_updates():
     th.testing.assert_close(model.log_ent_coef, ref.log_ent_coef, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(model.logger.name_to_value["train/critic_loss"], critic_loss.item(), rtol=1e-5)
     np.testing.assert_allclose(model.logger.name_to_value["train/actor_loss"], actor_loss.item(), rtol=1e-5)
+
+
+def test_actor_micro_batches_match_one_pass_over_the_batch():
+    """The actor update in micro-batches (12 + 12 + 8 rows) has the gradients and losses of one pass over all 32."""
+    model = make_model()
+    model.actor_micro_batch_size = 12
+    reference = clone(model)
+    data = model.replay_buffer.sample(32)
+    ent_coef = model._current_ent_coef()
+    th.manual_seed(0)
+    actor_loss, ent_coef_loss = model._actor_step(data, ent_coef)
+
+    # The noise the micro-batches drew: per part, one (rows, action_dim) draw per step
+    th.manual_seed(0)
+    draws = [[th.randn(rows, model.actor.action_dim) for _ in range(model.seq_len)] for rows in (12, 12, 8)]
+    noise = th.stack([th.cat([part[j] for part in draws]) for j in range(model.seq_len)])
+    ref_loss, ref_log_prob = plain_actor_loss(reference, data, ent_coef, noise)
+    reference.actor.optimizer.zero_grad()
+    ref_loss.backward()
+    ref_ent_coef_loss = -(reference.log_ent_coef * (ref_log_prob.detach().mean(1) + reference.target_entropy)).mean()
+    np.testing.assert_allclose(actor_loss.item(), ref_loss.item(), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(ent_coef_loss.item(), ref_ent_coef_loss.item(), rtol=1e-5, atol=1e-5)
+    for param, ref in zip(model.actor.parameters(), reference.actor.parameters()):
+        th.testing.assert_close(param.grad, ref.grad, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("micro_batch_size, device_default, passes", [(None, 8, 4), (None, 128, 1), (10, 8, 4), (64, 8, 1)])
+def test_actor_update_passes(monkeypatch, micro_batch_size, device_default, passes):
+    """On CPU, no setting means CPU_ACTOR_MICRO_BATCH_SIZE rows per pass; a setting wins; one pass at most per batch."""
+    monkeypatch.setattr(srl_module, "CPU_ACTOR_MICRO_BATCH_SIZE", device_default)
+    model = make_model()
+    model.actor_micro_batch_size = micro_batch_size
+    rows, actor_loss = [], model.actor_loss
+
+    def counted(data, ent_coef):
+        rows.append(len(data.observations))
+        return actor_loss(data, ent_coef)
+
+    monkeypatch.setattr(model, "actor_loss", counted)
+    model._actor_step(model.replay_buffer.sample(32), model._current_ent_coef())
+    assert len(rows) == passes and sum(rows) == 32
 
 
 def step_by_step_rollout(actor, h, action, noise):

@@ -17,12 +17,18 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
-from sb3_srl.common.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples
+from sb3_srl.common.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
 from sb3_srl.common.dynamics import DynamicsModelLearner
 from sb3_srl.common.min_q import min_q_values
 from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
 
 SelfSRL = TypeVar("SelfSRL", bound="SRL")
+
+# Rows per actor-update micro-batch on CPU when ``actor_micro_batch_size`` is None. What the actor update keeps
+# for its backward pass grows with rows x seq_len (SRL-16, batch 256: ~21 MB of GRU gates and states). Measured
+# with benchmarks/actor_memory.py (SRL-16, 1 torch thread): 128-row micro-batches cut the run's peak RSS by
+# 14-20 MB at the same actor-update time; at 2 threads the update is slower (see docs/performance.md).
+CPU_ACTOR_MICRO_BATCH_SIZE = 128
 
 # Rollout/prediction state: (queued scaled actions (n, J, d), index of the next one (n,), previous scaled action (n, d))
 SequenceState = tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -114,6 +120,10 @@ class SRL(SAC):
     :param dynamics_net_arch: hidden layers of the dynamics model
     :param dynamics_learning_rate: learning rate of the dynamics model
     :param dynamics_tau: soft update coefficient of the target dynamics model (used in the actor's rollout)
+    :param actor_micro_batch_size: the actor update runs its minibatch in micro-batches of this many rows and
+        sums their gradients (the same gradient as one pass, with less memory); ``None``: 128 rows on CPU
+        (``CPU_ACTOR_MICRO_BATCH_SIZE``), the whole batch on other devices, where memory is rarely the limit
+        and every extra pass costs kernel launches
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -159,11 +169,14 @@ class SRL(SAC):
         dynamics_net_arch: Sequence[int] = (400, 300),
         dynamics_learning_rate: float = 3e-4,
         dynamics_tau: float = 0.005,
+        actor_micro_batch_size: int | None = None,
         _init_setup_model: bool = True,
     ):
         # Checked before the env is built, so that bad settings fail at once
         _check_positive_int("seq_len", seq_len)
         _check_positive_int("policy_delay", policy_delay)
+        if actor_micro_batch_size is not None:
+            _check_positive_int("actor_micro_batch_size", actor_micro_batch_size)
         if use_sde:
             raise ValueError("SRL does not support gSDE (`use_sde=True`): its exploration noise is sampled per action.")
         if n_steps != 1:
@@ -182,6 +195,7 @@ class SRL(SAC):
         self.dynamics_net_arch = tuple(dynamics_net_arch)
         self.dynamics_learning_rate = dynamics_learning_rate
         self.dynamics_tau = dynamics_tau
+        self.actor_micro_batch_size = None if actor_micro_batch_size is None else int(actor_micro_batch_size)
         # Built now, so that bad settings fail at construction; its networks are built in _setup_model()
         self.dynamics_learner = DynamicsModelLearner(self.dynamics_net_arch, dynamics_learning_rate, dynamics_tau)
         self._rollout_state: SequenceState | None = None
@@ -326,21 +340,32 @@ class SRL(SAC):
         return (ent_coef * log_prob - min_q).mean(dim=0).sum(), log_prob
 
     def _actor_step(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
-        # The critic's weights get no gradient from the actor loss (min_q_values differentiates the actions only)
-        actor_loss, log_prob = self.actor_loss(replay_data, ent_coef)
+        batch = replay_data.observations.shape[0]
+        rows = self.actor_micro_batch_size
+        if rows is None:
+            rows = CPU_ACTOR_MICRO_BATCH_SIZE if self.device.type == "cpu" else batch
         self.actor.optimizer.zero_grad()
-        actor_loss.backward()
+        actor_loss, log_probs = th.zeros((), device=self.device), []
+        for part in split_samples(replay_data, rows):
+            # Each part's loss is a mean over its rows: weighted by its share, the gradients sum to the batch's.
+            # The critic's weights get no gradient from the actor loss (min_q_values differentiates the actions only)
+            part_loss, part_log_prob = self.actor_loss(part, ent_coef)
+            part_loss = part_loss * (part_log_prob.shape[0] / batch)
+            part_loss.backward()
+            actor_loss += part_loss.detach()
+            log_probs.append(part_log_prob.detach())
         self.actor.optimizer.step()
+        log_prob = th.cat(log_probs)
         ent_coef_loss = None
         if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
             assert isinstance(self.target_entropy, float)
             # Target entropy is -d per primitive action: log pi averaged over the J steps
-            ent_coef_loss = -(self.log_ent_coef * (log_prob.detach().mean(dim=1) + self.target_entropy)).mean()
+            ent_coef_loss = -(self.log_ent_coef * (log_prob.mean(dim=1) + self.target_entropy)).mean()
             self.ent_coef_optimizer.zero_grad()
             ent_coef_loss.backward()
             self.ent_coef_optimizer.step()
             ent_coef_loss = ent_coef_loss.detach()
-        return actor_loss.detach(), ent_coef_loss
+        return actor_loss, ent_coef_loss
 
     # ------------------------------------------------------------------ acting
 
