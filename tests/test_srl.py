@@ -131,6 +131,22 @@ def test_replay_buffer_requires_prev_action():
         buffer.add(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 2)), np.zeros(1), np.zeros(1), [{}])
 
 
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="reads the resident set size from Linux's /proc")
+def test_replay_buffer_commits_prev_action_memory_as_written():
+    """Like SB3's own columns, prev_actions takes memory only as rows are written (a large buffer starts small)."""
+
+    def resident_mb() -> float:
+        with open("/proc/self/statm") as statm:
+            return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+    env = CadenceEnv(action_dim=2)
+    before = resident_mb()
+    buffer = SequenceReplayBuffer(4_000_000, env.observation_space, env.action_space)  # 32 MB per action column
+    assert buffer.prev_actions.shape == buffer.actions.shape and buffer.prev_actions.dtype == buffer.actions.dtype
+    assert resident_mb() - before < 16
+    assert not buffer.prev_actions.any()
+
+
 def test_save_load_round_trip(tmp_path):
     model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=50, batch_size=32, seed=3, **TINY)
     model.learn(150)

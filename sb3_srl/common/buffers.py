@@ -69,7 +69,9 @@ class SequenceReplayBuffer(ReplayBuffer):
             optimize_memory_usage=optimize_memory_usage,
             handle_timeout_termination=handle_timeout_termination,
         )
-        self.prev_actions = np.zeros_like(self.actions)
+        # np.zeros (calloc) like SB3's own columns: memory is committed as rows are written. np.zeros_like would
+        # write the whole column at once (12 MB resident from the start for Hopper's 1e6 x 3 actions)
+        self.prev_actions = np.zeros(self.actions.shape, dtype=self.actions.dtype)
 
     def add(  # type: ignore[override]
         self,
