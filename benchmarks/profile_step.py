@@ -102,7 +102,12 @@ def main() -> None:
     print(f"torch threads {th.get_num_threads()}, {args.env}, batch 256, J={args.seq_len}{recompute}")
     print(f"SRL critic update      {timeit(lambda: model._critic_step(data, ent_coef)):8.2f} ms")
     print(f"SRL model update       {timeit(lambda: model.dynamics_learner.train_step(data)):8.2f} ms")
-    print(f"SRL actor update       {timeit(lambda: model._actor_step(data, ent_coef)):8.2f} ms (every policy_delay steps)")
+    rows = model._actor_micro_batch_rows(256)
+    actor_ms = timeit(lambda: model._actor_step(data, ent_coef))
+    print(f"SRL actor update       {actor_ms:8.2f} ms (every policy_delay steps, {rows}-row passes)")
+    model.actor_micro_batch_size = 256
+    print(f"  in one pass          {timeit(lambda: model._actor_step(data, ent_coef)):8.2f} ms (actor_micro_batch_size=256)")
+    model.actor_micro_batch_size = None
     print(f"  plain version        {timeit(plain_actor_step):8.2f} ms (per-step critic calls, critic weights not frozen)")
     print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms")
     srl_ms = timeit(lambda: model.train(4, 256)) / 4

@@ -183,6 +183,15 @@ def test_actor_update_passes(monkeypatch, micro_batch_size, device_default, pass
     assert len(rows) == passes and sum(rows) == 32
 
 
+def test_actor_update_runs_the_whole_batch_at_once_off_cpu():
+    model = make_model()
+    assert model._actor_micro_batch_rows(256) == srl_module.CPU_ACTOR_MICRO_BATCH_SIZE == 128
+    model.device = th.device("cuda")  # only the rule is asked, nothing runs there
+    assert model._actor_micro_batch_rows(256) == 256
+    model.actor_micro_batch_size = 64
+    assert model._actor_micro_batch_rows(256) == 64
+
+
 def step_by_step_rollout(actor, h, action, noise):
     """The loop the rollout node replaces, in autograd: nn.GRUCell, the heads, the squashed-Gaussian log-prob."""
     actions, log_probs = [], []

@@ -131,20 +131,31 @@ def test_replay_buffer_requires_prev_action():
         buffer.add(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 2)), np.zeros(1), np.zeros(1), [{}])
 
 
-@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="reads the resident set size from Linux's /proc")
+def resident_kb_of(array: np.ndarray) -> int:
+    """Resident kB of the memory mappings that hold ``array`` (Linux's /proc/self/smaps; the kernel may split one)."""
+    low, high = array.ctypes.data, array.ctypes.data + array.nbytes
+    total, overlaps = 0, False
+    with open("/proc/self/smaps") as smaps:
+        for line in smaps:
+            head = line.split()[0]
+            if "-" in head and ":" not in head:
+                start, end = (int(bound, 16) for bound in head.split("-"))
+                overlaps = start < high and low < end
+            elif overlaps and head == "Rss:":
+                total += int(line.split()[1])
+    return total
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/smaps"), reason="reads Linux's /proc/self/smaps")
 def test_replay_buffer_commits_prev_action_memory_as_written():
     """Like SB3's own columns, prev_actions takes memory only as rows are written (a large buffer starts small)."""
-
-    def resident_mb() -> float:
-        with open("/proc/self/statm") as statm:
-            return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
-
     env = CadenceEnv(action_dim=2)
-    before = resident_mb()
-    buffer = SequenceReplayBuffer(4_000_000, env.observation_space, env.action_space)  # 32 MB per action column
+    # 64 MB per action column: above glibc's largest mmap threshold, so the column is a mapping of its own
+    buffer = SequenceReplayBuffer(8_000_000, env.observation_space, env.action_space)
     assert buffer.prev_actions.shape == buffer.actions.shape and buffer.prev_actions.dtype == buffer.actions.dtype
-    assert resident_mb() - before < 16
-    assert not buffer.prev_actions.any()
+    assert resident_kb_of(buffer.prev_actions) < 1024
+    buffer.prev_actions[: len(buffer.prev_actions) // 2] = 1.0  # written rows do count
+    assert resident_kb_of(buffer.prev_actions) > 30_000
 
 
 def test_save_load_round_trip(tmp_path):

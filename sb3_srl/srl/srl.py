@@ -339,14 +339,17 @@ class SRL(SAC):
         # Mean over the batch, sum over the sequence: no discount over j, no division by J
         return (ent_coef * log_prob - min_q).mean(dim=0).sum(), log_prob
 
+    def _actor_micro_batch_rows(self, batch_size: int) -> int:
+        """Rows per actor-update pass: ``actor_micro_batch_size``, or by default 128 on CPU, the whole batch elsewhere."""
+        if self.actor_micro_batch_size is not None:
+            return self.actor_micro_batch_size
+        return CPU_ACTOR_MICRO_BATCH_SIZE if self.device.type == "cpu" else batch_size
+
     def _actor_step(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
         batch = replay_data.observations.shape[0]
-        rows = self.actor_micro_batch_size
-        if rows is None:
-            rows = CPU_ACTOR_MICRO_BATCH_SIZE if self.device.type == "cpu" else batch
         self.actor.optimizer.zero_grad()
         actor_loss, log_probs = th.zeros((), device=self.device), []
-        for part in split_samples(replay_data, rows):
+        for part in split_samples(replay_data, self._actor_micro_batch_rows(batch)):
             # Each part's loss is a mean over its rows: weighted by its share, the gradients sum to the batch's.
             # The critic's weights get no gradient from the actor loss (min_q_values differentiates the actions only)
             part_loss, part_log_prob = self.actor_loss(part, ent_coef)
