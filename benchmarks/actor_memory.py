@@ -20,7 +20,7 @@ import time
 CONFIGS = {
     "SAC": "the baseline",
     "SRL-16, actor never updated": "everything of SRL but its actor update",
-    "SRL-16": "the defaults (actor update in 128-row micro-batches on CPU)",
+    "SRL-16": "the defaults (actor update in 128-row passes on CPU)",
     "SRL-16, one-pass actor update": "actor_micro_batch_size=256: the whole batch in one pass",
     "SRL-16, 1,024-row critic chunks": "ChunkedMinQ with 1,024 rows per call instead of 256",
     "SRL-16, recompute_rollout": "policy_kwargs=dict(recompute_rollout=True)",

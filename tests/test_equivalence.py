@@ -166,11 +166,13 @@ def test_actor_micro_batches_match_one_pass_over_the_batch():
         th.testing.assert_close(param.grad, ref.grad, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("micro_batch_size, device_default, passes", [(None, 8, 4), (None, 128, 1), (10, 8, 4), (64, 8, 1)])
-def test_actor_update_passes(monkeypatch, micro_batch_size, device_default, passes):
-    """On CPU, no setting means CPU_ACTOR_MICRO_BATCH_SIZE rows per pass; a setting wins; one pass at most per batch."""
-    monkeypatch.setattr(srl_module, "CPU_ACTOR_MICRO_BATCH_SIZE", device_default)
-    model = make_model()
+@pytest.mark.parametrize(
+    "micro_batch_size, row_steps, passes", [(None, 40, 4), (None, 640, 1), (None, 1, 32), (10, 40, 4), (64, 40, 1)]
+)
+def test_actor_update_passes(monkeypatch, micro_batch_size, row_steps, passes):
+    """On CPU, no setting means CPU_ACTOR_ROW_STEPS // seq_len rows per pass (at least 1); a setting wins."""
+    monkeypatch.setattr(srl_module, "CPU_ACTOR_ROW_STEPS", row_steps)
+    model = make_model()  # seq_len 5
     model.actor_micro_batch_size = micro_batch_size
     rows, actor_loss = [], model.actor_loss
 
@@ -183,9 +185,12 @@ def test_actor_update_passes(monkeypatch, micro_batch_size, device_default, pass
     assert len(rows) == passes and sum(rows) == 32
 
 
-def test_actor_update_runs_the_whole_batch_at_once_off_cpu():
+def test_default_actor_passes_by_device_and_seq_len():
     model = make_model()
-    assert model._actor_micro_batch_rows(256) == srl_module.CPU_ACTOR_MICRO_BATCH_SIZE == 128
+    assert srl_module.CPU_ACTOR_ROW_STEPS == 2048
+    for seq_len, rows in [(1, 2048), (4, 512), (8, 256), (16, 128), (30, 68), (4096, 1)]:
+        model.seq_len = seq_len
+        assert model._actor_micro_batch_rows(256) == rows
     model.device = th.device("cuda")  # only the rule is asked, nothing runs there
     assert model._actor_micro_batch_rows(256) == 256
     model.actor_micro_batch_size = 64

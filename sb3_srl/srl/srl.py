@@ -24,11 +24,11 @@ from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolic
 
 SelfSRL = TypeVar("SelfSRL", bound="SRL")
 
-# Rows per actor-update micro-batch on CPU when ``actor_micro_batch_size`` is None. What the actor update keeps
-# for its backward pass grows with rows x seq_len (SRL-16, batch 256: ~21 MB of GRU gates and states). Measured
-# with benchmarks/actor_memory.py (SRL-16, 1 torch thread): 128-row micro-batches cut the run's peak RSS by
-# 14-20 MB at the same actor-update time; at 2 threads the update is slower (see docs/performance.md).
-CPU_ACTOR_MICRO_BATCH_SIZE = 128
+# Rows x seq_len per actor-update pass on CPU when ``actor_micro_batch_size`` is None. What the actor update keeps
+# for its backward pass grows with rows x seq_len (SRL-16 at batch 256: ~21 MB of GRU gates and states). Measured
+# with benchmarks/actor_memory.py (SRL-16): 128-row passes cut the run's peak RSS by 14 MB at 1 and 2 torch
+# threads, for an actor update 7-9% slower; shorter sequences (SRL-4, SRL-8 at batch 256) keep one pass.
+CPU_ACTOR_ROW_STEPS = 2048
 
 # Rollout/prediction state: (queued scaled actions (n, J, d), index of the next one (n,), previous scaled action (n, d))
 SequenceState = tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -121,9 +121,10 @@ class SRL(SAC):
     :param dynamics_learning_rate: learning rate of the dynamics model
     :param dynamics_tau: soft update coefficient of the target dynamics model (used in the actor's rollout)
     :param actor_micro_batch_size: the actor update runs its minibatch in micro-batches of this many rows and
-        sums their gradients (the same gradient as one pass, with less memory); ``None``: 128 rows on CPU
-        (``CPU_ACTOR_MICRO_BATCH_SIZE``), the whole batch on other devices, where memory is rarely the limit
-        and every extra pass costs kernel launches
+        sums their gradients (the same gradient as one pass, with less memory); ``None``: on CPU, passes of
+        at most ``CPU_ACTOR_ROW_STEPS`` (2,048) rows x seq_len (128 rows for seq_len 16, one pass of 256 rows
+        up to seq_len 8), on other devices the whole batch (memory is rarely the limit there, and every extra
+        pass costs kernel launches)
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -340,10 +341,12 @@ class SRL(SAC):
         return (ent_coef * log_prob - min_q).mean(dim=0).sum(), log_prob
 
     def _actor_micro_batch_rows(self, batch_size: int) -> int:
-        """Rows per actor-update pass: ``actor_micro_batch_size``, or by default 128 on CPU, the whole batch elsewhere."""
+        """Rows per actor-update pass: ``actor_micro_batch_size``, or the default rule (see the class docstring)."""
         if self.actor_micro_batch_size is not None:
             return self.actor_micro_batch_size
-        return CPU_ACTOR_MICRO_BATCH_SIZE if self.device.type == "cpu" else batch_size
+        if self.device.type != "cpu":
+            return batch_size
+        return max(1, CPU_ACTOR_ROW_STEPS // self.seq_len)
 
     def _actor_step(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
         batch = replay_data.observations.shape[0]
