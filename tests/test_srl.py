@@ -159,7 +159,8 @@ def test_replay_buffer_commits_prev_action_memory_as_written():
 
 
 def test_save_load_round_trip(tmp_path):
-    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=50, batch_size=32, seed=3, **TINY)
+    settings = dict(seq_len=4, learning_starts=50, batch_size=32, seed=3, actor_micro_batch_size=16)
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", **settings, **TINY)
     model.learn(150)
     obs = np.array([[0.3, -0.9, 1.5], [1.0, 0.0, 0.0]], dtype=np.float32)
     path = tmp_path / "srl.zip"
@@ -167,7 +168,7 @@ def test_save_load_round_trip(tmp_path):
     model.save_replay_buffer(tmp_path / "buffer.pkl")
 
     loaded = SRL.load(path)  # no env needed
-    assert loaded.seq_len == 4 and loaded.policy_delay == 4
+    assert loaded.seq_len == 4 and loaded.policy_delay == 4 and loaded.actor_micro_batch_size == 16
     np.testing.assert_array_equal(model.predict_sequence(obs, 10), loaded.predict_sequence(obs, 10))
     for name in ("dynamics", "dynamics_target"):
         for a, b in zip(
