@@ -13,6 +13,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_srl import SRL, DynamicsModelLearner, SequenceReplayBuffer
+from sb3_srl.common.buffers import SequenceReplayBufferSamples, split_samples
 from tests.envs import CadenceEnv
 
 TINY = dict(policy_kwargs=dict(net_arch=dict(pi=[16], qf=[16]), gru_hidden_size=16), dynamics_net_arch=(16,))
@@ -129,6 +130,17 @@ def test_replay_buffer_requires_prev_action():
     buffer = SequenceReplayBuffer(10, env.observation_space, env.action_space)
     with pytest.raises(ValueError, match="prev_action"):
         buffer.add(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 2)), np.zeros(1), np.zeros(1), [{}])
+
+
+def test_split_samples_into_consecutive_views():
+    columns = [th.arange(10.0).reshape(5, 2) + k for k in range(6)]
+    samples = SequenceReplayBufferSamples(*columns)  # discounts: None
+    parts = split_samples(samples, 2)
+    assert [len(part.observations) for part in parts] == [2, 2, 1]
+    for name, column in zip(SequenceReplayBufferSamples._fields, columns):
+        th.testing.assert_close(th.cat([getattr(part, name) for part in parts]), column)
+    assert all(part.discounts is None for part in parts)
+    assert parts[1].actions.data_ptr() == samples.actions[2:].data_ptr()  # views, not copies
 
 
 def resident_kb_of(array: np.ndarray) -> int:
