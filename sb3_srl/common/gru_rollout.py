@@ -65,6 +65,9 @@ class GRURolloutFunction(th.autograd.Function):
     ) -> tuple[th.Tensor, th.Tensor]:
         n_steps, batch, action_dim = noise.shape
         hidden = h0.shape[1]
+        # Both heads in one product per step: mean | raw log-std
+        weight_heads = th.cat([weight_mu, weight_log_std])
+        bias_heads = th.cat([bias_mu, bias_log_std])
         hs = h0.new_empty(n_steps + 1, batch, hidden)
         # The gates of every step for the backward pass, or of one step at a time when it recomputes them
         kept = 1 if recompute else n_steps
@@ -72,25 +75,25 @@ class GRURolloutFunction(th.autograd.Function):
         ns = h0.new_empty(kept, batch, hidden)
         hidden_ns = h0.new_empty(kept, batch, hidden)
         actions = h0.new_empty(n_steps + 1, batch, action_dim)
-        log_std_raw = h0.new_empty(n_steps, batch, action_dim)
-        log_prob = h0.new_empty(n_steps, batch)
+        heads = h0.new_empty(n_steps, batch, 2 * action_dim)
         hs[0] = h0
         actions[0] = prev_action
+        # Only what feeds the next step runs per step; the log-probs follow for all steps at once
         for j in range(n_steps):
             h, k = hs[j], 0 if recompute else j
             _gates(h, actions[j], weight_ih, weight_hh, bias_ih, bias_hh, rz[k], ns[k], hidden_ns[k])
             n, z = ns[k], rz[k, :, hidden:]
             h_new = th.addcmul(n, z, h - n, out=hs[j + 1])  # (1 - z) * n + z * h
-            mean = th.addmm(bias_mu, h_new, weight_mu.t())
-            th.addmm(bias_log_std, h_new, weight_log_std.t(), out=log_std_raw[j])
-            log_std = log_std_raw[j].clamp(LOG_STD_MIN, LOG_STD_MAX)
-            action = th.tanh(mean + log_std.exp() * noise[j], out=actions[j + 1])
-            gaussian = (-0.5 * noise[j].pow(2) - log_std - HALF_LOG_2PI).sum(dim=1)
-            log_prob[j] = gaussian - th.log(1 - action.pow(2) + TANH_EPS).sum(dim=1)
+            head = th.addmm(bias_heads, h_new, weight_heads.t(), out=heads[j])
+            std = head[:, action_dim:].clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
+            th.tanh(th.addcmul(head[:, :action_dim], std, noise[j]), out=actions[j + 1])
+        log_std = heads[..., action_dim:].clamp(LOG_STD_MIN, LOG_STD_MAX)
+        gaussian = (-0.5 * noise.pow(2) - log_std - HALF_LOG_2PI).sum(dim=2)
+        log_prob = gaussian - th.log(1 - actions[1:].pow(2) + TANH_EPS).sum(dim=2)
         ctx.recompute = recompute  # type: ignore[attr-defined]
         gates = () if recompute else (rz, ns, hidden_ns)
-        weights = (weight_ih, weight_hh, bias_ih, bias_hh, weight_mu, weight_log_std)
-        ctx.save_for_backward(noise, *weights, hs, actions, log_std_raw, *gates)
+        weights = (weight_ih, weight_hh, bias_ih, bias_hh, weight_heads)
+        ctx.save_for_backward(noise, *weights, hs, actions, heads, *gates)
         # Batch first, as the actor returns them
         return actions[1:].transpose(0, 1).contiguous(), log_prob.t().contiguous()
 
@@ -98,70 +101,66 @@ class GRURolloutFunction(th.autograd.Function):
     def backward(  # type: ignore[override]
         ctx: th.autograd.function.FunctionCtx, grad_actions: th.Tensor | None, grad_log_prob: th.Tensor | None
     ) -> tuple[th.Tensor | None, ...]:
-        noise, weight_ih, weight_hh, bias_ih, bias_hh, weight_mu, weight_log_std, hs, actions, log_std_raw, *gates = (
-            ctx.saved_tensors  # type: ignore[attr-defined]
-        )
+        noise, weight_ih, weight_hh, bias_ih, bias_hh, weight_heads, hs, actions, heads, *gates = ctx.saved_tensors  # type: ignore[attr-defined]
         recompute = ctx.recompute  # type: ignore[attr-defined]
         n_steps, batch, action_dim = noise.shape
         hidden = hs.shape[2]
+        # Everything of the heads and the log-prob that does not depend on the recurrent gradient, all steps
+        # at once. a = tanh(u), u = mean + std * noise, log_prob = sum(-0.5 noise^2 - log_std - c)
+        # - sum(log(1 - a^2 + eps)) with the noise held fixed
+        sampled = actions[1:]
+        one_minus_a2 = 1 - sampled.pow(2)
+        raw = heads[..., action_dim:]
+        in_bounds = (raw >= LOG_STD_MIN) & (raw <= LOG_STD_MAX)  # the clamp passes the gradient at the bounds
+        grad_raw_per_u = noise * raw.clamp(LOG_STD_MIN, LOG_STD_MAX).exp() * in_bounds
+        grad_action_direct = grad_actions.transpose(0, 1) if grad_actions is not None else th.zeros_like(sampled)
+        grad_raw_direct = None
+        if grad_log_prob is not None:
+            grad_lp = grad_log_prob.t().unsqueeze(2)
+            grad_action_direct = grad_action_direct + grad_lp * 2 * sampled / (one_minus_a2 + TANH_EPS)
+            grad_raw_direct = grad_lp * in_bounds
         if recompute:  # one step's gates at a time
             gates = [hs.new_empty(1, batch, 2 * hidden), hs.new_empty(1, batch, hidden), hs.new_empty(1, batch, hidden)]
         rz_all, ns_all, hidden_ns_all = gates
         grad_weight_ih, grad_weight_hh = th.zeros_like(weight_ih), th.zeros_like(weight_hh)
-        grad_weight_mu, grad_weight_log_std = th.zeros_like(weight_mu), th.zeros_like(weight_log_std)
-        grad_bias_ih = hs.new_zeros(3 * hidden)
         grad_bias_hh = hs.new_zeros(3 * hidden)
-        grad_bias_mu, grad_bias_log_std = hs.new_zeros(action_dim), hs.new_zeros(action_dim)
+        grad_bias_in = hs.new_zeros(hidden)  # the input side's candidate part (its r|z part is the hidden side's)
+        grad_heads = hs.new_empty(n_steps, batch, 2 * action_dim)  # d loss / d (mean | raw log-std), every step
         grad_h = hs.new_zeros(batch, hidden)
         grad_next_input = hs.new_zeros(batch, action_dim)  # d loss / d a_j through the GRU input of step j + 1
         grad_gates_h = hs.new_empty(batch, 3 * hidden)  # rewritten at every step
         for j in reversed(range(n_steps)):
-            action = actions[j + 1]
-            grad_action = grad_next_input
-            if grad_actions is not None:
-                grad_action = grad_action + grad_actions[:, j]
-            one_minus_a2 = 1 - action.pow(2)
-            raw = log_std_raw[j]
-            log_std = raw.clamp(LOG_STD_MIN, LOG_STD_MAX)
-            if grad_log_prob is not None:
-                grad_lp = grad_log_prob[:, j : j + 1]
-                # log_prob = sum(-0.5 noise^2 - log_std - c) - sum(log(1 - a^2 + eps)), noise held fixed
-                grad_action = grad_action + grad_lp * 2 * action / (one_minus_a2 + TANH_EPS)
-            grad_u = grad_action * one_minus_a2
-            grad_log_std = grad_u * noise[j] * log_std.exp()
-            if grad_log_prob is not None:
-                grad_log_std = grad_log_std - grad_lp
-            grad_raw = grad_log_std * ((raw >= LOG_STD_MIN) & (raw <= LOG_STD_MAX))
-            h_new = hs[j + 1]
-            grad_weight_mu.addmm_(grad_u.t(), h_new)
-            grad_weight_log_std.addmm_(grad_raw.t(), h_new)
-            grad_bias_mu += grad_u.sum(dim=0)
-            grad_bias_log_std += grad_raw.sum(dim=0)
-            grad_h = grad_h.addmm(grad_u, weight_mu).addmm_(grad_raw, weight_log_std)
+            grad_u = th.add(grad_next_input, grad_action_direct[j], out=grad_heads[j, :, :action_dim]).mul_(one_minus_a2[j])
+            grad_raw = th.mul(grad_u, grad_raw_per_u[j], out=grad_heads[j, :, action_dim:])
+            if grad_raw_direct is not None:
+                grad_raw.sub_(grad_raw_direct[j])
+            grad_h = grad_h.addmm(grad_heads[j], weight_heads)
             # GRU cell of step j: h_new = n + z * (h - n), n = tanh(x_n + r * hidden_n), r|z = sigmoid(...)
             h, k = hs[j], 0 if recompute else j
             rz, n, hidden_n = rz_all[k], ns_all[k], hidden_ns_all[k]
             if recompute:
                 _gates(h, actions[j], weight_ih, weight_hh, bias_ih, bias_hh, rz, n, hidden_n)
             r, z = rz[:, :hidden], rz[:, hidden:]
-            grad_n_pre = grad_h * (1 - z) * (1 - n * n)
+            grad_h_1mz = th.addcmul(grad_h, grad_h, z, value=-1)  # grad_h * (1 - z)
+            grad_n_pre = th.addcmul(grad_h_1mz, grad_h_1mz * n, n, value=-1)  # * (1 - n^2)
             # Gradient of the hidden-side gates (h W_hh^T + b_hh); the input side shares its r|z part and
             # its candidate part is grad_n_pre itself (r multiplies only the hidden side)
             grad_rz = grad_gates_h[:, : 2 * hidden]
             th.mul(grad_n_pre, hidden_n, out=grad_rz[:, :hidden])
             th.mul(grad_h, h - n, out=grad_rz[:, hidden:])
-            grad_rz.mul_(rz * (1 - rz))
+            grad_rz.mul_(th.addcmul(rz, rz, rz, value=-1))  # sigmoid' = s (1 - s)
             th.mul(grad_n_pre, r, out=grad_gates_h[:, 2 * hidden :])
             grad_weight_hh.addmm_(grad_gates_h.t(), h)
             grad_weight_ih[: 2 * hidden].addmm_(grad_rz.t(), actions[j])
             grad_weight_ih[2 * hidden :].addmm_(grad_n_pre.t(), actions[j])
-            grad_rz_sum = grad_rz.sum(dim=0)
-            grad_bias_hh[: 2 * hidden] += grad_rz_sum
-            grad_bias_hh[2 * hidden :] += grad_gates_h[:, 2 * hidden :].sum(dim=0)
-            grad_bias_ih[: 2 * hidden] += grad_rz_sum
-            grad_bias_ih[2 * hidden :] += grad_n_pre.sum(dim=0)
+            grad_bias_hh += grad_gates_h.sum(dim=0)
+            grad_bias_in += grad_n_pre.sum(dim=0)
             grad_next_input = th.addmm(grad_n_pre @ weight_ih[2 * hidden :], grad_rz, weight_ih[: 2 * hidden])
-            grad_h = th.addmm(grad_h * z, grad_gates_h, weight_hh)
+            grad_h = th.addmm(grad_h - grad_h_1mz, grad_gates_h, weight_hh)  # grad_h * z + ...
+        # The heads' weights, every step in one product
+        grad_heads_rows = grad_heads.view(-1, 2 * action_dim)
+        grad_weight_heads = grad_heads_rows.t() @ hs[1:].reshape(-1, hidden)
+        grad_bias_heads = grad_heads_rows.sum(dim=0)
         needs = ctx.needs_input_grad  # type: ignore[attr-defined]
         grads = (
             grad_h,
@@ -169,12 +168,12 @@ class GRURolloutFunction(th.autograd.Function):
             None,
             grad_weight_ih,
             grad_weight_hh,
-            grad_bias_ih,
+            th.cat([grad_bias_hh[: 2 * hidden], grad_bias_in]),
             grad_bias_hh,
-            grad_weight_mu,
-            grad_bias_mu,
-            grad_weight_log_std,
-            grad_bias_log_std,
+            grad_weight_heads[:action_dim],
+            grad_bias_heads[:action_dim],
+            grad_weight_heads[action_dim:],
+            grad_bias_heads[action_dim:],
             None,
         )
         return tuple(grad if need else None for grad, need in zip(grads, needs))
