@@ -43,11 +43,11 @@ class GRURolloutFunction(th.autograd.Function):
     step by step through separate additions. This node keeps five hidden-sized rows per step (h, r and z,
     n, the candidate's hidden part) in a few preallocated tensors and accumulates the weight gradients in
     place. Per step it runs only what the next step needs; the log-probs, and the parts of the heads'
-    gradient that do not depend on the recurrence, are computed for all steps at once (fewer, larger
-    kernels: the per-step overhead, not the arithmetic, dominates at these sizes). With ``recompute`` it
-    keeps only h and recomputes the gates of each step in the backward pass (one more forward product per
-    step: less memory, a slower backward). PyTorch's gate order (r, z, n) and
-    clamp semantics (gradient passes at the bounds) are kept.
+    gradient that do not depend on the recurrence, are computed for all steps at once (on action-sized
+    tensors a kernel's cost is its call, not its arithmetic). With ``recompute`` it keeps only h and
+    recomputes the gates of each step in the backward pass (one more forward product per step: less
+    memory, a slower backward). PyTorch's gate order (r, z, n) and clamp semantics (gradient passes at the
+    bounds) are kept.
     """
 
     @staticmethod
