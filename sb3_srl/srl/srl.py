@@ -26,8 +26,8 @@ SelfSRL = TypeVar("SelfSRL", bound="SRL")
 
 # Rows x seq_len per actor-update pass on CPU when ``actor_micro_batch_size`` is None. What the actor update keeps
 # for its backward pass grows with rows x seq_len (SRL-16 at batch 256: ~21 MB of GRU gates and states). Measured
-# with benchmarks/actor_memory.py (SRL-16): 128-row passes cut the run's peak RSS by 14 MB at 1 and 2 torch
-# threads, for an actor update 7-9% slower; shorter sequences (SRL-4, SRL-8 at batch 256) keep one pass.
+# with benchmarks/actor_memory.py (SRL-16): 128-row passes cut the run's peak RSS by 11-14 MB, for an actor update
+# 2% (1 torch thread) to 9% (2 threads) slower; shorter sequences (SRL-4, SRL-8 at batch 256) keep one pass.
 CPU_ACTOR_ROW_STEPS = 2048
 
 # Rollout/prediction state: (queued scaled actions (n, J, d), index of the next one (n,), previous scaled action (n, d))
