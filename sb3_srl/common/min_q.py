@@ -4,8 +4,8 @@ import torch as th
 from stable_baselines3.common.policies import ContinuousCritic
 
 # Rows of (state, action) pairs per critic call. 256 rows x 256 units is 256 KB per activation: measured on
-# SRL-16 (batch 256, benchmarks/actor_memory.py), 1,024-row chunks raised the run's peak RSS by 14-29 MB
-# (glibc keeps the larger blocks) for an actor update 1-10% faster; see docs/performance.md
+# SRL-16 (batch 256, benchmarks/actor_memory.py), 1,024-row chunks raised the run's peak RSS by 13-29 MB
+# (glibc keeps the larger blocks) for an actor update between 3% slower and 10% faster; see docs/performance.md
 CHUNK_ROWS = 256
 
 
