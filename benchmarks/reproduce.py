@@ -23,11 +23,14 @@ import platform
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from paper_numbers import PAPER_FAS
@@ -47,6 +50,7 @@ BUDGETS = {
 }
 ALGOS = ("srl", "sac", "chunked")
 LABELS = {"srl": "SRL", "sac": "SAC", "chunked": "chunked SAC", "planning": "online planning"}
+ORDER = ["srl", "srl-trained", "sac", "chunked", "planning", "planning-trained"]
 
 
 @dataclass(frozen=True)
@@ -64,6 +68,7 @@ class RunSpec:
     fas_episodes: int
     planning: bool
     out: str
+    srl_kwargs: dict = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -91,12 +96,79 @@ def versions() -> dict[str, str]:
     }
 
 
+def variants_of(model: Any, algo: str) -> dict[str, Callable[[], None]]:
+    """
+    :return: The deployed policies one run yields, each as the switch that makes ``model`` act so: an SRL
+        model with an actor average (``actor_ema_tau``) also yields its trained actor, the paper's policy
+    """
+
+    def act_with_average(on: bool) -> Callable[[], None]:
+        def switch() -> None:
+            model.policy.use_actor_ema = on
+
+        return switch
+
+    if algo == "srl" and getattr(model.policy, "actor_ema", None) is not None:
+        return {"srl": act_with_average(True), "srl-trained": act_with_average(False)}
+    return {algo: lambda: None}
+
+
+class CurveCallback(BaseCallback):
+    """
+    Every ``eval_freq`` primitive steps, the mean return at the training J and at ASL 1 of every variant (the
+    learning curve), and the checkpoint with the best return at J per variant (the paper's selection).
+
+    :param env_id: Gymnasium id of the evaluation env
+    :param spec: The run
+    :param per_decision: Primitive steps per model timestep (J for SAC-J and chunked SAC, else 1)
+    :param as_policy: Turns the model into what FAS evaluates (chunked SAC: a ChunkedPolicy)
+    :param run_dir: Folder of the best checkpoints (``best_{variant}.zip``)
+    """
+
+    def __init__(self, spec: "RunSpec", per_decision: int, as_policy: Callable[[Any], Any], run_dir: str):
+        super().__init__()
+        self.spec = spec
+        self.per_decision = per_decision
+        self.as_policy = as_policy
+        self.run_dir = run_dir
+        self.curves: dict[str, list[dict[str, float]]] = {}
+        self.best: dict[str, tuple[float, int]] = {}
+        self.eval_env: Any = None
+
+    def _on_training_start(self) -> None:
+        self.eval_env = make_vec_env(self.spec.env_id, n_envs=1, seed=self.spec.seed + 10_000)
+
+    def _on_step(self) -> bool:
+        step = self.num_timesteps * self.per_decision
+        # Once per eval_freq primitive steps, also when a decision spans several of them
+        if step // self.spec.eval_freq > len(next(iter(self.curves.values()), [])):
+            self.evaluate(step)
+        return True
+
+    def evaluate(self, step: int) -> None:
+        from sb3_srl.common.fas import run_episodes
+
+        policy = self.as_policy(self.model)
+        for variant, switch in variants_of(self.model, self.spec.algo).items():
+            switch()
+            returns = {
+                k: float(np.mean(run_episodes(policy, self.eval_env, k, self.spec.eval_episodes, seed=self.spec.seed + 10_000)[0]))
+                for k in sorted({self.spec.j, 1})
+            }
+            self.curves.setdefault(variant, []).append({"step": step, "return_at_j": returns[self.spec.j], "return_at_asl1": returns[1]})
+            if variant not in self.best or returns[self.spec.j] > self.best[variant][0]:
+                self.best[variant] = (returns[self.spec.j], step)
+                self.model.save(os.path.join(self.run_dir, f"best_{variant}"))
+        variants_of(self.model, self.spec.algo)[self.spec.algo]()
+
+    def _on_training_end(self) -> None:
+        self.eval_env.close()
+
+
 def train_and_evaluate(spec: RunSpec) -> list[str]:
-    """Train one run, evaluate its best checkpoint for FAS, write its JSON (and online planning's)."""
+    """Train one run; evaluate FAS of the model ``learn()`` returned and of the best checkpoint; write its JSONs."""
     import torch as th
     from stable_baselines3 import SAC
-    from stable_baselines3.common.callbacks import EvalCallback
-    from stable_baselines3.common.env_util import make_vec_env
 
     from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
     from sb3_srl.common.baselines import ChunkedPolicy, ChunkReplayBuffer, OnlinePlanningPolicy
@@ -104,70 +176,80 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
     th.set_num_threads(1)
     run_dir = os.path.join(spec.out, "models", spec.name)
     os.makedirs(run_dir, exist_ok=True)
-
-    def make_env(seed: int):
-        venv = make_vec_env(spec.env_id, n_envs=1, seed=seed)
-        if spec.algo == "sac" and spec.j > 1:
-            return SequenceVecWrapper(venv, seq_len=spec.j, mode="repeat")
-        if spec.algo == "chunked":
-            return SequenceVecWrapper(venv, seq_len=spec.j, mode="sequence")
-        return venv
-
+    venv = make_vec_env(spec.env_id, n_envs=1, seed=spec.seed)
+    if spec.algo == "sac" and spec.j > 1:
+        env = SequenceVecWrapper(venv, seq_len=spec.j, mode="repeat")
+    elif spec.algo == "chunked":
+        env = SequenceVecWrapper(venv, seq_len=spec.j, mode="sequence")
+    else:
+        env = venv
     # SAC-J and chunked SAC take one VecEnv step per decision: their counters run in decisions
     per_decision = spec.j if spec.algo in ("sac", "chunked") else 1
-    env = make_env(spec.seed)
     if spec.algo == "srl":
-        model = SRL("MlpSequencePolicy", env, seq_len=spec.j, learning_starts=spec.learning_starts, seed=spec.seed)
+        model = SRL("MlpSequencePolicy", env, seq_len=spec.j, learning_starts=spec.learning_starts, seed=spec.seed, **spec.srl_kwargs)
     else:
         kwargs: dict[str, Any] = {}
         if spec.algo == "chunked":
             kwargs = dict(replay_buffer_class=ChunkReplayBuffer, replay_buffer_kwargs=dict(gamma=0.99))
         model = SAC("MlpPolicy", env, learning_starts=spec.learning_starts // per_decision, seed=spec.seed, **kwargs)
-    eval_callback = EvalCallback(
-        make_env(spec.seed + 10_000),
-        n_eval_episodes=spec.eval_episodes,
-        eval_freq=max(spec.eval_freq // per_decision, 1),
-        best_model_save_path=run_dir,
-        deterministic=True,
-        verbose=0,
-    )
+
+    def as_policy(m: Any) -> Any:
+        return ChunkedPolicy(m, venv.action_space) if spec.algo == "chunked" else m
+
+    curve = CurveCallback(spec, per_decision, as_policy, run_dir)
     start = time.perf_counter()
-    model.learn(spec.budget // per_decision, callback=eval_callback)
+    model.learn(spec.budget // per_decision, callback=curve)
     train_time = time.perf_counter() - start
     model.save(os.path.join(run_dir, "final_model"))
-    best = type(model).load(os.path.join(run_dir, "best_model.zip"), device="cpu")
 
-    policies = {spec.algo: ChunkedPolicy(best, env.primitive_action_space) if spec.algo == "chunked" else best}
-    if spec.planning:
-        policies["planning"] = OnlinePlanningPolicy(best)
+    def fas_of(m: Any, switch: Callable[[], None], planning: bool) -> dict[str, Any]:
+        switch()
+        result = evaluate_fas(OnlinePlanningPolicy(m) if planning else as_policy(m), spec.env_id, n_eval_episodes=spec.fas_episodes, seed=1000 + spec.seed)
+        return {"fas": result.fas, "mean_returns": result.mean_returns, "std_returns": result.std_returns, "asls": result.asls}
+
     written = []
-    for algo, policy in policies.items():
-        start = time.perf_counter()
-        result = evaluate_fas(policy, spec.env_id, n_eval_episodes=spec.fas_episodes, seed=1000 + spec.seed)
-        record = {
-            **{k: v for k, v in asdict(spec).items() if k not in ("out", "planning")},
-            "algo": algo,
-            "label": f"{LABELS[algo]}-{spec.j}" if (algo, spec.j) != ("sac", 1) else "SAC",
-            "fas": result.fas,
-            "asls": result.asls,
-            "mean_returns": result.mean_returns,
-            "std_returns": result.std_returns,
-            "decisions_per_episode": result.decisions_per_episode,
-            "best_eval_return_at_j": float(eval_callback.best_mean_reward),
-            "train_wall_clock_s": train_time,
-            "train_primitive_steps_per_s": spec.budget / train_time,
-            "fas_eval_wall_clock_s": time.perf_counter() - start,
-            "torch_threads": th.get_num_threads(),
-            "versions": versions(),
-            "command": " ".join([sys.executable, *sys.argv]),
-        }
-        path = spec.path(algo)
-        with open(path + ".tmp", "w") as f:
-            json.dump(record, f, indent=1)
-        os.replace(path + ".tmp", path)  # a run is finished only once its JSON is complete
-        written.append(path)
+    for variant in variants_of(model, spec.algo):
+        best = type(model).load(os.path.join(run_dir, f"best_{variant}.zip"), device="cpu")
+        for algo, planning in [(variant, False)] + ([("planning" if variant == "srl" else "planning-trained", True)] if spec.planning else []):
+            start = time.perf_counter()
+            final = fas_of(model, variants_of(model, spec.algo)[variant], planning)
+            best_result = fas_of(best, variants_of(best, spec.algo)[variant], planning)
+            record = {
+                **{k: v for k, v in asdict(spec).items() if k not in ("out", "planning")},
+                "algo": algo,
+                "label": label(algo, spec.j),
+                "fas_final": final["fas"],
+                "fas_best": best_result["fas"],
+                "asls": final["asls"],
+                "mean_returns_final": final["mean_returns"],
+                "std_returns_final": final["std_returns"],
+                "mean_returns_best": best_result["mean_returns"],
+                "std_returns_best": best_result["std_returns"],
+                "best_step": curve.best[variant][1],
+                "best_eval_return_at_j": curve.best[variant][0],
+                "curve": curve.curves[variant],
+                "train_wall_clock_s": train_time,
+                "train_primitive_steps_per_s": spec.budget / train_time,
+                "fas_eval_wall_clock_s": time.perf_counter() - start,
+                "torch_threads": th.get_num_threads(),
+                "versions": versions(),
+                "command": " ".join([sys.executable, *sys.argv]),
+            }
+            path = spec.path(algo)
+            with open(path + ".tmp", "w") as f:
+                json.dump(record, f, indent=1)
+            os.replace(path + ".tmp", path)  # a run is finished only once its JSON is complete
+            written.append(path)
     env.close()
     return written
+
+
+def label(algo: str, j: int) -> str:
+    """:return: The table's name for an algorithm at J."""
+    if (algo, j) == ("sac", 1):
+        return "SAC"
+    base = algo.removesuffix("-trained")
+    return f"{LABELS[base]}-{j}" + (" (trained actor: the paper's policy)" if base != algo else "")
 
 
 def run(args: argparse.Namespace) -> None:
@@ -201,6 +283,7 @@ def run(args: argparse.Namespace) -> None:
                         args.fas_episodes,
                         algo == "srl" and j in args.planning_js,
                         out,
+                        args.srl_kwargs if algo == "srl" else {},
                     )
                 )
     todo = [s for s in specs if not (os.path.isfile(s.path()) and (not s.planning or os.path.isfile(s.path("planning"))))]
@@ -225,7 +308,7 @@ def run(args: argparse.Namespace) -> None:
 
 
 def summary(args: argparse.Namespace) -> None:
-    """Table (mean +- population std over seeds) and FAS-vs-ASL plot of the finished runs in ``args.out``."""
+    """Table (mean +- population std over seeds), FAS-vs-ASL plot and learning curves of the finished runs in ``args.out``."""
     records = []
     for name in sorted(os.listdir(args.out)):
         if name.endswith(".json"):
@@ -237,25 +320,34 @@ def summary(args: argparse.Namespace) -> None:
     groups: dict[tuple[str, int], list[dict]] = {}
     for r in records:
         groups.setdefault((r["algo"], r["j"]), []).append(r)
-    order = sorted(groups, key=lambda key: (["srl", "sac", "chunked", "planning"].index(key[0]), key[1]))
+    order = sorted(groups, key=lambda key: (ORDER.index(key[0]), key[1]))
     paper = PAPER_FAS.get(env_id, {})
-    columns = ["J", "seeds", "FAS (mean +- std)", "paper FAS", "return at ASL 1", "return at ASL 30", "train s/run", "steps/s"]
+    columns = [
+        "J",
+        "seeds",
+        "FAS, final model",
+        "FAS, best checkpoint",
+        "paper FAS",
+        "final: return at ASL 1",
+        "final: return at ASL 30",
+        "train s/run",
+    ]
     lines = [f"| {env_id} | " + " | ".join(columns) + " |", "|" + " --- |" * (len(columns) + 1)]
     for algo, j in order:
         rs = groups[(algo, j)]
-        fas_values = np.array([r["fas"] for r in rs])
-        returns = np.array([r["mean_returns"] for r in rs])
-        paper_value = paper.get((algo, j))
+        final, best = np.array([r["fas_final"] for r in rs]), np.array([r["fas_best"] for r in rs])
+        returns = np.array([r["mean_returns_final"] for r in rs])
+        paper_value = paper.get((algo.removesuffix("-trained"), j))
         cells = [
             rs[0]["label"],
             str(j),
             str(len(rs)),
-            f"{fas_values.mean():.2f} +- {fas_values.std(ddof=0):.2f}",
+            f"{final.mean():.2f} +- {final.std(ddof=0):.2f}",
+            f"{best.mean():.2f} +- {best.std(ddof=0):.2f}",
             "" if paper_value is None else f"{paper_value:.2f}",
             f"{returns[:, 0].mean():.0f}",
             f"{returns[:, -1].mean():.0f}",
             f"{np.mean([r['train_wall_clock_s'] for r in rs]):.0f}",
-            f"{np.mean([r['train_primitive_steps_per_s'] for r in rs]):.0f}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
     table = "\n".join(lines)
@@ -264,13 +356,15 @@ def summary(args: argparse.Namespace) -> None:
     machine = first["versions"]
     footer = (
         f"\nBudget {first['budget']} primitive steps, learning_starts {first['learning_starts']}, evaluation every "
-        f"{first['eval_freq']} steps ({first['eval_episodes']} episodes, at the training J), best checkpoint evaluated "
-        f"for FAS ({first['fas_episodes']} episodes per ASL). torch threads per run: {first['torch_threads']}. "
+        f"{first['eval_freq']} steps ({first['eval_episodes']} episodes, at the training J and at ASL 1); FAS of the "
+        f"model learn() returned and of the checkpoint with the best evaluation return at J ({first['fas_episodes']} "
+        f"episodes per ASL); mean +- population std over seeds. torch threads per run: {first['torch_threads']}. "
         f"Machine: {machine['machine']}; torch {machine['torch']}, SB3 {machine['stable_baselines3']}.\n"
     )
     with open(os.path.join(args.out, "summary.md"), "w") as f:
         f.write(table + "\n" + footer)
     plot(groups, order, env_id, os.path.join(args.out, "fas_vs_asl.png"))
+    plot_curves(groups, order, env_id, os.path.join(args.out, "learning_curves.png"))
     print(footer)
 
 
@@ -280,10 +374,27 @@ def plot(groups: dict, order: list, env_id: str, path: str) -> None:
     curves = []
     for key in order:
         rs = groups[key]
-        returns = np.array([r["mean_returns"] for r in rs])
-        label = f"{rs[0]['label']} (FAS {np.mean([r['fas'] for r in rs]):.2f}, {len(rs)} seeds)"
+        returns = np.array([r["mean_returns_final"] for r in rs])
+        label = f"{rs[0]['label']} (final FAS {np.mean([r['fas_final'] for r in rs]):.2f}, {len(rs)} seeds)"
         curves.append(Curve(label, rs[0]["asls"], returns.mean(axis=0), returns.std(axis=0)))
-    plot_fas_curves(curves, f"{env_id}: return vs. decision interval (mean +- std over seeds)", path)
+    plot_fas_curves(curves, f"{env_id}: final models, return vs. decision interval (mean +- std over seeds)", path)
+
+
+def plot_curves(groups: dict, order: list, env_id: str, path: str) -> None:
+    """Learning curves: return at the training J (and at ASL 1) vs primitive steps, mean +- std over seeds."""
+    from sb3_srl.common.plotting import LearningCurve, plot_learning_curves
+
+    curves = []
+    for key in order:
+        if key[0].startswith("planning"):
+            continue  # online planning is evaluated only at the end
+        rs = groups[key]
+        n = min(len(r["curve"]) for r in rs)
+        steps = [p["step"] for p in rs[0]["curve"][:n]]
+        at_j = np.array([[p["return_at_j"] for p in r["curve"][:n]] for r in rs])
+        at_1 = np.array([[p["return_at_asl1"] for p in r["curve"][:n]] for r in rs])
+        curves.append(LearningCurve(rs[0]["label"], steps, at_j.mean(axis=0), at_j.std(axis=0), at_1.mean(axis=0), at_1.std(axis=0)))
+    plot_learning_curves(curves, f"{env_id}: learning curves (mean +- std over {len(groups[order[0]])} seeds)", path)
 
 
 def main() -> None:
@@ -301,6 +412,7 @@ def main() -> None:
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("--fas-episodes", type=int, default=10)
     p.add_argument("--jobs", type=int, default=2, help="runs side by side, one torch thread each")
+    p.add_argument("--srl-kwargs", type=json.loads, default={}, help='extra SRL arguments as JSON, e.g. \'{"actor_ema_tau": null}\'')
     p.add_argument("--out", default=None, help="results folder (default: benchmarks/results/ENV)")
     s = sub.add_parser("summary", help="table and plot of the finished runs")
     s.add_argument("--out", required=True)

@@ -1,7 +1,9 @@
 """The performance-vs-ASL plot (matplotlib, PNG), shared by the FAS CLI and the benchmarks."""
 
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
+
+import numpy as np
 
 
 class Curve(NamedTuple):
@@ -13,6 +15,17 @@ class Curve(NamedTuple):
     stds: Sequence[float]
 
 
+def _pyplot() -> Any:
+    try:
+        import matplotlib
+    except ImportError as error:
+        raise ImportError("Plots need matplotlib: pip install 'sb3-srl[plots]'") from error
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def plot_fas_curves(curves: Sequence[Curve], title: str, path: str) -> None:
     """
     Draw mean return against ASL, one curve per entry with error bars, and save it as a PNG.
@@ -21,13 +34,7 @@ def plot_fas_curves(curves: Sequence[Curve], title: str, path: str) -> None:
     :param title: Plot title
     :param path: Output file (.png)
     """
-    try:
-        import matplotlib
-    except ImportError as error:
-        raise ImportError("Plots need matplotlib: pip install 'sb3-srl[plots]'") from error
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(10 if len(curves) > 6 else 8, 5))
     # Distinct colours for up to 20 curves (the default cycle repeats after 10)
     colours = plt.get_cmap("tab20" if len(curves) > 10 else "tab10").colors
@@ -50,6 +57,44 @@ def plot_fas_curves(curves: Sequence[Curve], title: str, path: str) -> None:
         ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     else:
         ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+class LearningCurve(NamedTuple):
+    """One run group's learning curve: mean and std over seeds of the return at J and at ASL 1, per step."""
+
+    label: str
+    steps: Sequence[int]
+    means_at_j: Sequence[float]
+    stds_at_j: Sequence[float]
+    means_at_asl1: Sequence[float]
+    stds_at_asl1: Sequence[float]
+
+
+def plot_learning_curves(curves: Sequence[LearningCurve], title: str, path: str) -> None:
+    """
+    Two panels, return at the training J and at ASL 1 against primitive steps, shaded +- std; saved as a PNG.
+
+    :param curves: The curves
+    :param title: Figure title
+    :param path: Output file (.png)
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5), sharey=True)
+    colours = plt.get_cmap("tab20" if len(curves) > 10 else "tab10").colors
+    for ax, (means, stds, name) in zip(axes, [(2, 3, "at the training J"), (4, 5, "at ASL 1 (observing every step)")]):
+        for i, curve in enumerate(curves):
+            mean, std = np.asarray(curve[means]), np.asarray(curve[stds])
+            ax.plot(curve.steps, mean, label=curve.label, color=colours[i % len(colours)])
+            ax.fill_between(curve.steps, mean - std, mean + std, alpha=0.15, color=colours[i % len(colours)])
+        ax.set_xlabel("primitive env steps")
+        ax.set_title(f"return {name}")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("mean episode return")
+    axes[1].legend(fontsize=7, loc="lower right")
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -154,9 +154,12 @@ class SequencePolicy(BasePolicy):
     :param share_features_extractor: Whether to share the features extractor between actor and critic
     :param recompute_rollout: Recompute the actor's GRU gates in the actor update's backward pass instead of
         keeping them: the same gradients with less memory, a slower actor update (see docs/performance.md)
+    :param actor_ema: Also keep ``actor_ema``, an exponential moving average of the actor's weights (SRL's
+        ``actor_ema_tau`` updates it); deterministic actions then come from it while ``use_actor_ema`` is True
     """
 
     actor: SequenceActor
+    actor_ema: SequenceActor | None
     critic: ContinuousCritic
     critic_target: ContinuousCritic
 
@@ -176,6 +179,7 @@ class SequencePolicy(BasePolicy):
         n_critics: int = 2,
         share_features_extractor: bool = False,
         recompute_rollout: bool = False,
+        actor_ema: bool = False,
     ):
         super().__init__(
             observation_space,
@@ -198,6 +202,9 @@ class SequencePolicy(BasePolicy):
         if not isinstance(recompute_rollout, bool):
             raise ValueError(f"`recompute_rollout` must be True or False, got {recompute_rollout!r}.")
         self.recompute_rollout = recompute_rollout
+        if not isinstance(actor_ema, bool):
+            raise ValueError(f"`actor_ema` must be True or False, got {actor_ema!r}.")
+        self.use_actor_ema = actor_ema
         self.net_args = {
             "observation_space": self.observation_space,
             "action_space": self.action_space,
@@ -233,6 +240,13 @@ class SequencePolicy(BasePolicy):
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic.optimizer = self.optimizer_class(critic_parameters, lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.critic_target.set_training_mode(False)
+        self.actor_ema = None
+        if self.use_actor_ema:
+            # Not trained and never in training mode: the Polyak average of the actor, for acting deterministically
+            self.actor_ema = self.make_actor(features_extractor=None)
+            self.actor_ema.load_state_dict(self.actor.state_dict())
+            self.actor_ema.requires_grad_(False)
+            self.actor_ema.set_training_mode(False)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -249,9 +263,19 @@ class SequencePolicy(BasePolicy):
                 features_extractor_kwargs=self.features_extractor_kwargs,
                 share_features_extractor=self.share_features_extractor,
                 recompute_rollout=self.recompute_rollout,
+                actor_ema=self.actor_ema is not None,
             )
         )
         return data
+
+    def deterministic_actor(self) -> SequenceActor:
+        """
+        :return: The actor that acts deterministically: ``actor_ema`` if there is one and ``use_actor_ema`` is True
+            (the default when it exists), else the trained actor (the paper's policy)
+        """
+        if self.actor_ema is not None and self.use_actor_ema:
+            return self.actor_ema
+        return self.actor
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> SequenceActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
@@ -267,7 +291,7 @@ class SequencePolicy(BasePolicy):
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         # Without a sequence state: the first action of a fresh sequence, zero previous action.
         # SRL.predict() keeps the open-loop queue and re-plans every seq_len steps.
-        return self.actor._predict(observation, deterministic)
+        return (self.deterministic_actor() if deterministic else self.actor)._predict(observation, deterministic)
 
     @th.no_grad()
     def plan(self, obs: PyTorchObs, prev_action: th.Tensor, n_actions: int, deterministic: bool) -> th.Tensor:
@@ -277,10 +301,11 @@ class SequencePolicy(BasePolicy):
         :param obs: Observations (tensor, batch first)
         :param prev_action: Scaled previous actions, shape (batch, action_dim)
         :param n_actions: Length of the sequence
-        :param deterministic: Mean actions instead of samples
+        :param deterministic: Mean actions (of :meth:`deterministic_actor`) instead of samples (of the trained actor)
         :return: Scaled actions, shape (batch, n_actions, action_dim)
         """
-        return self.actor(obs, prev_action, n_actions, deterministic)
+        actor = self.deterministic_actor() if deterministic else self.actor
+        return actor(obs, prev_action, n_actions, deterministic)
 
     def prev_action_tensor(self, prev_action: np.ndarray | None, batch: int) -> th.Tensor:
         """

@@ -125,6 +125,11 @@ class SRL(SAC):
         at most ``CPU_ACTOR_ROW_STEPS`` (2,048) rows x seq_len (128 rows for seq_len 16, one pass of 256 rows
         up to seq_len 8), on other devices the whole batch (memory is rarely the limit there, and every extra
         pass costs kernel launches)
+    :param actor_ema_tau: soft-update coefficient of ``policy.actor_ema``, a Polyak average of the actor's weights
+        updated every gradient step, which then gives the deterministic actions (evaluation, ``predict_sequence``,
+        FAS, deployment); training is unchanged. The first updates average faster (coefficient
+        ``max(actor_ema_tau, 9 / (10 + n_updates))``), so short runs do not act with their initial weights.
+        ``None``: no average, the trained actor acts (the paper's method)
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -171,6 +176,7 @@ class SRL(SAC):
         dynamics_learning_rate: float = 3e-4,
         dynamics_tau: float = 0.005,
         actor_micro_batch_size: int | None = None,
+        actor_ema_tau: float | None = None,
         _init_setup_model: bool = True,
     ):
         # Checked before the env is built, so that bad settings fail at once
@@ -178,6 +184,17 @@ class SRL(SAC):
         _check_positive_int("policy_delay", policy_delay)
         if actor_micro_batch_size is not None:
             _check_positive_int("actor_micro_batch_size", actor_micro_batch_size)
+        if actor_ema_tau is not None:
+            if isinstance(actor_ema_tau, bool) or not isinstance(actor_ema_tau, (int, float)) or not 0 < actor_ema_tau <= 1:
+                raise ValueError(
+                    f"`actor_ema_tau` must be a number in (0, 1] (or None for no actor average), got {actor_ema_tau!r}."
+                )
+        policy_kwargs = dict(policy_kwargs or {})
+        if "actor_ema" in policy_kwargs and policy_kwargs["actor_ema"] != (actor_ema_tau is not None):
+            raise ValueError(
+                "Set the actor average with SRL's `actor_ema_tau` (None: none), not with policy_kwargs['actor_ema']."
+            )
+        policy_kwargs["actor_ema"] = actor_ema_tau is not None
         if use_sde:
             raise ValueError("SRL does not support gSDE (`use_sde=True`): its exploration noise is sampled per action.")
         if n_steps != 1:
@@ -197,6 +214,7 @@ class SRL(SAC):
         self.dynamics_learning_rate = dynamics_learning_rate
         self.dynamics_tau = dynamics_tau
         self.actor_micro_batch_size = None if actor_micro_batch_size is None else int(actor_micro_batch_size)
+        self.actor_ema_tau = None if actor_ema_tau is None else float(actor_ema_tau)
         # Built now, so that bad settings fail at construction; its networks are built in _setup_model()
         self.dynamics_learner = DynamicsModelLearner(self.dynamics_net_arch, dynamics_learning_rate, dynamics_tau)
         self._rollout_state: SequenceState | None = None
@@ -276,6 +294,10 @@ class SRL(SAC):
             if gradient_step % self.target_update_interval == 0:
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+            if self.policy.actor_ema is not None and self.actor_ema_tau is not None:
+                # A faster average at first (TensorFlow's ExponentialMovingAverage rule), then actor_ema_tau
+                tau = max(self.actor_ema_tau, 9 / (10 + self._n_updates))
+                polyak_update(self.actor.parameters(), self.policy.actor_ema.parameters(), tau)
             self._n_updates += 1
 
         def mean(values: list[th.Tensor]) -> float:
