@@ -119,7 +119,10 @@ class SwingDiagnostics(BaseCallback):
                 states = [data.observations.float()]
                 for j in range(model.seq_len - 1):
                     states.append(target(states[-1], actions[:, j]))
-                q = [th.min(th.cat(model.critic(states[j], actions[:, j]), dim=1), dim=1).values.mean() for j in range(model.seq_len)]
+                q = [
+                    th.min(th.cat(model.critic(states[j], actions[:, j]), dim=1), dim=1).values.mean()
+                    for j in range(model.seq_len)
+                ]
                 stats[f"min_q_{name}"] = [float(v) for v in q]
                 stats[f"actions_{name}"] = actions
             gap = (stats.pop("actions_det") - stats.pop("actions_sampled")).abs().mean(dim=(0, 2))
@@ -127,7 +130,9 @@ class SwingDiagnostics(BaseCallback):
         model.actor.optimizer.zero_grad()
         loss, _ = model.actor_loss(data, model._current_ent_coef())
         loss.backward()
-        stats["actor_grad_norm"] = float(th.sqrt(sum((p.grad**2).sum() for p in model.actor.parameters() if p.grad is not None)))
+        stats["actor_grad_norm"] = float(
+            th.sqrt(sum((p.grad**2).sum() for p in model.actor.parameters() if p.grad is not None))
+        )
         model.actor.optimizer.zero_grad()
         return stats
 

@@ -22,10 +22,10 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -152,10 +152,14 @@ class CurveCallback(BaseCallback):
         for variant, switch in variants_of(self.model, self.spec.algo).items():
             switch()
             returns = {
-                k: float(np.mean(run_episodes(policy, self.eval_env, k, self.spec.eval_episodes, seed=self.spec.seed + 10_000)[0]))
+                k: float(
+                    np.mean(run_episodes(policy, self.eval_env, k, self.spec.eval_episodes, seed=self.spec.seed + 10_000)[0])
+                )
                 for k in sorted({self.spec.j, 1})
             }
-            self.curves.setdefault(variant, []).append({"step": step, "return_at_j": returns[self.spec.j], "return_at_asl1": returns[1]})
+            self.curves.setdefault(variant, []).append(
+                {"step": step, "return_at_j": returns[self.spec.j], "return_at_asl1": returns[1]}
+            )
             if variant not in self.best or returns[self.spec.j] > self.best[variant][0]:
                 self.best[variant] = (returns[self.spec.j], step)
                 self.model.save(os.path.join(self.run_dir, f"best_{variant}"))
@@ -186,7 +190,9 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
     # SAC-J and chunked SAC take one VecEnv step per decision: their counters run in decisions
     per_decision = spec.j if spec.algo in ("sac", "chunked") else 1
     if spec.algo == "srl":
-        model = SRL("MlpSequencePolicy", env, seq_len=spec.j, learning_starts=spec.learning_starts, seed=spec.seed, **spec.srl_kwargs)
+        model = SRL(
+            "MlpSequencePolicy", env, seq_len=spec.j, learning_starts=spec.learning_starts, seed=spec.seed, **spec.srl_kwargs
+        )
     else:
         kwargs: dict[str, Any] = {}
         if spec.algo == "chunked":
@@ -204,13 +210,20 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
 
     def fas_of(m: Any, switch: Callable[[], None], planning: bool) -> dict[str, Any]:
         switch()
-        result = evaluate_fas(OnlinePlanningPolicy(m) if planning else as_policy(m), spec.env_id, n_eval_episodes=spec.fas_episodes, seed=1000 + spec.seed)
+        result = evaluate_fas(
+            OnlinePlanningPolicy(m) if planning else as_policy(m),
+            spec.env_id,
+            n_eval_episodes=spec.fas_episodes,
+            seed=1000 + spec.seed,
+        )
         return {"fas": result.fas, "mean_returns": result.mean_returns, "std_returns": result.std_returns, "asls": result.asls}
 
     written = []
     for variant in variants_of(model, spec.algo):
         best = type(model).load(os.path.join(run_dir, f"best_{variant}.zip"), device="cpu")
-        for algo, planning in [(variant, False)] + ([("planning" if variant == "srl" else "planning-trained", True)] if spec.planning else []):
+        for algo, planning in [(variant, False)] + (
+            [("planning" if variant == "srl" else "planning-trained", True)] if spec.planning else []
+        ):
             start = time.perf_counter()
             final = fas_of(model, variants_of(model, spec.algo)[variant], planning)
             best_result = fas_of(best, variants_of(best, spec.algo)[variant], planning)
@@ -393,7 +406,9 @@ def plot_curves(groups: dict, order: list, env_id: str, path: str) -> None:
         steps = [p["step"] for p in rs[0]["curve"][:n]]
         at_j = np.array([[p["return_at_j"] for p in r["curve"][:n]] for r in rs])
         at_1 = np.array([[p["return_at_asl1"] for p in r["curve"][:n]] for r in rs])
-        curves.append(LearningCurve(rs[0]["label"], steps, at_j.mean(axis=0), at_j.std(axis=0), at_1.mean(axis=0), at_1.std(axis=0)))
+        curves.append(
+            LearningCurve(rs[0]["label"], steps, at_j.mean(axis=0), at_j.std(axis=0), at_1.mean(axis=0), at_1.std(axis=0))
+        )
     plot_learning_curves(curves, f"{env_id}: learning curves (mean +- std over {len(groups[order[0]])} seeds)", path)
 
 
@@ -412,7 +427,9 @@ def main() -> None:
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("--fas-episodes", type=int, default=10)
     p.add_argument("--jobs", type=int, default=2, help="runs side by side, one torch thread each")
-    p.add_argument("--srl-kwargs", type=json.loads, default={}, help='extra SRL arguments as JSON, e.g. \'{"actor_ema_tau": null}\'')
+    p.add_argument(
+        "--srl-kwargs", type=json.loads, default={}, help="extra SRL arguments as JSON, e.g. '{\"actor_ema_tau\": null}'"
+    )
     p.add_argument("--out", default=None, help="results folder (default: benchmarks/results/ENV)")
     s = sub.add_parser("summary", help="table and plot of the finished runs")
     s.add_argument("--out", required=True)
