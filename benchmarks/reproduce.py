@@ -146,7 +146,7 @@ class CurveCallback(BaseCallback):
         return True
 
     def evaluate(self, step: int) -> None:
-        from sb3_srl.common.fas import run_episodes
+        from sb3_srl.fas import run_episodes
 
         policy = self.as_policy(self.model)
         for variant, switch in variants_of(self.model, self.spec.algo).items():
@@ -175,16 +175,16 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
     from stable_baselines3 import SAC
 
     from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
-    from sb3_srl.common.baselines import ChunkedPolicy, ChunkReplayBuffer, OnlinePlanningPolicy
+    from sb3_srl.baselines import ChunkedPolicy, ChunkReplayBuffer, OnlinePlanningPolicy
 
     th.set_num_threads(1)
     run_dir = os.path.join(spec.out, "models", spec.name)
     os.makedirs(run_dir, exist_ok=True)
     venv = make_vec_env(spec.env_id, n_envs=1, seed=spec.seed)
     if spec.algo == "sac" and spec.j > 1:
-        env = SequenceVecWrapper(venv, seq_len=spec.j, mode="repeat")
+        env = SequenceVecWrapper(venv, steps_per_decision=spec.j, mode="repeat")
     elif spec.algo == "chunked":
-        env = SequenceVecWrapper(venv, seq_len=spec.j, mode="sequence")
+        env = SequenceVecWrapper(venv, steps_per_decision=spec.j, mode="sequence")
     else:
         env = venv
     # SAC-J and chunked SAC take one VecEnv step per decision: their counters run in decisions
@@ -382,7 +382,7 @@ def summary(args: argparse.Namespace) -> None:
 
 
 def plot(groups: dict, order: list, env_id: str, path: str) -> None:
-    from sb3_srl.common.plotting import Curve, plot_fas_curves
+    from sb3_srl.fas.plotting import Curve, plot_fas_curves
 
     curves = []
     for key in order:
@@ -395,7 +395,7 @@ def plot(groups: dict, order: list, env_id: str, path: str) -> None:
 
 def plot_curves(groups: dict, order: list, env_id: str, path: str) -> None:
     """Learning curves: return at the training J (and at ASL 1) vs primitive steps, mean +- std over seeds."""
-    from sb3_srl.common.plotting import LearningCurve, plot_learning_curves
+    from sb3_srl.fas.plotting import LearningCurve, plot_learning_curves
 
     curves = []
     for key in order:

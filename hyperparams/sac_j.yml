@@ -2,7 +2,7 @@
 # sb3_srl.SequenceVecWrapper in repeat mode; otherwise hyperparams/sac.yml.
 #   python -m rl_zoo3.train --algo sac --env ENV -conf hyperparams/sac_j.yml
 # SB3 counts one VecEnv step per decision here, so n_timesteps, learning_starts and eval_freq are the
-# primitive-step values of sac.yml divided by J (the same primitive budget). For another J, change seq_len
+# primitive-step values of sac.yml divided by J (the same primitive budget). For another J, change steps_per_decision
 # and divide those by that J; tests/test_zoo.py checks this file against sac.yml.
 
 default:
@@ -19,7 +19,7 @@ default:
   policy_kwargs: dict(net_arch=[256, 256])
   vec_env_wrapper:
   - sb3_srl.SequenceVecWrapper:
-      seq_len: 4
+      steps_per_decision: 4
       mode: repeat
 Pendulum-v1:
   policy: MlpPolicy
@@ -39,7 +39,7 @@ Pendulum-v1:
       n_eval_episodes: 5
   vec_env_wrapper:
   - sb3_srl.SequenceVecWrapper:
-      seq_len: 4
+      steps_per_decision: 4
       mode: repeat
 LunarLanderContinuous-v3:
   policy: MlpPolicy
@@ -59,7 +59,7 @@ LunarLanderContinuous-v3:
       n_eval_episodes: 10
   vec_env_wrapper:
   - sb3_srl.SequenceVecWrapper:
-      seq_len: 4
+      steps_per_decision: 4
       mode: repeat
 Reacher-v5:
   policy: MlpPolicy
@@ -79,7 +79,7 @@ Reacher-v5:
       n_eval_episodes: 10
   vec_env_wrapper:
   - sb3_srl.SequenceVecWrapper:
-      seq_len: 4
+      steps_per_decision: 4
       mode: repeat
 Hopper-v5:
   policy: MlpPolicy
@@ -99,7 +99,7 @@ Hopper-v5:
       n_eval_episodes: 10
   vec_env_wrapper:
   - sb3_srl.SequenceVecWrapper:
-      seq_len: 4
+      steps_per_decision: 4
       mode: repeat
 Walker2d-v5:
   policy: MlpPolicy
@@ -119,7 +119,7 @@ Walker2d-v5:
       n_eval_episodes: 10
   vec_env_wrapper:
   - sb3_srl.SequenceVecWrapper:
-      seq_len: 4
+      steps_per_decision: 4
       mode: repeat
 InvertedPendulum-v5:
   policy: MlpPolicy
@@ -139,7 +139,7 @@ InvertedPendulum-v5:
       n_eval_episodes: 10
   vec_env_wrapper:
   - sb3_srl.SequenceVecWrapper:
-      seq_len: 4
+      steps_per_decision: 4
       mode: repeat
 InvertedDoublePendulum-v5:
   policy: MlpPolicy
@@ -159,7 +159,7 @@ InvertedDoublePendulum-v5:
       n_eval_episodes: 10
   vec_env_wrapper:
   - sb3_srl.SequenceVecWrapper:
-      seq_len: 4
+      steps_per_decision: 4
       mode: repeat
 Swimmer-v5:
   policy: MlpPolicy
@@ -179,7 +179,7 @@ Swimmer-v5:
       n_eval_episodes: 10
   vec_env_wrapper:
   - sb3_srl.SequenceVecWrapper:
-      seq_len: 4
+      steps_per_decision: 4
       mode: repeat
 Ant-v5:
   policy: MlpPolicy
@@ -203,7 +203,7 @@ Ant-v5:
         include_cfrc_ext_in_observation: false
   vec_env_wrapper:
   - sb3_srl.SequenceVecWrapper:
-      seq_len: 4
+      steps_per_decision: 4
       mode: repeat
 HalfCheetah-v5:
   policy: MlpPolicy
@@ -223,7 +223,7 @@ HalfCheetah-v5:
       n_eval_episodes: 10
   vec_env_wrapper:
   - sb3_srl.SequenceVecWrapper:
-      seq_len: 4
+      steps_per_decision: 4
       mode: repeat
 Humanoid-v5:
   policy: MlpPolicy
@@ -243,5 +243,5 @@ Humanoid-v5:
       n_eval_episodes: 10
   vec_env_wrapper:
   - sb3_srl.SequenceVecWrapper:
-      seq_len: 4
+      steps_per_decision: 4
       mode: repeat

@@ -1,11 +1,16 @@
 """Sequence Reinforcement Learning (SRL) for Stable-Baselines3."""
 
-from sb3_srl.common.buffers import SequenceReplayBuffer
-from sb3_srl.common.callbacks import FASEvalCallback
-from sb3_srl.common.dynamics import DynamicsModel, DynamicsModelLearner
-from sb3_srl.common.fas import DEFAULT_ASLS, FAS_CONSTANTS, FASResult, evaluate_fas, fas
-from sb3_srl.common.sequence_wrapper import SequenceVecWrapper, uniform_steps
-from sb3_srl.srl import SRL, MlpSequencePolicy
+from sb3_srl.fas import (
+    DEFAULT_ASLS,
+    FAS_CONSTANTS,
+    FASEvalCallback,
+    FASResult,
+    SequenceVecWrapper,
+    evaluate_fas,
+    fas,
+    uniform_steps,
+)
+from sb3_srl.srl import SRL, DynamicsModel, DynamicsModelLearner, DynamicsModelTrainer, MlpSequencePolicy, SequenceReplayBuffer
 from sb3_srl.version import __version__
 
 __all__ = [
@@ -14,6 +19,7 @@ __all__ = [
     "SRL",
     "DynamicsModel",
     "DynamicsModelLearner",
+    "DynamicsModelTrainer",
     "FASEvalCallback",
     "FASResult",
     "MlpSequencePolicy",

@@ -6,7 +6,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_srl import SRL
-from sb3_srl.common.buffers import SequenceReplayBufferSamples
+from sb3_srl.srl.buffers import SequenceReplayBufferSamples
 from tests.envs import CadenceEnv
 
 
@@ -53,7 +53,7 @@ def test_actor_loss_by_hand():
         device="cpu",
     )
     fixed = FixedModel()
-    model.dynamics_learner.dynamics_target = fixed
+    model.dynamics_trainer.dynamics_target = fixed
     gen = th.Generator().manual_seed(1)
     data = SequenceReplayBufferSamples(
         observations=th.randn(batch, 3, generator=gen),

@@ -70,8 +70,10 @@ def test_unsupported_options():
         SRL("MlpSequencePolicy", CadenceEnv(), dynamics_tau=0.0)
     with pytest.raises(ValueError, match="gru_hidden_size"):
         SRL("MlpSequencePolicy", CadenceEnv(), policy_kwargs=dict(gru_hidden_size=0))
-    with pytest.raises(ValueError, match="recompute_rollout"):
-        SRL("MlpSequencePolicy", CadenceEnv(), policy_kwargs=dict(recompute_rollout="yes"))
+    with pytest.raises(ValueError, match="actor_ema_tau"):
+        SRL("MlpSequencePolicy", CadenceEnv(), actor_ema_tau=0.0)
+    with pytest.raises(ValueError, match="actor_ema_tau"):
+        SRL("MlpSequencePolicy", CadenceEnv(), actor_ema_tau=0.01, policy_kwargs=dict(actor_ema=False))
 
 
 def test_bad_prediction_state_and_n_actions():

@@ -13,7 +13,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
-from sb3_srl.common.baselines import ChunkedPolicy, ChunkReplayBuffer, OnlinePlanningPolicy
+from sb3_srl.baselines import ChunkedPolicy, ChunkReplayBuffer, OnlinePlanningPolicy
 from tests.envs import CadenceEnv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -21,7 +21,7 @@ TINY = dict(policy_kwargs=dict(net_arch=dict(pi=[16], qf=[16]), gru_hidden_size=
 
 
 def test_chunk_buffer_rewards_and_discounts():
-    env = SequenceVecWrapper(DummyVecEnv([lambda i=i: CadenceEnv(env_id=i) for i in range(2)]), seq_len=4)
+    env = SequenceVecWrapper(DummyVecEnv([lambda i=i: CadenceEnv(env_id=i) for i in range(2)]), steps_per_decision=4)
     model = SAC(
         "MlpPolicy",
         env,
@@ -61,7 +61,7 @@ def test_chunk_buffer_needs_the_sequence_wrapper():
 
 def test_chunked_policy_holds_the_last_action_past_j():
     venv = make_vec_env("Pendulum-v1", n_envs=1)
-    model = SAC("MlpPolicy", SequenceVecWrapper(venv, seq_len=3), policy_kwargs=dict(net_arch=[8]))
+    model = SAC("MlpPolicy", SequenceVecWrapper(venv, steps_per_decision=3), policy_kwargs=dict(net_arch=[8]))
     policy = ChunkedPolicy(model, venv.action_space)
     obs = venv.reset()
     chunk = model.predict(obs, deterministic=True)[0]
@@ -87,7 +87,7 @@ def test_online_planning_uses_the_model_between_actions():
         for _ in range(5):
             action = model.actor(state, prev, 1, deterministic=True)[:, 0]
             expected.append(model.policy.unscale_action(action.numpy()))
-            state, prev = model.dynamics_learner.dynamics_target(state, action), action
+            state, prev = model.dynamics_trainer.dynamics_target(state, action), action
     np.testing.assert_allclose(actions[0], np.concatenate(expected), rtol=1e-5)
     # it differs from SRL's own open-loop unroll (which never calls the model)
     assert not np.allclose(actions, model.predict_sequence(obs, 5))
@@ -129,17 +129,39 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
         "2",
         "--out",
         str(out),
+        "--srl-kwargs",
+        '{"actor_ema_tau": 0.05}',
     ]
     first = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert first.returncode == 0, first.stderr[-3000:]
     names = sorted(p.name for p in out.glob("*.json"))
-    assert names == ["chunked-2-s0.json", "planning-2-s0.json", "sac-1-s0.json", "sac-2-s0.json", "srl-2-s0.json"]
+    assert names == [
+        "chunked-2-s0.json",
+        "planning-2-s0.json",
+        "planning-trained-2-s0.json",
+        "sac-1-s0.json",
+        "sac-2-s0.json",
+        "srl-2-s0.json",
+        "srl-trained-2-s0.json",
+    ]
     record = json.loads((out / "srl-2-s0.json").read_text())
-    assert len(record["mean_returns"]) == 16 and record["budget"] == 400 and record["torch_threads"] == 1
+    assert len(record["mean_returns_final"]) == 16 and len(record["mean_returns_best"]) == 16
+    assert record["budget"] == 400 and record["torch_threads"] == 1 and record["srl_kwargs"] == {"actor_ema_tau": 0.05}
+    # the learning curve: every eval_freq primitive steps, at J and at ASL 1; the best checkpoint is one of them
+    assert [point["step"] for point in record["curve"]] == [200, 400]
+    assert (
+        record["best_step"] in (200, 400) and max(p["return_at_j"] for p in record["curve"]) == record["best_eval_return_at_j"]
+    )
+    sac_2 = json.loads((out / "sac-2-s0.json").read_text())
+    assert [point["step"] for point in sac_2["curve"]] == [200, 400]  # primitive steps, also for SAC-J
+    trained = json.loads((out / "srl-trained-2-s0.json").read_text())
+    assert trained["train_wall_clock_s"] == record["train_wall_clock_s"]  # the same run, acting with the trained actor
     assert {"torch", "stable_baselines3", "sb3_srl"} <= set(record["versions"]) and "reproduce.py" in record["command"]
     assert record["train_primitive_steps_per_s"] > 0
     summary = (out / "summary.md").read_text()
     assert "| SRL-2 | 2 | 1 |" in summary and "| online planning-2 |" in summary and "| chunked SAC-2 |" in summary
-    assert (out / "fas_vs_asl.png").read_bytes().startswith(b"\x89PNG")
+    assert "FAS, final model | FAS, best checkpoint" in summary and "(trained actor: the paper's policy)" in summary
+    for plot in ("fas_vs_asl.png", "learning_curves.png"):
+        assert (out / plot).read_bytes().startswith(b"\x89PNG")
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert "4 runs, 4 already finished, 0 to do" in second.stdout

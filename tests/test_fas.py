@@ -12,7 +12,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_srl import DEFAULT_ASLS, SRL, FASEvalCallback, evaluate_fas, fas
-from sb3_srl.fas import main as fas_main
+from sb3_srl.fas.__main__ import main as fas_main
 
 TINY = dict(policy_kwargs=dict(net_arch=dict(pi=[16], qf=[16]), gru_hidden_size=16), dynamics_net_arch=(16,))
 

@@ -54,7 +54,7 @@ def check_logs(venv, plans_per_env, infos_per_decision):
         got = logs[i]
         assert [(e, t) for e, t, _ in got] == [(e, t) for e, t, _ in expected]
         np.testing.assert_array_equal(np.array([a for _, _, a in got]), np.array([a for _, _, a in expected]))
-        assert [infos[i]["n_steps"] for infos in infos_per_decision] == cut
+        assert [infos[i]["n_primitive_steps"] for infos in infos_per_decision] == cut
 
 
 def run(wrapper, mode, length, n_decisions, plan_for):
@@ -71,7 +71,7 @@ def run(wrapper, mode, length, n_decisions, plan_for):
             executed = infos[i]["primitive_actions"]
             np.testing.assert_allclose(rewards[i], -np.sum(np.square(executed)), rtol=1e-5)
             np.testing.assert_allclose(infos[i]["primitive_rewards"].sum(), rewards[i], rtol=1e-5)
-            assert len(infos[i]["primitive_observations"]) == infos[i]["n_steps"]
+            assert len(infos[i]["primitive_observations"]) == infos[i]["n_primitive_steps"]
             if dones[i]:
                 # the reset observation is returned, the terminal one is in the info
                 assert obs[i][1] == 0
@@ -84,14 +84,14 @@ def run(wrapper, mode, length, n_decisions, plan_for):
 
 
 def test_sequence_mode(venv):
-    wrapper = SequenceVecWrapper(venv, seq_len=4)
+    wrapper = SequenceVecWrapper(venv, steps_per_decision=4)
     assert wrapper.action_space.shape == (4, 2)
     plans, infos = run(wrapper, "sequence", 4, 12, lambda i, a, k: list(a[:k]))
     check_logs(venv, plans, infos)
 
 
 def test_repeat_mode(venv):
-    wrapper = SequenceVecWrapper(venv, seq_len=3, mode="repeat")
+    wrapper = SequenceVecWrapper(venv, steps_per_decision=3, mode="repeat")
     assert wrapper.action_space == venv.action_space
     plans, infos = run(wrapper, "repeat", 1, 12, lambda i, a, k: [a] * k)
     check_logs(venv, plans, infos)
@@ -99,7 +99,7 @@ def test_repeat_mode(venv):
 
 def test_stochastic_steps(venv):
     wrapper = SequenceVecWrapper(venv, step_sampler=uniform_steps(1, 5), seed=3)
-    assert wrapper.seq_len == 5
+    assert wrapper.steps_per_decision == 5
     drawn = []
     plan_for = lambda i, a, k: drawn.append(k) or list(a[:k])
     plans, infos = run(wrapper, "sequence", 5, 15, plan_for)
@@ -109,7 +109,7 @@ def test_stochastic_steps(venv):
 
 def test_delay(venv):
     k, n = 3, 1
-    wrapper = SequenceVecWrapper(venv, seq_len=k, delay=n)
+    wrapper = SequenceVecWrapper(venv, steps_per_decision=k, delay=n)
     assert wrapper.action_space.shape == (k + n, 2)
     carry = [None] * N_ENVS
     episode_done = [False] * N_ENVS
@@ -138,7 +138,7 @@ def test_delay(venv):
 
 def test_monitor_counts_primitive_steps():
     venv = DummyVecEnv([make_env(i) for i in range(N_ENVS)])
-    wrapper = SequenceVecWrapper(venv, seq_len=4)
+    wrapper = SequenceVecWrapper(venv, steps_per_decision=4)
     wrapper.reset()
     for d in range(10):
         wrapper.step(decision_actions(d, 4, "sequence"))
@@ -151,23 +151,23 @@ def test_monitor_counts_primitive_steps():
 def test_bad_input():
     venv = DummyVecEnv([make_env(i) for i in range(N_ENVS)])
     with pytest.raises(TypeError, match="DummyVecEnv or SubprocVecEnv directly"):
-        SequenceVecWrapper(VecNormalize(venv), seq_len=2)
+        SequenceVecWrapper(VecNormalize(venv), steps_per_decision=2)
     with pytest.raises(ValueError, match="Unknown mode"):
-        SequenceVecWrapper(venv, seq_len=2, mode="hold")
-    with pytest.raises(ValueError, match="`seq_len` must be an integer >= 1"):
-        SequenceVecWrapper(venv, seq_len=0)
-    with pytest.raises(ValueError, match="Give `seq_len`"):
+        SequenceVecWrapper(venv, steps_per_decision=2, mode="hold")
+    with pytest.raises(ValueError, match="`steps_per_decision` must be an integer >= 1"):
+        SequenceVecWrapper(venv, steps_per_decision=0)
+    with pytest.raises(ValueError, match="Give `steps_per_decision`"):
         SequenceVecWrapper(venv)
     with pytest.raises(ValueError, match="`delay` must be an integer with 0 <= delay < k"):
-        SequenceVecWrapper(venv, seq_len=2, delay=2)
+        SequenceVecWrapper(venv, steps_per_decision=2, delay=2)
     with pytest.raises(ValueError, match="low <= high"):
         uniform_steps(3, 1)
-    wrapper = SequenceVecWrapper(venv, seq_len=4)
+    wrapper = SequenceVecWrapper(venv, steps_per_decision=4)
     wrapper.reset()
     with pytest.raises(ValueError, match="this decision needs 4"):
         wrapper.step(np.zeros((N_ENVS, 2, 2), np.float32))
     with pytest.raises(ValueError, match="sequence mode takes sequences of shape"):
         wrapper.step(np.zeros((N_ENVS, 2), np.float32))
-    repeat = SequenceVecWrapper(venv, seq_len=4, mode="repeat")
+    repeat = SequenceVecWrapper(venv, steps_per_decision=4, mode="repeat")
     with pytest.raises(ValueError, match="repeat mode takes one action per env"):
         repeat.step(np.zeros((N_ENVS, 4, 2), np.float32))

@@ -12,8 +12,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-from sb3_srl import SRL, DynamicsModelLearner, SequenceReplayBuffer
-from sb3_srl.common.buffers import SequenceReplayBufferSamples, split_samples
+from sb3_srl import SRL, DynamicsModelLearner, DynamicsModelTrainer, SequenceReplayBuffer
+from sb3_srl.srl.buffers import SequenceReplayBufferSamples, split_samples
 from tests.envs import CadenceEnv
 
 TINY = dict(policy_kwargs=dict(net_arch=dict(pi=[16], qf=[16]), gru_hidden_size=16), dynamics_net_arch=(16,))
@@ -125,11 +125,27 @@ def test_replay_buffer_contents():
     assert sample.prev_actions.shape == sample.actions.shape == (32, 2)
 
 
-def test_replay_buffer_requires_prev_action():
+def test_replay_buffer_derives_prev_actions_per_env():
+    """Each env's previous action is its previous row's, zeros after its episode ended, after start_episodes and at first."""
     env = CadenceEnv()
-    buffer = SequenceReplayBuffer(10, env.observation_space, env.action_space)
-    with pytest.raises(ValueError, match="prev_action"):
-        buffer.add(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 2)), np.zeros(1), np.zeros(1), [{}])
+    buffer = SequenceReplayBuffer(8, env.observation_space, env.action_space, n_envs=2)  # 4 rows of 2 envs
+    obs = np.zeros((2, 3))
+
+    def add(actions, dones):
+        buffer.add(obs, obs, np.array(actions, dtype=np.float32), np.zeros(2), np.array(dones), [{}, {}])
+
+    add([[0.1, 0.1], [0.2, 0.2]], [False, True])
+    add([[0.3, 0.3], [0.4, 0.4]], [False, False])
+    add([[0.5, 0.5], [0.6, 0.6]], [True, False])
+    buffer.start_episodes()  # e.g. the envs were reset by a new learn()
+    add([[0.7, 0.7], [0.8, 0.8]], [False, False])
+    add([[0.9, 0.9], [1.0, 1.0]], [False, False])  # the buffer is full: this row overwrites row 0
+    expected = [[[0.7, 0.7], [0.8, 0.8]], [[0.1, 0.1], [0.0, 0.0]], [[0.3, 0.3], [0.4, 0.4]], [[0.0, 0.0], [0.0, 0.0]]]
+    np.testing.assert_allclose(buffer.prev_actions, expected)
+    # sampled together with their transitions (same env indices)
+    data = buffer.sample(64)
+    rows = {round(float(a[0]), 3): round(float(p[0]), 3) for a, p in zip(data.actions.numpy(), data.prev_actions.numpy())}
+    assert rows == {0.9: 0.7, 1.0: 0.8, 0.3: 0.1, 0.4: 0.0, 0.5: 0.3, 0.6: 0.4, 0.7: 0.0, 0.8: 0.0}
 
 
 def test_split_samples_into_consecutive_views():
@@ -184,15 +200,15 @@ def test_save_load_round_trip(tmp_path):
     np.testing.assert_array_equal(model.predict_sequence(obs, 10), loaded.predict_sequence(obs, 10))
     for name in ("dynamics", "dynamics_target"):
         for a, b in zip(
-            getattr(model.dynamics_learner, name).parameters(), getattr(loaded.dynamics_learner, name).parameters()
+            getattr(model.dynamics_trainer, name).parameters(), getattr(loaded.dynamics_trainer, name).parameters()
         ):
             th.testing.assert_close(a, b, rtol=0, atol=0)
     for a, b in zip(model.critic_target.parameters(), loaded.critic_target.parameters()):
         th.testing.assert_close(a, b, rtol=0, atol=0)
     th.testing.assert_close(model.log_ent_coef, loaded.log_ent_coef)
-    assert loaded.dynamics_learner.optimizer.state_dict()["state"], "the model's optimizer state was lost"
-    assert str(loaded.dynamics_learner.optimizer.state_dict()["state"][0]["step"]) == str(
-        model.dynamics_learner.optimizer.state_dict()["state"][0]["step"]
+    assert loaded.dynamics_trainer.optimizer.state_dict()["state"], "the model's optimizer state was lost"
+    assert str(loaded.dynamics_trainer.optimizer.state_dict()["state"][0]["step"]) == str(
+        model.dynamics_trainer.optimizer.state_dict()["state"][0]["step"]
     )
 
     loaded.set_env(make_vec_env("Pendulum-v1", n_envs=1))
@@ -280,23 +296,20 @@ def test_user_callbacks_do_not_remove_the_model_learner():
     assert any(not th.equal(a, b) for a, b in zip(before, model.dynamics.parameters()))
 
 
-def test_dynamics_learner_next_to_sac(tmp_path):
+def test_dynamics_learner_next_to_sac(tmp_path, monkeypatch):
     sac = SAC("MlpPolicy", "Pendulum-v1", learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[16]), seed=0)
     learner = DynamicsModelLearner(net_arch=(32,), learning_rate=1e-3)
-    learner.build(sac.observation_space, sac.action_space)
-    untrained = [p.clone() for p in learner.dynamics.parameters()]
     updates = []
-    train_step = learner.train_step
-    learner.train_step = lambda data: updates.append(1) or train_step(data)
+    train_step = DynamicsModelTrainer.train_step
+    monkeypatch.setattr(DynamicsModelTrainer, "train_step", lambda self, data: updates.append(1) or train_step(self, data))
     sac.learn(250, callback=learner)
     # one model update per SAC gradient step
     assert len(updates) == sac._n_updates == 200
     data = sac.replay_buffer.sample(256)
+    untrained = DynamicsModelTrainer(sac.observation_space, sac.action_space, net_arch=(32,))
     with th.no_grad():
         mse = th.mean((learner.dynamics(data.observations, data.actions) - data.next_observations) ** 2).item()
-        for p, p0 in zip(learner.dynamics.parameters(), untrained):
-            p.copy_(p0)
-        untrained_mse = th.mean((learner.dynamics(data.observations, data.actions) - data.next_observations) ** 2).item()
+        untrained_mse = th.mean((untrained.dynamics(data.observations, data.actions) - data.next_observations) ** 2).item()
     assert mse < 0.5 * untrained_mse, (mse, untrained_mse)
 
     learner.save(tmp_path / "dyn.pt")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from sb3_srl.common.fas import FAS_CONSTANTS
+from sb3_srl.fas import FAS_CONSTANTS
 
 pytest.importorskip("rl_zoo3")
 
@@ -77,7 +77,7 @@ def test_yaml_files():
             (callback,) = hp["callback"]
             assert set(callback) == {"sb3_srl.FASEvalCallback"}
         # SAC-J: the same primitive budget, counted in decisions
-        j = sac_j[env_id]["vec_env_wrapper"][0]["sb3_srl.SequenceVecWrapper"]["seq_len"]
+        j = sac_j[env_id]["vec_env_wrapper"][0]["sb3_srl.SequenceVecWrapper"]["steps_per_decision"]
         assert sac_j[env_id]["vec_env_wrapper"][0]["sb3_srl.SequenceVecWrapper"]["mode"] == "repeat"
         assert sac_j[env_id]["n_timesteps"] * j == sac[env_id]["n_timesteps"]
         assert sac_j[env_id]["learning_starts"] * j == sac[env_id]["learning_starts"]

@@ -1,0 +1,1 @@
+"""What the algorithm, the FAS stack and the baselines share."""

@@ -16,7 +16,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_srl.common.gru_rollout import sample_sequence
+from sb3_srl.srl.rollout import gru_rollout
 
 
 class SequenceActor(BasePolicy):
@@ -37,9 +37,6 @@ class SequenceActor(BasePolicy):
     :param gru_hidden_size: Size of the GRU's hidden state
     :param activation_fn: Activation function of the encoder
     :param normalize_images: Whether to normalize images or not, dividing by 255.0
-    :param recompute_rollout: Keep only the GRU's hidden states for the actor update's backward pass and
-        recompute the gates there: the same gradients, one hidden-sized row per step kept instead of five,
-        a slower actor update (see docs/performance.md)
     """
 
     def __init__(
@@ -52,7 +49,6 @@ class SequenceActor(BasePolicy):
         gru_hidden_size: int = 256,
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = True,
-        recompute_rollout: bool = False,
     ):
         super().__init__(
             observation_space,
@@ -65,7 +61,6 @@ class SequenceActor(BasePolicy):
         self.features_dim = features_dim
         self.gru_hidden_size = gru_hidden_size
         self.activation_fn = activation_fn
-        self.recompute_rollout = recompute_rollout
         action_dim = get_action_dim(action_space)
         self.action_dim = action_dim
         self.encoder = nn.Sequential(*create_mlp(features_dim, gru_hidden_size, net_arch, activation_fn))
@@ -82,7 +77,6 @@ class SequenceActor(BasePolicy):
                 gru_hidden_size=self.gru_hidden_size,
                 activation_fn=self.activation_fn,
                 features_extractor=self.features_extractor,
-                recompute_rollout=self.recompute_rollout,
             )
         )
         return data
@@ -102,24 +96,19 @@ class SequenceActor(BasePolicy):
         :param prev_action: Scaled action executed before the decision, shape (batch, action_dim)
         :param n_actions: Number of actions to produce
         :param deterministic: Use the mean actions (fed back as such) instead of sampling
-        :param with_log_prob: Also return the log-probability of each sampled action
+        :param with_log_prob: Also return the log-probability of each action
         :return: Scaled actions, shape (batch, n_actions, action_dim), and log-probs (batch, n_actions) or None
         """
         h = self.encoder(self.extract_features(obs, self.features_extractor))
         action = prev_action.to(h.dtype)
-        if not deterministic:
-            # Sampled sequences (training, stochastic acting) in one autograd node that keeps little memory.
+        if deterministic:
+            # Zero noise: the mean actions, fed back
+            noise = h.new_zeros(n_actions, *action.shape)
+        else:
             # One draw per step, in step order: the same random stream as sampling inside a step-by-step loop
             noise = th.stack([th.randn_like(action) for _ in range(n_actions)])
-            actions, log_prob = sample_sequence(self.gru, self.mu, self.log_std, h, action, noise, self.recompute_rollout)
-            return actions, log_prob if with_log_prob else None
-        # Deterministic: the mean action is fed back
-        actions = []
-        for _ in range(n_actions):
-            h = self.gru(action, h)
-            action = th.tanh(self.mu(h))
-            actions.append(action)
-        return th.stack(actions, dim=1), None
+        actions, log_prob = gru_rollout(self.gru, self.mu, self.log_std, h, action, noise)
+        return actions, log_prob if with_log_prob else None
 
     def forward(self, obs: PyTorchObs, prev_action: th.Tensor, n_actions: int = 1, deterministic: bool = False) -> th.Tensor:
         return self.rollout(obs, prev_action, n_actions, deterministic)[0]
@@ -135,7 +124,7 @@ class SequencePolicy(BasePolicy):
     Policy class for SRL: a :class:`SequenceActor` plus SB3's twin ``ContinuousCritic`` and its target.
 
     Built like SB3's ``SACPolicy``; the dynamics model is not part of the policy (it is only needed for
-    training and lives in the algorithm's :class:`~sb3_srl.common.dynamics.DynamicsModelLearner`).
+    training and lives in the algorithm's :class:`~sb3_srl.srl.dynamics.DynamicsModelTrainer`).
 
     :param observation_space: Observation space
     :param action_space: Action space
@@ -152,8 +141,6 @@ class SequencePolicy(BasePolicy):
     :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
     :param n_critics: Number of critic networks to create
     :param share_features_extractor: Whether to share the features extractor between actor and critic
-    :param recompute_rollout: Recompute the actor's GRU gates in the actor update's backward pass instead of
-        keeping them: the same gradients with less memory, a slower actor update (see docs/performance.md)
     :param actor_ema: Also keep ``actor_ema``, an exponential moving average of the actor's weights (SRL's
         ``actor_ema_tau`` updates it); deterministic actions then come from it while ``use_actor_ema`` is True
     """
@@ -178,7 +165,6 @@ class SequencePolicy(BasePolicy):
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 2,
         share_features_extractor: bool = False,
-        recompute_rollout: bool = False,
         actor_ema: bool = False,
     ):
         super().__init__(
@@ -199,9 +185,6 @@ class SequencePolicy(BasePolicy):
         self.net_arch = net_arch
         self.activation_fn = activation_fn
         self.gru_hidden_size = gru_hidden_size
-        if not isinstance(recompute_rollout, bool):
-            raise ValueError(f"`recompute_rollout` must be True or False, got {recompute_rollout!r}.")
-        self.recompute_rollout = recompute_rollout
         if not isinstance(actor_ema, bool):
             raise ValueError(f"`actor_ema` must be True or False, got {actor_ema!r}.")
         self.use_actor_ema = actor_ema
@@ -215,7 +198,6 @@ class SequencePolicy(BasePolicy):
             **self.net_args,
             "net_arch": actor_arch,
             "gru_hidden_size": gru_hidden_size,
-            "recompute_rollout": self.recompute_rollout,
         }
         self.critic_kwargs = {
             **self.net_args,
@@ -262,7 +244,6 @@ class SequencePolicy(BasePolicy):
                 features_extractor_class=self.features_extractor_class,
                 features_extractor_kwargs=self.features_extractor_kwargs,
                 share_features_extractor=self.share_features_extractor,
-                recompute_rollout=self.recompute_rollout,
                 actor_ema=self.actor_ema is not None,
             )
         )

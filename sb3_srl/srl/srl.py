@@ -9,7 +9,7 @@ from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import is_image_space
@@ -17,26 +17,15 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
-from sb3_srl.common.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
-from sb3_srl.common.dynamics import DynamicsModelLearner
-from sb3_srl.common.min_q import min_q_values
+from sb3_srl.common.utils import check_positive_int
+from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
+from sb3_srl.srl.dynamics import DynamicsModelTrainer, check_dynamics_args
 from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
 
 SelfSRL = TypeVar("SelfSRL", bound="SRL")
 
-# Rows x seq_len per actor-update pass on CPU when ``actor_micro_batch_size`` is None. What the actor update keeps
-# for its backward pass grows with rows x seq_len (SRL-16 at batch 256: ~21 MB of GRU gates and states). Measured
-# with benchmarks/actor_memory.py (SRL-16): 128-row passes cut the run's peak RSS by 11-14 MB, for an actor update
-# 2% (1 torch thread) to 9% (2 threads) slower; shorter sequences (SRL-4, SRL-8 at batch 256) keep one pass.
-CPU_ACTOR_ROW_STEPS = 2048
-
 # Rollout/prediction state: (queued scaled actions (n, J, d), index of the next one (n,), previous scaled action (n, d))
 SequenceState = tuple[np.ndarray, np.ndarray, np.ndarray]
-
-
-def _check_positive_int(name: str, value: Any) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"`{name}` must be an integer >= 1, got {value!r}.")
 
 
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
@@ -74,9 +63,11 @@ class SRL(SAC):
 
     A GRU actor turns one observation into ``seq_len`` primitive actions, executed open loop. The twin
     critics are trained model-free on real primitive transitions, exactly as in SAC. A learned dynamics
-    model (see :class:`~sb3_srl.common.dynamics.DynamicsModelLearner`) fills in the states between the
-    actions of a sequence, so the critic can score each of them when the actor is trained. After training
-    the actor runs alone: no model calls at deployment.
+    model (``dynamics_trainer``, a :class:`~sb3_srl.srl.dynamics.DynamicsModelTrainer`) fills in the states
+    between the actions of a sequence, so the critic can score each of them when the actor is trained. After
+    training the actor runs alone: no model calls at deployment. ``train()`` runs one gradient step as in
+    SB3's SAC, in the reference's order: critic, model, actor and entropy coefficient (every ``policy_delay``
+    steps), target networks.
 
     Every argument shared with SB3's ``SAC`` has SAC's meaning and default; ``num_timesteps``,
     ``learning_starts``, ``train_freq`` and ``gradient_steps`` count primitive env steps.
@@ -95,7 +86,7 @@ class SRL(SAC):
     :param gradient_steps: How many gradient steps to do after each rollout (see ``train_freq``);
         ``-1`` means as many gradient steps as steps done in the environment during the rollout.
     :param action_noise: the action noise type (None by default), added to every primitive action
-    :param replay_buffer_class: Replay buffer class to use: :class:`~sb3_srl.common.buffers.SequenceReplayBuffer`
+    :param replay_buffer_class: Replay buffer class to use: :class:`~sb3_srl.srl.buffers.SequenceReplayBuffer`
         (the default) or a subclass of it, since the actor needs the previous actions.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
     :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
@@ -121,15 +112,14 @@ class SRL(SAC):
     :param dynamics_learning_rate: learning rate of the dynamics model
     :param dynamics_tau: soft update coefficient of the target dynamics model (used in the actor's rollout)
     :param actor_micro_batch_size: the actor update runs its minibatch in micro-batches of this many rows and
-        sums their gradients (the same gradient as one pass, with less memory); ``None``: on CPU, passes of
-        at most ``CPU_ACTOR_ROW_STEPS`` (2,048) rows x seq_len (128 rows for seq_len 16, one pass of 256 rows
-        up to seq_len 8), on other devices the whole batch (memory is rarely the limit there, and every extra
-        pass costs kernel launches)
+        sums their gradients: the same gradient as one pass, with less memory, for large batches or long
+        sequences on a small GPU; ``None``: one pass
     :param actor_ema_tau: soft-update coefficient of ``policy.actor_ema``, a Polyak average of the actor's weights
         updated every gradient step, which then gives the deterministic actions (evaluation, ``predict_sequence``,
         FAS, deployment); training is unchanged. The first updates average faster (coefficient
         ``max(actor_ema_tau, 9 / (10 + n_updates))``), so short runs do not act with their initial weights.
-        ``None``: no average, the trained actor acts (the paper's method)
+        ``None``: no average, the trained actor acts (the paper's method). Why the average is the default:
+        docs/srl.md (the trained actor's low-frequency returns swing from one evaluation to the next)
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -139,7 +129,7 @@ class SRL(SAC):
     policy: SequencePolicy  # type: ignore[assignment]
     actor: SequenceActor  # type: ignore[assignment]
     replay_buffer: SequenceReplayBuffer  # type: ignore[assignment]
-    dynamics_learner: DynamicsModelLearner
+    dynamics_trainer: DynamicsModelTrainer
 
     def __init__(
         self,
@@ -176,14 +166,14 @@ class SRL(SAC):
         dynamics_learning_rate: float = 3e-4,
         dynamics_tau: float = 0.005,
         actor_micro_batch_size: int | None = None,
-        actor_ema_tau: float | None = None,
+        actor_ema_tau: float | None = 0.001,
         _init_setup_model: bool = True,
     ):
         # Checked before the env is built, so that bad settings fail at once
-        _check_positive_int("seq_len", seq_len)
-        _check_positive_int("policy_delay", policy_delay)
+        check_positive_int("seq_len", seq_len)
+        check_positive_int("policy_delay", policy_delay)
         if actor_micro_batch_size is not None:
-            _check_positive_int("actor_micro_batch_size", actor_micro_batch_size)
+            check_positive_int("actor_micro_batch_size", actor_micro_batch_size)
         if actor_ema_tau is not None:
             if isinstance(actor_ema_tau, bool) or not isinstance(actor_ema_tau, (int, float)) or not 0 < actor_ema_tau <= 1:
                 raise ValueError(
@@ -210,15 +200,12 @@ class SRL(SAC):
             check_spaces(env.observation_space, env.action_space)
         self.seq_len = int(seq_len)
         self.policy_delay = int(policy_delay)
-        self.dynamics_net_arch = tuple(dynamics_net_arch)
+        self.dynamics_net_arch = check_dynamics_args(dynamics_net_arch, dynamics_learning_rate, dynamics_tau)
         self.dynamics_learning_rate = dynamics_learning_rate
         self.dynamics_tau = dynamics_tau
         self.actor_micro_batch_size = None if actor_micro_batch_size is None else int(actor_micro_batch_size)
         self.actor_ema_tau = None if actor_ema_tau is None else float(actor_ema_tau)
-        # Built now, so that bad settings fail at construction; its networks are built in _setup_model()
-        self.dynamics_learner = DynamicsModelLearner(self.dynamics_net_arch, dynamics_learning_rate, dynamics_tau)
         self._rollout_state: SequenceState | None = None
-        self._prev_actions: np.ndarray | None = None
 
         super().__init__(
             policy,
@@ -254,19 +241,22 @@ class SRL(SAC):
             self._setup_model()
 
     def _setup_model(self) -> None:
-        check_spaces(self.observation_space, self.action_space)
         # OffPolicyAlgorithm adds SAC's gSDE flag, which the sequence policy does not take
         self.policy_kwargs.pop("use_sde", None)
         super()._setup_model()
-        self.dynamics_learner = DynamicsModelLearner(self.dynamics_net_arch, self.dynamics_learning_rate, self.dynamics_tau)
-        self.dynamics_learner.driven_by_algorithm = True
-        self.dynamics_learner.build(self.observation_space, self.action_space, self.device)
+        self.dynamics_trainer = DynamicsModelTrainer(
+            self.observation_space,
+            self.action_space,
+            self.dynamics_net_arch,
+            self.dynamics_learning_rate,
+            self.dynamics_tau,
+            self.device,
+        )
 
     @property
     def dynamics(self) -> th.nn.Module:
-        """The learned dynamics model (the online one; ``dynamics_learner.dynamics_target`` is its EMA)."""
-        assert self.dynamics_learner.dynamics is not None
-        return self.dynamics_learner.dynamics
+        """The learned dynamics model (the online one; ``dynamics_trainer.dynamics_target`` is its EMA)."""
+        return self.dynamics_trainer.dynamics
 
     # ------------------------------------------------------------------ training
 
@@ -277,7 +267,7 @@ class SRL(SAC):
             optimizers += [self.ent_coef_optimizer]
         self._update_learning_rate(optimizers)
 
-        critic_losses, actor_losses, ent_coefs, ent_coef_losses = [], [], [], []
+        critic_losses, dynamics_losses, actor_losses, ent_coefs, ent_coef_losses = [], [], [], [], []
         for gradient_step in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             ent_coef = self._current_ent_coef()
@@ -285,7 +275,7 @@ class SRL(SAC):
             critic_losses.append(self._critic_step(replay_data, ent_coef))
             # The model and the actor share a second, independent minibatch (as in the authors' code)
             model_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            self.dynamics_learner.train_step(model_data)  # logs train/dynamics_loss itself
+            dynamics_losses.append(self.dynamics_trainer.train_step(model_data))
             if self._n_updates % self.policy_delay == 0:
                 actor_loss, ent_coef_loss = self._actor_step(model_data, ent_coef)
                 actor_losses.append(actor_loss)
@@ -307,6 +297,7 @@ class SRL(SAC):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/ent_coef", mean(ent_coefs))
         self.logger.record("train/critic_loss", mean(critic_losses))
+        self.logger.record("train/dynamics_loss", mean(dynamics_losses))
         if actor_losses:
             self.logger.record("train/actor_loss", mean(actor_losses))
         if ent_coef_losses:
@@ -351,37 +342,37 @@ class SRL(SAC):
         )
         assert log_prob is not None
         states = [replay_data.observations.float()]
-        target_model = self.dynamics_learner.dynamics_target
+        target_model = self.dynamics_trainer.dynamics_target
         with th.no_grad():
             for j in range(self.seq_len - 1):
-                states.append(target_model(states[-1], actions[:, j]))  # type: ignore[misc]
-        # All J (state, action) pairs through the critic in batched calls, differentiable in the actions only
+                states.append(target_model(states[-1], actions[:, j]))
+        # All J (state, action) pairs through the critic in one call
         batch = actions.shape[0]
-        flat_states = th.stack(states, dim=1).flatten(0, 1)
-        min_q = min_q_values(self.critic, flat_states, actions.flatten(0, 1)).view(batch, self.seq_len)
+        q_values = self.critic(th.stack(states, dim=1).flatten(0, 1), actions.flatten(0, 1))
+        min_q = th.min(th.cat(q_values, dim=1), dim=1).values.view(batch, self.seq_len)
         # Mean over the batch, sum over the sequence: no discount over j, no division by J
         return (ent_coef * log_prob - min_q).mean(dim=0).sum(), log_prob
-
-    def _actor_micro_batch_rows(self, batch_size: int) -> int:
-        """Rows per actor-update pass: ``actor_micro_batch_size``, or the default rule (see the class docstring)."""
-        if self.actor_micro_batch_size is not None:
-            return self.actor_micro_batch_size
-        if self.device.type != "cpu":
-            return batch_size
-        return max(1, CPU_ACTOR_ROW_STEPS // self.seq_len)
 
     def _actor_step(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
         batch = replay_data.observations.shape[0]
         self.actor.optimizer.zero_grad()
         actor_loss, log_probs = th.zeros((), device=self.device), []
-        for part in split_samples(replay_data, self._actor_micro_batch_rows(batch)):
-            # Each part's loss is a mean over its rows: weighted by its share, the gradients sum to the batch's.
-            # The critic's weights get no gradient from the actor loss (min_q_values differentiates the actions only)
-            part_loss, part_log_prob = self.actor_loss(part, ent_coef)
-            part_loss = part_loss * (part_log_prob.shape[0] / batch)
-            part_loss.backward()
-            actor_loss += part_loss.detach()
-            log_probs.append(part_log_prob.detach())
+        # The critic scores J x batch pairs: frozen, it computes only dQ/da, not gradients for its own weights
+        actor_params = {id(param) for param in self.actor.parameters()}
+        frozen = [param for param in self.critic.parameters() if param.requires_grad and id(param) not in actor_params]
+        for param in frozen:
+            param.requires_grad_(False)
+        try:
+            for part in split_samples(replay_data, self.actor_micro_batch_size or batch):
+                # Each part's loss is a mean over its rows: weighted by its share, the gradients sum to the batch's
+                part_loss, part_log_prob = self.actor_loss(part, ent_coef)
+                part_loss = part_loss * (part_log_prob.shape[0] / batch)
+                part_loss.backward()
+                actor_loss += part_loss.detach()
+                log_probs.append(part_log_prob.detach())
+        finally:
+            for param in frozen:
+                param.requires_grad_(True)
         self.actor.optimizer.step()
         log_prob = th.cat(log_probs)
         ent_coef_loss = None
@@ -477,9 +468,8 @@ class SRL(SAC):
             # Warm-up: uniform random primitive actions, the policy is not consulted
             scaled_action = self.policy.scale_action(np.array([self.action_space.sample() for _ in range(n_envs)]))
         else:
-            assert self._rollout_state is not None and self._prev_actions is not None
-            queue, step, _ = self._rollout_state
-            _, self._rollout_state = self.predict(self._last_obs, (queue, step, self._prev_actions), deterministic=False)  # type: ignore[arg-type]
+            assert self._rollout_state is not None
+            _, self._rollout_state = self.predict(self._last_obs, self._rollout_state, deterministic=False)  # type: ignore[arg-type]
             scaled_action = self._rollout_state[2]
         if action_noise is not None:
             scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
@@ -495,19 +485,15 @@ class SRL(SAC):
         infos: list[dict[str, Any]],
     ) -> None:
         self._check_finite(new_obs, reward, dones, infos)  # type: ignore[arg-type]
-        assert self._prev_actions is not None and self._rollout_state is not None
-        prev_actions = self._prev_actions
-        # Route the previous actions through SB3's own _store_transition (VecNormalize, terminal obs)
-        add = replay_buffer.add
-        replay_buffer.add = lambda *args: add(*args, prev_action=prev_actions)  # type: ignore[method-assign]
-        try:
-            super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-        finally:
-            del replay_buffer.add
-        # Previous action for the next step; an episode that ended drops the rest of its sequence
-        self._prev_actions = np.array(buffer_action, dtype=np.float32).reshape(prev_actions.shape)
-        self._prev_actions[dones] = 0.0
-        self._rollout_state[1][dones] = self.seq_len
+        # The buffer derives the previous action of each transition from its own previous row
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        # What the GRU is fed at the next decision: the action executed (with its noise), none after an episode end
+        assert self._rollout_state is not None
+        queue, step, _ = self._rollout_state
+        prev = np.array(buffer_action, dtype=np.float32).reshape(len(dones), -1)
+        prev[dones] = 0.0
+        step[dones] = self.seq_len
+        self._rollout_state = (queue, step, prev)
 
     def _check_finite(self, new_obs: np.ndarray, reward: np.ndarray, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
         bad = [("reward", i) for i in np.flatnonzero(~np.isfinite(reward))]
@@ -542,17 +528,9 @@ class SRL(SAC):
                 np.full(n_envs, self.seq_len, dtype=np.int64),
                 np.zeros((n_envs, action_dim), dtype=np.float32),
             )
-            self._prev_actions = np.zeros((n_envs, action_dim), dtype=np.float32)
+            self.replay_buffer.start_episodes()
             self._check_finite(self._last_obs, np.zeros(n_envs), np.zeros(n_envs, dtype=bool), [{}] * n_envs)  # type: ignore[arg-type]
         return result
-
-    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
-        # The model learner is always installed, whatever callbacks the user passes
-        if callback is None:
-            callback = []
-        if not isinstance(callback, list):
-            callback = [callback]
-        return super()._init_callback(CallbackList([*callback, self.dynamics_learner]), progress_bar)
 
     def learn(
         self: SelfSRL,
@@ -575,13 +553,13 @@ class SRL(SAC):
     # ------------------------------------------------------------------ save / load
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "dynamics_learner", "_rollout_state", "_prev_actions"]
+        return [*super()._excluded_save_params(), "dynamics_trainer", "_rollout_state"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
         state_dicts += [
-            "dynamics_learner.dynamics",
-            "dynamics_learner.dynamics_target",
-            "dynamics_learner.optimizer",
+            "dynamics_trainer.dynamics",
+            "dynamics_trainer.dynamics_target",
+            "dynamics_trainer.optimizer",
         ]
         return state_dicts, variables

@@ -1,8 +1,6 @@
-"""The Frequency-Averaged Score (FAS) and the evaluation that measures it, for any SB3 model."""
+"""Evaluation at low decision frequencies: episodes at an ASL, and the FAS of any SB3 model."""
 
-import itertools
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -12,113 +10,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
-from sb3_srl.common.sequence_wrapper import SequenceVecWrapper, StepSampler
-
-#: 1 and the even numbers to 30
-DEFAULT_ASLS: tuple[int, ...] = (1, *range(2, 31, 2))
-#: The FAS divisor uses 30 although the ASL span is 29 (so the best possible FAS is 29/30)
-FAS_SPAN = 30
-
-#: (offset, max_reward) per env, the paper's constants on current Gymnasium ids
-FAS_CONSTANTS: dict[str, tuple[float, float]] = {
-    "Pendulum-v1": (1550.0, 1350.0),
-    "LunarLanderContinuous-v3": (0.0, 300.0),
-    "Hopper-v5": (0.0, 3600.0),
-    "Walker2d-v5": (0.0, 5000.0),
-    "Ant-v5": (0.0, 6500.0),
-    "HalfCheetah-v5": (0.0, 17000.0),
-    "Humanoid-v5": (0.0, 10500.0),
-    "InvertedPendulum-v5": (0.0, 1000.0),
-    "InvertedDoublePendulum-v5": (0.0, 9400.0),
-    "Reacher-v5": (65.0, 60.0),
-    "Swimmer-v5": (0.0, 350.0),
-}
-
-
-def check_asls(asls: Sequence[int]) -> tuple[int, ...]:
-    """
-    :param asls: Action-sequence lengths
-    :return: The ASLs as a tuple of ints, after checking they are non-empty, positive integers, strictly increasing
-    """
-    values = tuple(asls)
-    if len(values) == 0:
-        raise ValueError("The ASL list is empty: give at least one action-sequence length, e.g. (1, 2, 4, ..., 30).")
-    for k in values:
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
-            raise ValueError(f"ASLs must be positive integers, got {k!r} in {list(values)}.")
-    if any(b <= a for a, b in itertools.pairwise(values)):
-        raise ValueError(f"ASLs must be strictly increasing (sorted, no repeats), got {list(values)}.")
-    return tuple(int(k) for k in values)
-
-
-def fas_constants(
-    env_id: str | None = None, offset: float | None = None, max_reward: float | None = None
-) -> tuple[float, float]:
-    """
-    The FAS constants for an env: the ones given, else the paper's for a known env id.
-
-    :param env_id: Gymnasium env id
-    :param offset: Added to every mean return (overrides the known value)
-    :param max_reward: Normaliser (overrides the known value)
-    :return: (offset, max_reward)
-    """
-    known = FAS_CONSTANTS.get(env_id) if env_id is not None else None
-    if offset is None or max_reward is None:
-        if known is None:
-            missing = " and ".join(name for name, v in (("offset", offset), ("max_reward", max_reward)) if v is None)
-            raise ValueError(
-                f"No FAS constants are known for env {env_id!r} (known: {', '.join(FAS_CONSTANTS)}); "
-                f"give {missing} yourself (max_reward: the best return you expect; offset: added to returns, "
-                "e.g. to make them positive)."
-            )
-        offset = known[0] if offset is None else offset
-        max_reward = known[1] if max_reward is None else max_reward
-    if max_reward <= 0:
-        raise ValueError(f"`max_reward` must be > 0, got {max_reward}.")
-    return float(offset), float(max_reward)
-
-
-def fas(
-    mean_returns: Sequence[float],
-    asls: Sequence[int] = DEFAULT_ASLS,
-    env_id: str | None = None,
-    offset: float | None = None,
-    max_reward: float | None = None,
-) -> float:
-    """
-    Frequency-Averaged Score: trapezoid(mean_return(k) + offset, x = k) / (max_reward * 30).
-
-    :param mean_returns: Mean undiscounted return at each ASL
-    :param asls: The ASLs, same length as ``mean_returns``
-    :param env_id: Env id, for the paper's constants (see :data:`FAS_CONSTANTS`)
-    :param offset: Offset added to the returns (overrides the env's)
-    :param max_reward: Normaliser (overrides the env's)
-    :return: The FAS
-    """
-    asls = check_asls(asls)
-    returns = np.asarray(mean_returns, dtype=np.float64)
-    if returns.shape != (len(asls),):
-        raise ValueError(f"Got {returns.size} mean returns for {len(asls)} ASLs.")
-    offset, max_reward = fas_constants(env_id, offset, max_reward)
-    if len(asls) == 1:
-        # No area to integrate: the normalised score at that ASL, on the same scale
-        return float((returns[0] + offset) / max_reward)
-    return float(np.trapezoid(returns + offset, x=np.asarray(asls, dtype=np.float64)) / (max_reward * FAS_SPAN))
-
-
-@dataclass
-class FASResult:
-    """What :func:`evaluate_fas` measured."""
-
-    asls: list[int]
-    mean_returns: list[float]
-    std_returns: list[float]
-    decisions_per_episode: list[float]
-    fas: float
-    episode_returns: list[list[float]] = field(default_factory=list)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+from sb3_srl.common.utils import check_positive_int
+from sb3_srl.fas.score import DEFAULT_ASLS, FASResult, check_asls, fas, fas_constants
+from sb3_srl.fas.sequence_wrapper import SequenceVecWrapper, StepSampler
 
 
 def uses_sequences(model: Any) -> bool:
@@ -166,7 +60,12 @@ def run_episodes(
     """
     sequential = uses_sequences(model)
     wrapper = SequenceVecWrapper(
-        env, seq_len=k, mode="sequence" if sequential else "repeat", step_sampler=step_sampler, delay=delay, seed=seed
+        env,
+        steps_per_decision=k,
+        mode="sequence" if sequential else "repeat",
+        step_sampler=step_sampler,
+        delay=delay,
+        seed=seed,
     )
     n_envs = env.num_envs
     # Episodes per env as in SB3's evaluate_policy, so that short episodes do not dominate
@@ -243,8 +142,7 @@ def evaluate_fas(
     :return: Mean and std of the returns per ASL, decisions per episode, and the FAS
     """
     asls = check_asls(asls)
-    if isinstance(n_eval_episodes, bool) or not isinstance(n_eval_episodes, (int, np.integer)) or n_eval_episodes < 1:
-        raise ValueError(f"`n_eval_episodes` must be an integer >= 1, got {n_eval_episodes!r}.")
+    check_positive_int("n_eval_episodes", n_eval_episodes)
     if env_id is None and isinstance(env, str):
         env_id = env
     if env_id is not None:

@@ -9,7 +9,9 @@ from stable_baselines3.common.callbacks import BaseCallback, EventCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_srl.common.fas import DEFAULT_ASLS, _spec_id, check_asls, evaluate_fas, fas_constants
+from sb3_srl.common.utils import check_positive_int
+from sb3_srl.fas.evaluation import _spec_id, evaluate_fas
+from sb3_srl.fas.score import DEFAULT_ASLS, check_asls, fas_constants
 
 
 class FASEvalCallback(EventCallback):
@@ -58,10 +60,8 @@ class FASEvalCallback(EventCallback):
         verbose: int = 1,
     ):
         super().__init__(callback_on_new_best, verbose=verbose)
-        if isinstance(eval_freq, bool) or not isinstance(eval_freq, (int, np.integer)) or eval_freq < 1:
-            raise ValueError(f"`eval_freq` must be an integer >= 1 (timesteps between evaluations), got {eval_freq!r}.")
-        if isinstance(n_eval_episodes, bool) or not isinstance(n_eval_episodes, (int, np.integer)) or n_eval_episodes < 1:
-            raise ValueError(f"`n_eval_episodes` must be an integer >= 1, got {n_eval_episodes!r}.")
+        check_positive_int("eval_freq", eval_freq, "timesteps between evaluations")
+        check_positive_int("n_eval_episodes", n_eval_episodes)
         self.asls = check_asls(asls)
         if env_id is None and isinstance(eval_env, str):
             env_id = eval_env

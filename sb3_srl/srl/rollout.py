@@ -1,14 +1,12 @@
-"""The training-time GRU rollout of the sequence actor as one autograd node with a hand-written backward pass."""
-
-import math
+"""The sequence actor's GRU rollout (sampled and deterministic) as one autograd node with a hand-written backward."""
 
 import torch as th
+from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
 from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
 from torch import nn
 
-# Same epsilon as SB3's TanhBijector, so log-probs match SAC's
-TANH_EPS = 1e-6
-HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+# SB3's epsilon in the tanh correction of the log-probability
+TANH_EPSILON = SquashedDiagGaussianDistribution(1).epsilon
 
 
 def _gates(
@@ -24,7 +22,7 @@ def _gates(
 ) -> None:
     """One GRU cell's gates, written into ``rz`` (sigmoid r|z), ``n`` (candidate) and ``hidden_n`` (W_hn h + b_hn)."""
     hidden = h.shape[1]
-    # Straight into the outputs, no temporaries: this runs once per step, twice with recompute
+    # Straight into the outputs, no temporaries: this runs once per step
     th.addmm(bias_hh[: 2 * hidden], h, weight_hh[: 2 * hidden].t(), out=rz)
     rz.addmm_(x, weight_ih[: 2 * hidden].t()).add_(bias_ih[: 2 * hidden]).sigmoid_()
     th.addmm(bias_hh[2 * hidden :], h, weight_hh[2 * hidden :].t(), out=hidden_n)
@@ -33,21 +31,29 @@ def _gates(
 
 
 class GRURolloutFunction(th.autograd.Function):
-    """
-    J steps of ``h_j = GRUCell(a_{j-1}, h_{j-1})``, ``a_j = tanh(mu(h_j) + exp(clamp(log_std(h_j))) * noise_j)``
-    and the squashed-Gaussian log-probability of each a_j, with the sampled a_j fed back (and differentiated
-    through), exactly as the step-by-step loop of :meth:`~sb3_srl.srl.policies.SequenceActor.rollout`.
+    r"""
+    J steps of the sequence actor, with the sampled a_j fed back and differentiated through::
 
-    Why one node: autograd's graph of the loop holds about seven hidden-sized tensors per step (among them
-    the 3 * hidden gate matrix) in hundreds of small allocations, and accumulates the weight gradients
-    step by step through separate additions. This node keeps five hidden-sized rows per step (h, r and z,
-    n, the candidate's hidden part) in a few preallocated tensors and accumulates the weight gradients in
-    place. Per step it runs only what the next step needs; the log-probs, and the parts of the heads'
-    gradient that do not depend on the recurrence, are computed for all steps at once (on action-sized
-    tensors a kernel's cost is its call, not its arithmetic). With ``recompute`` it keeps only h and
-    recomputes the gates of each step in the backward pass (one more forward product per step: less
-    memory, a slower backward). PyTorch's gate order (r, z, n) and clamp semantics (gradient passes at the
-    bounds) are kept.
+        h_j = GRUCell(a_{j-1}, h_{j-1}),   [m_j | l_j] = heads(h_j),   s_j = exp(clamp(l_j, LOG_STD_MIN, LOG_STD_MAX))
+        u_j = m_j + s_j * eps_j,           a_j = tanh(u_j)
+        log pi_j = sum_d [-eps_j^2 / 2 - log s_j - log(2 pi) / 2] - sum_d log(1 - a_j^2 + 1e-6)
+
+    (SB3's squashed diagonal Gaussian; the noise eps_j is an input, so zero noise is the deterministic
+    rollout, mean actions fed back.) The backward pass runs the chain rule from the last step to the first.
+    With g_a the loss gradient reaching a_j (directly, and through the GRU input of step j + 1) and g_lp
+    the one reaching log pi_j: dL/du_j = (g_a + g_lp * 2 a_j / (1 - a_j^2 + 1e-6)) * (1 - a_j^2);
+    dL/dm_j = dL/du_j; dL/dl_j = (dL/du_j * eps_j * s_j - g_lp) inside the clamp's bounds (its gradient
+    passes at the bounds, as PyTorch's clamp). dL/dh_j collects heads^T [dL/dm_j | dL/dl_j] and the
+    gradient from step j + 1. Through the cell (PyTorch's gate order r, z, n;
+    h_j = (1 - z) * n + z * h_{j-1}, n = tanh(W_in a + b_in + r * (W_hn h + b_hn))): dL/dn = g_h (1 - z),
+    dL/d(pre-n) = dL/dn (1 - n^2), dL/dz = g_h (h_{j-1} - n), dL/dr = dL/d(pre-n) * (W_hn h + b_hn), each
+    sigmoid gate times s (1 - s); the weight gradients are these times the step's inputs, summed over steps.
+
+    Why one node instead of the plain loop over ``nn.GRUCell``: autograd's graph of the loop keeps about
+    seven hidden-sized tensors per step in hundreds of small allocations and accumulates the weight
+    gradients through separate additions; this node keeps five hidden-sized rows per step in a few
+    preallocated tensors, accumulates in place and computes the heads' non-recurrent terms for all steps at
+    once, for a faster actor update (docs/performance.md). The tests check it against the plain loop.
     """
 
     @staticmethod
@@ -64,7 +70,6 @@ class GRURolloutFunction(th.autograd.Function):
         bias_mu: th.Tensor,
         weight_log_std: th.Tensor,
         bias_log_std: th.Tensor,
-        recompute: bool,
     ) -> tuple[th.Tensor, th.Tensor]:
         n_steps, batch, action_dim = noise.shape
         hidden = h0.shape[1]
@@ -72,31 +77,32 @@ class GRURolloutFunction(th.autograd.Function):
         weight_heads = th.cat([weight_mu, weight_log_std])
         bias_heads = th.cat([bias_mu, bias_log_std])
         hs = h0.new_empty(n_steps + 1, batch, hidden)
-        # The gates of every step for the backward pass, or of one step at a time when it recomputes them
-        kept = 1 if recompute else n_steps
-        rz = h0.new_empty(kept, batch, 2 * hidden)
-        ns = h0.new_empty(kept, batch, hidden)
-        hidden_ns = h0.new_empty(kept, batch, hidden)
+        # The gates of every step, for the backward pass
+        rz = h0.new_empty(n_steps, batch, 2 * hidden)
+        ns = h0.new_empty(n_steps, batch, hidden)
+        hidden_ns = h0.new_empty(n_steps, batch, hidden)
         actions = h0.new_empty(n_steps + 1, batch, action_dim)
         heads = h0.new_empty(n_steps, batch, 2 * action_dim)
         hs[0] = h0
         actions[0] = prev_action
         # Only what feeds the next step runs per step; the log-probs follow for all steps at once
         for j in range(n_steps):
-            h, k = hs[j], 0 if recompute else j
-            _gates(h, actions[j], weight_ih, weight_hh, bias_ih, bias_hh, rz[k], ns[k], hidden_ns[k])
-            n, z = ns[k], rz[k, :, hidden:]
+            h = hs[j]
+            _gates(h, actions[j], weight_ih, weight_hh, bias_ih, bias_hh, rz[j], ns[j], hidden_ns[j])
+            n, z = ns[j], rz[j, :, hidden:]
             h_new = th.addcmul(n, z, h - n, out=hs[j + 1])  # (1 - z) * n + z * h
             head = th.addmm(bias_heads, h_new, weight_heads.t(), out=heads[j])
             std = head[:, action_dim:].clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
             th.tanh(th.addcmul(head[:, :action_dim], std, noise[j]), out=actions[j + 1])
-        log_std = heads[..., action_dim:].clamp(LOG_STD_MIN, LOG_STD_MAX)
-        gaussian = (-0.5 * noise.pow(2) - log_std - HALF_LOG_2PI).sum(dim=2)
-        log_prob = gaussian - th.log(1 - actions[1:].pow(2) + TANH_EPS).sum(dim=2)
-        ctx.recompute = recompute  # type: ignore[attr-defined]
-        gates = () if recompute else (rz, ns, hidden_ns)
+        # SB3's squashed-Gaussian log-probability, all steps at once
+        mean, log_std = heads[..., :action_dim].reshape(-1, action_dim), heads[..., action_dim:].reshape(-1, action_dim)
+        distribution = SquashedDiagGaussianDistribution(action_dim).proba_distribution(
+            mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        )
+        gaussian_actions = mean + distribution.distribution.scale * noise.reshape(-1, action_dim)
+        log_prob = distribution.log_prob(actions[1:].reshape(-1, action_dim), gaussian_actions).view(n_steps, batch)
         weights = (weight_ih, weight_hh, bias_ih, bias_hh, weight_heads)
-        ctx.save_for_backward(noise, *weights, hs, actions, heads, *gates)
+        ctx.save_for_backward(noise, *weights, hs, actions, heads, rz, ns, hidden_ns)
         # Batch first, as the actor returns them
         return actions[1:].transpose(0, 1).contiguous(), log_prob.t().contiguous()
 
@@ -104,8 +110,9 @@ class GRURolloutFunction(th.autograd.Function):
     def backward(  # type: ignore[override]
         ctx: th.autograd.function.FunctionCtx, grad_actions: th.Tensor | None, grad_log_prob: th.Tensor | None
     ) -> tuple[th.Tensor | None, ...]:
-        noise, weight_ih, weight_hh, bias_ih, bias_hh, weight_heads, hs, actions, heads, *gates = ctx.saved_tensors  # type: ignore[attr-defined]
-        recompute = ctx.recompute  # type: ignore[attr-defined]
+        noise, weight_ih, weight_hh, bias_ih, bias_hh, weight_heads, hs, actions, heads, rz_all, ns_all, hidden_ns_all = (
+            ctx.saved_tensors  # type: ignore[attr-defined]
+        )
         n_steps, batch, action_dim = noise.shape
         hidden = hs.shape[2]
         # Everything of the heads and the log-prob that does not depend on the recurrent gradient, all steps
@@ -120,11 +127,8 @@ class GRURolloutFunction(th.autograd.Function):
         grad_raw_direct = None
         if grad_log_prob is not None:
             grad_lp = grad_log_prob.t().unsqueeze(2)
-            grad_action_direct = grad_action_direct + grad_lp * 2 * sampled / (one_minus_a2 + TANH_EPS)
+            grad_action_direct = grad_action_direct + grad_lp * 2 * sampled / (one_minus_a2 + TANH_EPSILON)
             grad_raw_direct = grad_lp * in_bounds
-        if recompute:  # one step's gates at a time
-            gates = [hs.new_empty(1, batch, 2 * hidden), hs.new_empty(1, batch, hidden), hs.new_empty(1, batch, hidden)]
-        rz_all, ns_all, hidden_ns_all = gates
         grad_weight_ih, grad_weight_hh = th.zeros_like(weight_ih), th.zeros_like(weight_hh)
         grad_bias_hh = hs.new_zeros(3 * hidden)
         grad_bias_in = hs.new_zeros(hidden)  # the input side's candidate part (its r|z part is the hidden side's)
@@ -139,10 +143,8 @@ class GRURolloutFunction(th.autograd.Function):
                 grad_raw.sub_(grad_raw_direct[j])
             grad_h = grad_h.addmm(grad_heads[j], weight_heads)
             # GRU cell of step j: h_new = n + z * (h - n), n = tanh(x_n + r * hidden_n), r|z = sigmoid(...)
-            h, k = hs[j], 0 if recompute else j
-            rz, n, hidden_n = rz_all[k], ns_all[k], hidden_ns_all[k]
-            if recompute:
-                _gates(h, actions[j], weight_ih, weight_hh, bias_ih, bias_hh, rz, n, hidden_n)
+            h = hs[j]
+            rz, n, hidden_n = rz_all[j], ns_all[j], hidden_ns_all[j]
             r, z = rz[:, :hidden], rz[:, hidden:]
             grad_h_1mz = th.addcmul(grad_h, grad_h, z, value=-1)  # grad_h * (1 - z)
             grad_n_pre = th.addcmul(grad_h_1mz, grad_h_1mz * n, n, value=-1)  # * (1 - n^2)
@@ -177,19 +179,17 @@ class GRURolloutFunction(th.autograd.Function):
             grad_bias_heads[:action_dim],
             grad_weight_heads[action_dim:],
             grad_bias_heads[action_dim:],
-            None,
         )
         return tuple(grad if need else None for grad, need in zip(grads, needs))
 
 
-def sample_sequence(
+def gru_rollout(
     gru: nn.GRUCell,
     mu: nn.Linear,
     log_std: nn.Linear,
     h0: th.Tensor,
     prev_action: th.Tensor,
     noise: th.Tensor,
-    recompute: bool = False,
 ) -> tuple[th.Tensor, th.Tensor]:
     """
     :param gru: The actor's GRU cell
@@ -197,9 +197,8 @@ def sample_sequence(
     :param log_std: Log-std head (clamped to SB3's bounds)
     :param h0: Initial hidden state, shape (batch, hidden)
     :param prev_action: Scaled action before the decision, shape (batch, action_dim)
-    :param noise: Standard normal noise, shape (n_actions, batch, action_dim)
-    :param recompute: Keep only the hidden states for the backward pass and recompute the gates there
-    :return: Scaled sampled actions (batch, n_actions, action_dim) and their log-probs (batch, n_actions)
+    :param noise: Standard normal noise, shape (n_actions, batch, action_dim); zeros for the deterministic rollout
+    :return: Scaled actions (batch, n_actions, action_dim) and their log-probs (batch, n_actions)
     """
     return GRURolloutFunction.apply(  # type: ignore[no-any-return]
         h0,
@@ -213,5 +212,4 @@ def sample_sequence(
         mu.bias,
         log_std.weight,
         log_std.bias,
-        recompute,
     )

@@ -1,13 +1,4 @@
-"""
-Baselines that SRL is compared with, as policy-like objects that :func:`~sb3_srl.common.fas.evaluate_fas`
-and ``python -m sb3_srl.fas`` take:
-
-- :class:`OnlinePlanningPolicy`: model-based online planning with SRL's own learned model;
-- chunked SAC (action chunking): :class:`ChunkReplayBuffer` to train SB3 SAC on whole J-action chunks
-  through :class:`~sb3_srl.common.sequence_wrapper.SequenceVecWrapper`, and :class:`ChunkedPolicy` to act.
-
-SAC-J needs no code of its own: SB3 SAC trained through ``SequenceVecWrapper(venv, seq_len=J, mode="repeat")``.
-"""
+"""Chunked SAC (action chunking): SB3 SAC trained on whole J-action chunks, and the policy that acts with it."""
 
 from typing import Any
 
@@ -18,64 +9,13 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-
-class OnlinePlanningPolicy:
-    """
-    Online planning with SRL's learned dynamics model (reference, section 7): at a decision the actor
-    produces only the first action for the current (predicted) state, the target dynamics model predicts the
-    next state, and so on k times; the k actions are then executed open loop. Unlike SRL itself it calls the
-    model at deployment.
-
-    :param model: A trained SRL model
-    """
-
-    def __init__(self, model: Any):
-        if not hasattr(model, "dynamics_learner"):
-            raise TypeError(f"OnlinePlanningPolicy needs an SRL model (with a dynamics model), got {type(model).__name__}.")
-        self.model = model
-        self.policy = model.policy
-        self.observation_space = model.observation_space
-        self.action_space = model.action_space
-
-    @th.no_grad()
-    def predict_sequence(
-        self,
-        observation: np.ndarray,
-        n_actions: int,
-        deterministic: bool = True,
-        prev_action: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """
-        :param observation: Observations, shape (n_envs, *obs_shape)
-        :param n_actions: Number of actions k
-        :param deterministic: Mean actions
-        :param prev_action: Action executed before the decision, env units (zeros in scaled units if None)
-        :return: Actions in env units, shape (n_envs, k, *action_shape)
-        """
-        policy = self.policy
-        policy.set_training_mode(False)
-        obs, _ = policy.obs_to_tensor(observation)
-        batch = obs.shape[0]
-        prev = policy.prev_action_tensor(prev_action, batch)
-        state = obs.float()
-        target_model = self.model.dynamics_learner.dynamics_target
-        actions = []
-        for _ in range(n_actions):
-            action = policy.plan(state, prev, 1, deterministic)[:, 0]
-            actions.append(action)
-            state, prev = target_model(state, action), action
-        scaled_actions = th.stack(actions, dim=1).cpu().numpy()
-        return policy.unscale_action(scaled_actions.reshape(batch, n_actions, *self.action_space.shape))
-
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True):
-        """One action per observation (planning one step ahead is the actor itself)."""
-        return self.predict_sequence(observation, 1, deterministic)[:, 0], state
+from sb3_srl.common.buffers import sample_columns
 
 
 class ChunkReplayBuffer(ReplayBuffer):
     """
     Replay buffer for chunked SAC: a transition is one chunk of up to J primitive steps, executed open loop
-    by a :class:`~sb3_srl.common.sequence_wrapper.SequenceVecWrapper` (sequence mode). It stores the chunk
+    by a :class:`~sb3_srl.fas.sequence_wrapper.SequenceVecWrapper` (sequence mode). It stores the chunk
     reward sum_k gamma^k r_k and the bootstrap discount gamma^n for the n steps actually executed (fewer than
     J when the episode ended); SB3's SAC uses ``replay_data.discounts`` in its target.
 
@@ -84,7 +24,7 @@ class ChunkReplayBuffer(ReplayBuffer):
     :param action_space: The chunk action space, shape (J, *action_shape)
     :param device: PyTorch device
     :param n_envs: Number of parallel environments
-    :param optimize_memory_usage: Not supported (must be False)
+    :param optimize_memory_usage: Enable SB3's memory efficient variant (obs and next obs share one array)
     :param handle_timeout_termination: Handle timeout termination separately
     :param gamma: Per-primitive-step discount
     """
@@ -121,19 +61,11 @@ class ChunkReplayBuffer(ReplayBuffer):
             [np.sum(info["primitive_rewards"] * self.gamma ** np.arange(len(info["primitive_rewards"]))) for info in infos],
             dtype=np.float32,
         )
-        self.discounts[self.pos] = [self.gamma ** info["n_steps"] for info in infos]
+        self.discounts[self.pos] = [self.gamma ** info["n_primitive_steps"] for info in infos]
         super().add(obs, next_obs, action, chunk_rewards, done, infos)
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> ReplayBufferSamples:
-        env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
-        data = (
-            self._normalize_obs(self.observations[batch_inds, env_indices, :], env),
-            self.actions[batch_inds, env_indices, :],
-            self._normalize_obs(self.next_observations[batch_inds, env_indices, :], env),
-            (self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])).reshape(-1, 1),
-            self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env),
-            self.discounts[batch_inds, env_indices].reshape(-1, 1),
-        )
+        data = sample_columns(self, batch_inds, [self.discounts], env)
         return ReplayBufferSamples(*tuple(map(self.to_torch, data)))
 
 

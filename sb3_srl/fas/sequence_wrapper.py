@@ -8,6 +8,8 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
+from sb3_srl.common.utils import check_positive_int
+
 MODES = ("sequence", "repeat")
 
 StepSampler = Callable[[np.random.Generator, int], np.ndarray]
@@ -37,13 +39,13 @@ class SequenceVecWrapper(VecEnvWrapper):
     Executes ``k`` primitive actions per decision, per env, and returns the observation after them.
 
     - ``mode="sequence"``: ``step`` takes a sequence per env, shape (n_envs, L, *action_shape) with
-      L >= k + delay (a sequence policy's open-loop plan; the wrapper's action space has L = ``seq_len + delay``).
+      L >= k + delay (a sequence policy's open-loop plan; the wrapper's action space has L = ``steps_per_decision + delay``).
     - ``mode="repeat"``: ``step`` takes one action per env, held for k steps (SAC-J, i.e. frame-skip);
       the action space is the env's own, so an SB3 algorithm can train on it directly.
 
     The returned reward is the sum of the primitive rewards; ``infos[i]`` holds the last primitive step's
     info plus ``primitive_rewards``, ``primitive_observations`` (observation after each executed action),
-    ``primitive_actions`` and ``n_steps`` (k, or fewer when the episode ended). An episode that ends
+    ``primitive_actions`` and ``n_primitive_steps`` (k, or fewer when the episode ended). An episode that ends
     mid-sequence drops the rest of that sequence: the env is reset and its next episode starts with the next
     decision, like SB3's auto-reset (``terminal_observation`` in the info). Each env runs its own primitive
     loop, so the other envs' sequences are unaffected. Monitor statistics (inside the sub-envs) stay in
@@ -58,7 +60,7 @@ class SequenceVecWrapper(VecEnvWrapper):
     sub-envs directly, past any VecEnv wrapper (put VecNormalize and the like outside this wrapper).
 
     :param venv: The vectorized environment (DummyVecEnv or SubprocVecEnv)
-    :param seq_len: k, the primitive steps per decision (the largest k a sampler may draw when ``step_sampler`` is set)
+    :param steps_per_decision: k, the primitive steps per decision (with ``step_sampler``: the largest k it may draw)
     :param mode: ``"sequence"`` or ``"repeat"``
     :param step_sampler: Optional ``(rng, n_envs) -> k per env`` for stochastic decision intervals
     :param delay: Actuation delay n in primitive steps (0 <= n < the smallest k)
@@ -68,7 +70,7 @@ class SequenceVecWrapper(VecEnvWrapper):
     def __init__(
         self,
         venv: VecEnv,
-        seq_len: int | None = None,
+        steps_per_decision: int | None = None,
         mode: str = "sequence",
         step_sampler: StepSampler | None = None,
         delay: int = 0,
@@ -83,19 +85,20 @@ class SequenceVecWrapper(VecEnvWrapper):
             raise ValueError(f"Unknown mode {mode!r}: use one of {MODES}.")
         if not isinstance(venv.action_space, spaces.Box):
             raise TypeError(f"SequenceVecWrapper needs a Box action space, got {venv.action_space}.")
-        if seq_len is None:
-            seq_len = getattr(step_sampler, "max_steps", None)
-            if seq_len is None:
-                raise ValueError("Give `seq_len` (k), or a `step_sampler` with a `max_steps` attribute (see uniform_steps).")
-        if isinstance(seq_len, bool) or not isinstance(seq_len, (int, np.integer)) or seq_len < 1:
-            raise ValueError(f"`seq_len` must be an integer >= 1, got {seq_len!r}.")
-        min_steps = getattr(step_sampler, "min_steps", 1) if step_sampler is not None else int(seq_len)
+        if steps_per_decision is None:
+            steps_per_decision = getattr(step_sampler, "max_steps", None)
+            if steps_per_decision is None:
+                raise ValueError(
+                    "Give `steps_per_decision` (k), or a `step_sampler` with a `max_steps` attribute (see uniform_steps)."
+                )
+        check_positive_int("steps_per_decision", steps_per_decision)
+        min_steps = getattr(step_sampler, "min_steps", 1) if step_sampler is not None else int(steps_per_decision)
         if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or not 0 <= delay < min_steps:
             raise ValueError(
                 f"`delay` must be an integer with 0 <= delay < k (smallest k here: {min_steps}), got {delay!r}: "
                 "a plan that arrives after its whole interval never acts."
             )
-        self.seq_len = int(seq_len)
+        self.steps_per_decision = int(steps_per_decision)
         self.mode = mode
         self.delay = int(delay)
         self.step_sampler = step_sampler
@@ -103,7 +106,7 @@ class SequenceVecWrapper(VecEnvWrapper):
         action_space = venv.action_space
         self.primitive_action_space = action_space
         if mode == "sequence":
-            length = self.seq_len + self.delay
+            length = self.steps_per_decision + self.delay
             action_space = spaces.Box(
                 low=np.broadcast_to(action_space.low, (length, *action_space.shape)).copy(),
                 high=np.broadcast_to(action_space.high, (length, *action_space.shape)).copy(),
@@ -118,10 +121,12 @@ class SequenceVecWrapper(VecEnvWrapper):
     def _draw_steps(self, n: int | None = None) -> np.ndarray:
         n = self.num_envs if n is None else n
         if self.step_sampler is None:
-            return np.full(n, self.seq_len, dtype=np.int64)
+            return np.full(n, self.steps_per_decision, dtype=np.int64)
         steps = np.asarray(self.step_sampler(self.rng, n), dtype=np.int64).reshape(n)
-        if steps.min() < 1 or steps.max() > self.seq_len:
-            raise ValueError(f"The step sampler drew {steps.tolist()}, outside 1..{self.seq_len} (`seq_len`).")
+        if steps.min() < 1 or steps.max() > self.steps_per_decision:
+            raise ValueError(
+                f"The step sampler drew {steps.tolist()}, outside 1..{self.steps_per_decision} (`steps_per_decision`)."
+            )
         return steps
 
     def reset(self) -> np.ndarray:
@@ -198,7 +203,7 @@ class SequenceVecWrapper(VecEnvWrapper):
             infos[i]["primitive_rewards"] = np.array(rew_list[i], dtype=np.float32)
             infos[i]["primitive_observations"] = np.stack(obs_list[i])
             infos[i]["primitive_actions"] = plans[i][: len(rew_list[i])]
-            infos[i]["n_steps"] = len(rew_list[i])
+            infos[i]["n_primitive_steps"] = len(rew_list[i])
             infos[i].setdefault("TimeLimit.truncated", False)
             obs = obs_list[i][-1]
             if dones[i]:

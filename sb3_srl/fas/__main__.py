@@ -19,9 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from sb3_srl.common.fas import DEFAULT_ASLS, FAS_CONSTANTS, check_asls, evaluate_fas, fas_constants, run_episodes
-from sb3_srl.common.plotting import Curve, plot_fas_curves
-from sb3_srl.common.sequence_wrapper import uniform_steps
+from sb3_srl.fas.evaluation import evaluate_fas, run_episodes
+from sb3_srl.fas.plotting import Curve, plot_fas_curves
+from sb3_srl.fas.score import DEFAULT_ASLS, FAS_CONSTANTS, check_asls, fas_constants
+from sb3_srl.fas.sequence_wrapper import uniform_steps
 
 
 def algorithm_classes() -> dict[str, type]:
@@ -110,7 +111,7 @@ WRAPPED = {"planning": "srl", "chunked": "sac"}
 
 def load_model(spec: ModelSpec, device: str, env_id: str) -> Any:
     """Load a model (wrapped for the baselines), with a clear error for a missing or corrupt file."""
-    from sb3_srl.common.baselines import ChunkedPolicy, OnlinePlanningPolicy
+    from sb3_srl.baselines import ChunkedPolicy, OnlinePlanningPolicy
 
     cls = algorithm_classes()[WRAPPED.get(spec.algo, spec.algo)]
     if not zipfile.is_zipfile(spec.path):

@@ -1,0 +1,15 @@
+"""
+Baselines that SRL is compared with, as policy-like objects that :func:`~sb3_srl.fas.evaluate_fas`
+and ``python -m sb3_srl.fas`` take:
+
+- :class:`OnlinePlanningPolicy`: model-based online planning with SRL's own learned model;
+- chunked SAC (action chunking): :class:`ChunkReplayBuffer` to train SB3 SAC on whole J-action chunks
+  through :class:`~sb3_srl.fas.SequenceVecWrapper`, and :class:`ChunkedPolicy` to act.
+
+SAC-J needs no code of its own: SB3 SAC trained through ``SequenceVecWrapper(venv, steps_per_decision=J, mode="repeat")``.
+"""
+
+from sb3_srl.baselines.chunked import ChunkedPolicy, ChunkReplayBuffer
+from sb3_srl.baselines.planning import OnlinePlanningPolicy
+
+__all__ = ["ChunkReplayBuffer", "ChunkedPolicy", "OnlinePlanningPolicy"]

@@ -1,0 +1,59 @@
+"""Model-based online planning with SRL's own learned dynamics model (reference, section 7)."""
+
+from typing import Any
+
+import numpy as np
+import torch as th
+
+
+class OnlinePlanningPolicy:
+    """
+    Online planning with SRL's learned dynamics model (reference, section 7): at a decision the actor
+    produces only the first action for the current (predicted) state, the target dynamics model predicts the
+    next state, and so on k times; the k actions are then executed open loop. Unlike SRL itself it calls the
+    model at deployment.
+
+    :param model: A trained SRL model
+    """
+
+    def __init__(self, model: Any):
+        if not hasattr(model, "dynamics_trainer"):
+            raise TypeError(f"OnlinePlanningPolicy needs an SRL model (with a dynamics model), got {type(model).__name__}.")
+        self.model = model
+        self.policy = model.policy
+        self.observation_space = model.observation_space
+        self.action_space = model.action_space
+
+    @th.no_grad()
+    def predict_sequence(
+        self,
+        observation: np.ndarray,
+        n_actions: int,
+        deterministic: bool = True,
+        prev_action: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """
+        :param observation: Observations, shape (n_envs, *obs_shape)
+        :param n_actions: Number of actions k
+        :param deterministic: Mean actions
+        :param prev_action: Action executed before the decision, env units (zeros in scaled units if None)
+        :return: Actions in env units, shape (n_envs, k, *action_shape)
+        """
+        policy = self.policy
+        policy.set_training_mode(False)
+        obs, _ = policy.obs_to_tensor(observation)
+        batch = obs.shape[0]
+        prev = policy.prev_action_tensor(prev_action, batch)
+        state = obs.float()
+        target_model = self.model.dynamics_trainer.dynamics_target
+        actions = []
+        for _ in range(n_actions):
+            action = policy.plan(state, prev, 1, deterministic)[:, 0]
+            actions.append(action)
+            state, prev = target_model(state, action), action
+        scaled_actions = th.stack(actions, dim=1).cpu().numpy()
+        return policy.unscale_action(scaled_actions.reshape(batch, n_actions, *self.action_space.shape))
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True):
+        """One action per observation (planning one step ahead is the actor itself)."""
+        return self.predict_sequence(observation, 1, deterministic)[:, 0], state

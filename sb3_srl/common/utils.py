@@ -1,0 +1,18 @@
+"""Argument checks shared by the algorithm, the FAS stack and the baselines."""
+
+from typing import Any
+
+import numpy as np
+
+
+def check_positive_int(name: str, value: Any, hint: str = "") -> int:
+    """
+    :param name: The argument's name, for the error message
+    :param value: Its value
+    :param hint: What the argument means, added to the error message
+    :return: ``value`` as an int, after checking it is an integer >= 1 (not a bool)
+    :raises ValueError: naming the argument and what it got
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"`{name}` must be an integer >= 1{f' ({hint})' if hint else ''}, got {value!r}.")
+    return int(value)

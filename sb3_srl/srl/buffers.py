@@ -1,0 +1,108 @@
+"""Replay buffer that also records the action executed before each transition."""
+
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_srl.common.buffers import sample_columns
+
+
+class SequenceReplayBufferSamples(NamedTuple):
+    """SB3's ``ReplayBufferSamples`` plus ``prev_actions``: the action a_{t-1} executed before a_t (zeros at episode start)."""
+
+    observations: th.Tensor
+    actions: th.Tensor
+    next_observations: th.Tensor
+    dones: th.Tensor
+    rewards: th.Tensor
+    prev_actions: th.Tensor
+    discounts: th.Tensor | None = None
+
+
+def split_samples(samples: SequenceReplayBufferSamples, rows: int) -> list[SequenceReplayBufferSamples]:
+    """
+    :param samples: A minibatch
+    :param rows: Rows per part
+    :return: The minibatch as consecutive parts of ``rows`` rows (the last may have fewer); views, no copies
+    """
+    parts = [None if column is None else column.split(rows) for column in samples]
+    n_parts = len(parts[0])  # type: ignore[arg-type]
+    return [SequenceReplayBufferSamples(*(None if column is None else column[k] for column in parts)) for k in range(n_parts)]
+
+
+class SequenceReplayBuffer(ReplayBuffer):
+    """
+    SB3's :class:`~stable_baselines3.common.buffers.ReplayBuffer` with one more column, ``prev_actions``.
+
+    The sequence actor's GRU is fed the previous action, so every primitive transition is stored with
+    the (scaled) action executed just before it: the buffer derives it from its own previous row of the
+    same env, zeros where that row ended an episode (or after :meth:`start_episodes`). ``add`` takes SB3's
+    arguments, so SB3's ``_store_transition`` fills it as it is. Everything else, timeouts included, is SB3's.
+
+    :param buffer_size: Max number of element in the buffer
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param device: PyTorch device
+    :param n_envs: Number of parallel environments
+    :param optimize_memory_usage: Enable SB3's memory efficient variant (obs and next obs share one array)
+    :param handle_timeout_termination: Handle timeout termination (due to timelimit) separately
+    """
+
+    prev_actions: np.ndarray
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+    ):
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=optimize_memory_usage,
+            handle_timeout_termination=handle_timeout_termination,
+        )
+        # np.zeros like SB3's own columns, so that memory is committed only as rows are written
+        self.prev_actions = np.zeros(self.actions.shape, dtype=self.actions.dtype)
+        self.episode_starts = np.ones(self.n_envs, dtype=bool)
+
+    def start_episodes(self) -> None:
+        """The envs were reset: the next transition of every env has no previous action (zeros)."""
+        self.episode_starts[:] = True
+
+    def reset(self) -> None:
+        super().reset()
+        self.start_episodes()
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        # The previous row holds each env's previous action (row pos - 1 wraps to the end once the buffer is full)
+        prev_action = self.actions[(self.pos - 1) % self.buffer_size].copy()
+        prev_action[self.episode_starts] = 0.0
+        self.prev_actions[self.pos] = prev_action
+        super().add(obs, next_obs, action, reward, done, infos)
+        self.episode_starts = np.asarray(done, dtype=bool).reshape(self.n_envs).copy()
+
+    def _get_samples(  # type: ignore[override]
+        self, batch_inds: np.ndarray, env: VecNormalize | None = None
+    ) -> SequenceReplayBufferSamples:
+        data = sample_columns(self, batch_inds, [self.prev_actions], env)
+        return SequenceReplayBufferSamples(*tuple(map(self.to_torch, data)))

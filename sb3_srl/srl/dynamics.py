@@ -1,0 +1,276 @@
+"""The learned dynamics model, its trainer (owned by SRL) and a model-learning callback to fit one next to SAC."""
+
+import io
+import pathlib
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.preprocessing import get_action_dim, get_flattened_obs_dim
+from stable_baselines3.common.torch_layers import create_mlp
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.utils import get_device, polyak_update
+from torch import nn
+from torch.nn import functional as F
+
+
+def check_dynamics_args(net_arch: Sequence[int], learning_rate: float, tau: float) -> tuple[int, ...]:
+    """
+    :param net_arch: Hidden layer sizes of the model
+    :param learning_rate: Its Adam learning rate
+    :param tau: Soft-update coefficient of its target
+    :return: ``net_arch`` as a tuple, after checking every argument
+    :raises ValueError: naming the argument, what it got and what it takes
+    """
+    sizes = tuple(net_arch)
+    if any(isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1 for n in sizes):
+        raise ValueError(
+            f"The dynamics model's hidden layer sizes must be integers >= 1, got {list(sizes)} "
+            "(e.g. `dynamics_net_arch=(400, 300)`; an empty tuple gives a linear model)."
+        )
+    if not 0.0 < tau <= 1.0:
+        raise ValueError(f"The dynamics model's `tau` must be in (0, 1], got {tau}.")
+    if learning_rate <= 0:
+        raise ValueError(f"The dynamics model's `learning_rate` must be > 0, got {learning_rate}.")
+    return tuple(int(n) for n in sizes)
+
+
+class DynamicsModel(nn.Module):
+    """
+    Deterministic MLP dynamics model: (s, a) -> s' (the absolute next state, not a delta).
+
+    Actions are the scaled actions in [-1, 1] that SB3 stores in its replay buffer, the same
+    units the sequence actor's GRU is fed.
+
+    :param observation_space: Observation space (a flat Box)
+    :param action_space: Action space (a Box)
+    :param net_arch: Hidden layer sizes (the authors' code uses 400-300)
+    :param activation_fn: Activation function between hidden layers
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        net_arch: Sequence[int] = (400, 300),
+        activation_fn: type[nn.Module] = nn.ReLU,
+    ):
+        super().__init__()
+        self.obs_shape = observation_space.shape
+        obs_dim = get_flattened_obs_dim(observation_space)
+        self.net = nn.Sequential(*create_mlp(obs_dim + get_action_dim(action_space), obs_dim, list(net_arch), activation_fn))
+
+    def forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """
+        :param obs: states, shape (batch, *obs_shape)
+        :param actions: scaled actions, shape (batch, action_dim)
+        :return: predicted next states, shape (batch, *obs_shape)
+        """
+        out = self.net(th.cat([obs.flatten(1).float(), actions.flatten(1).float()], dim=1))
+        return out.view(-1, *self.obs_shape)
+
+
+class DynamicsModelTrainer:
+    """
+    A :class:`DynamicsModel`, its EMA target (the one SRL's actor is trained through) and its optimizer,
+    fitted by MSE on real transitions. SRL owns one and calls :meth:`train_step` from its gradient step.
+
+    :param observation_space: Observation space (a flat Box)
+    :param action_space: Action space (a Box)
+    :param net_arch: Hidden layer sizes of the model
+    :param learning_rate: Adam learning rate of the model
+    :param tau: Soft-update coefficient of the target model
+    :param device: Torch device
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        net_arch: Sequence[int] = (400, 300),
+        learning_rate: float = 3e-4,
+        tau: float = 0.005,
+        device: th.device | str = "auto",
+    ):
+        if not isinstance(observation_space, spaces.Box) or not isinstance(action_space, spaces.Box):
+            raise TypeError(
+                "The dynamics model needs Box observation and action spaces, "
+                f"got {type(observation_space).__name__} and {type(action_space).__name__}."
+            )
+        self.net_arch = check_dynamics_args(net_arch, learning_rate, tau)
+        self.learning_rate = learning_rate
+        self.tau = tau
+        device = get_device(device)
+        self.dynamics = DynamicsModel(observation_space, action_space, self.net_arch).to(device)
+        self.dynamics_target = DynamicsModel(observation_space, action_space, self.net_arch).to(device)
+        self.dynamics_target.load_state_dict(self.dynamics.state_dict())
+        self.dynamics_target.requires_grad_(False)
+        self.optimizer = th.optim.Adam(self.dynamics.parameters(), lr=learning_rate)
+
+    def train_step(self, replay_data: ReplayBufferSamples) -> th.Tensor:
+        """
+        One MSE step on real transitions, then the EMA update of the target model.
+
+        :param replay_data: A minibatch of the replay buffer
+        :return: The model loss (detached)
+        """
+        loss = F.mse_loss(self.dynamics(replay_data.observations, replay_data.actions), replay_data.next_observations.float())
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        polyak_update(self.dynamics.parameters(), self.dynamics_target.parameters(), self.tau)
+        return loss.detach()
+
+    @th.no_grad()
+    def predict(self, obs: np.ndarray, actions: np.ndarray, target: bool = True) -> np.ndarray:
+        """
+        Predict next states with the (target) model.
+
+        :param obs: states, shape (batch, *obs_shape)
+        :param actions: scaled actions in [-1, 1], shape (batch, action_dim)
+        :param target: use the EMA target model (the one SRL's actor is trained through)
+        :return: predicted next states
+        """
+        net = self.dynamics_target if target else self.dynamics
+        device = next(net.parameters()).device
+        return net(th.as_tensor(obs, device=device), th.as_tensor(actions, device=device)).cpu().numpy()
+
+    def state_dict(self) -> dict[str, Any]:
+        """:return: Weights of the model, its target and the optimizer, plus the settings."""
+        return {
+            "net_arch": self.net_arch,
+            "learning_rate": self.learning_rate,
+            "tau": self.tau,
+            "dynamics": self.dynamics.state_dict(),
+            "dynamics_target": self.dynamics_target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+        }
+
+    def load_state_dict(self, data: dict[str, Any]) -> None:
+        """
+        :param data: What :meth:`state_dict` returned, for a model of the same spaces and layers
+        """
+        if tuple(data["net_arch"]) != self.net_arch:
+            raise ValueError(f"The saved model has hidden layers {tuple(data['net_arch'])}, this one {self.net_arch}.")
+        self.dynamics.load_state_dict(data["dynamics"])
+        self.dynamics_target.load_state_dict(data["dynamics_target"])
+        self.optimizer.load_state_dict(data["optimizer"])
+
+
+class DynamicsModelLearner(BaseCallback):
+    """
+    The model-learning callback: fits a dynamics model next to any off-policy algorithm with a replay buffer,
+    e.g. SB3 SAC: ``SAC("MlpPolicy", env).learn(10_000, callback=DynamicsModelLearner())``. It does as many
+    model updates as the algorithm does gradient steps, right before them, on minibatches of its own.
+    (SRL trains its model itself, see :class:`DynamicsModelTrainer`; it needs no callback.)
+
+    :param net_arch: Hidden layer sizes of the model
+    :param learning_rate: Adam learning rate of the model
+    :param tau: Soft update coefficient of the target model
+    :param batch_size: Minibatch size (default: the algorithm's ``batch_size``)
+    :param verbose: Verbosity level
+    """
+
+    trainer: DynamicsModelTrainer | None
+
+    def __init__(
+        self,
+        net_arch: Sequence[int] = (400, 300),
+        learning_rate: float = 3e-4,
+        tau: float = 0.005,
+        batch_size: int | None = None,
+        verbose: int = 0,
+    ):
+        super().__init__(verbose)
+        self.net_arch = check_dynamics_args(net_arch, learning_rate, tau)
+        self.learning_rate = learning_rate
+        self.tau = tau
+        self.batch_size = batch_size
+        self.trainer = None
+        self._rollout_steps = 0
+
+    @property
+    def dynamics(self) -> DynamicsModel | None:
+        """The model (None before the first ``learn()``)."""
+        return None if self.trainer is None else self.trainer.dynamics
+
+    @property
+    def dynamics_target(self) -> DynamicsModel | None:
+        """Its EMA target (None before the first ``learn()``)."""
+        return None if self.trainer is None else self.trainer.dynamics_target
+
+    def _init_callback(self) -> None:
+        if self.trainer is None:
+            self.trainer = DynamicsModelTrainer(
+                self.model.observation_space,
+                self.model.action_space,
+                self.net_arch,
+                self.learning_rate,
+                self.tau,
+                self.model.device,
+            )
+
+    def _on_step(self) -> bool:
+        self._rollout_steps += self.model.n_envs
+        return True
+
+    def _on_rollout_end(self) -> None:
+        # The algorithm trains right after this: as many model updates, so that the model follows its schedule
+        model = self.model
+        rollout_steps, self._rollout_steps = self._rollout_steps, 0
+        if self.trainer is None or model.replay_buffer is None or model.num_timesteps <= model.learning_starts:
+            return
+        steps = model.gradient_steps if model.gradient_steps >= 0 else rollout_steps
+        batch_size = self.batch_size or model.batch_size
+        losses = [
+            self.trainer.train_step(model.replay_buffer.sample(batch_size, env=model.get_vec_normalize_env()))
+            for _ in range(steps)
+        ]
+        if losses:
+            self.logger.record("train/dynamics_loss", th.stack(losses).mean().item())
+
+    def predict(self, obs: np.ndarray, actions: np.ndarray, target: bool = True) -> np.ndarray:
+        """
+        Predict next states with the (target) model: see :meth:`DynamicsModelTrainer.predict`.
+
+        :param obs: states, shape (batch, *obs_shape)
+        :param actions: scaled actions in [-1, 1], shape (batch, action_dim)
+        :param target: use the EMA target model
+        :return: predicted next states
+        """
+        assert self.trainer is not None, "the model is built at the first learn()"
+        return self.trainer.predict(obs, actions, target)
+
+    def save(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """
+        Save the model, its target and optimizer.
+
+        :param path: File to write
+        """
+        assert self.trainer is not None, "nothing to save before the first learn()"
+        th.save(self.trainer.state_dict(), path)
+
+    def load(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+    ) -> None:
+        """
+        Load what :meth:`save` wrote.
+
+        :param path: File to read
+        :param observation_space: Observation space the model was trained on
+        :param action_space: Action space the model was trained on
+        :param device: Where to put the model
+        """
+        data = th.load(path, map_location=get_device(device), weights_only=False)
+        self.net_arch, self.learning_rate, self.tau = tuple(data["net_arch"]), data["learning_rate"], data["tau"]
+        self.trainer = DynamicsModelTrainer(
+            observation_space, action_space, self.net_arch, self.learning_rate, self.tau, device
+        )
+        self.trainer.load_state_dict(data)
