@@ -149,6 +149,8 @@ class SwingDiagnostics(BaseCallback):
             model.actor.load_state_dict(ema.state_dict())
             record[f"ema_{tau:g}"] = self._fas()
         model.actor.load_state_dict(weights)
+        if ARGS.checkpoints:
+            model.save(os.path.join(ARGS.checkpoints, f"step_{record['step']}"))
         self.records.append(record)
         print(
             f"step {record['step']}: FAS {record['actor']['fas']:.3f} "
@@ -177,6 +179,7 @@ def main() -> None:
     parser.add_argument("--ema-taus", type=float, nargs="*", default=[0.005, 0.001, 0.0002])
     parser.add_argument("--srl-kwargs", type=json.loads, default={}, help="extra SRL arguments as JSON")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--checkpoints", default=None, help="folder to save the model at every measurement")
     parser.add_argument("--out", required=True)
     ARGS = parser.parse_args()
     th.set_num_threads(ARGS.threads)

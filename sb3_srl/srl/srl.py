@@ -118,8 +118,10 @@ class SRL(SAC):
         updated every gradient step, which then gives the deterministic actions (evaluation, ``predict_sequence``,
         FAS, deployment); training is unchanged. The first updates average faster (coefficient
         ``max(actor_ema_tau, 9 / (10 + n_updates))``), so short runs do not act with their initial weights.
-        ``None``: no average, the trained actor acts (the paper's method). Why the average is the default:
-        docs/srl.md (the trained actor's low-frequency returns swing from one evaluation to the next)
+        ``None``: no average, the trained actor acts (the paper's method). Measured effect: docs/srl.md
+    :param deterministic_loss_weight: weight of a second term in the actor loss that scores the deterministic
+        sequence (mean actions fed back, the one that acts at deployment) through the model and the critic;
+        0: the paper's loss, which scores only the sampled sequence
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -166,7 +168,8 @@ class SRL(SAC):
         dynamics_learning_rate: float = 3e-4,
         dynamics_tau: float = 0.005,
         actor_micro_batch_size: int | None = None,
-        actor_ema_tau: float | None = 0.001,
+        actor_ema_tau: float | None = None,
+        deterministic_loss_weight: float = 0.0,
         _init_setup_model: bool = True,
     ):
         # Checked before the env is built, so that bad settings fail at once
@@ -205,6 +208,15 @@ class SRL(SAC):
         self.dynamics_tau = dynamics_tau
         self.actor_micro_batch_size = None if actor_micro_batch_size is None else int(actor_micro_batch_size)
         self.actor_ema_tau = None if actor_ema_tau is None else float(actor_ema_tau)
+        if (
+            isinstance(deterministic_loss_weight, bool)
+            or not isinstance(deterministic_loss_weight, (int, float))
+            or deterministic_loss_weight < 0
+        ):
+            raise ValueError(
+                f"`deterministic_loss_weight` must be a number >= 0 (0: the paper's loss), got {deterministic_loss_weight!r}."
+            )
+        self.deterministic_loss_weight = float(deterministic_loss_weight)
         self._rollout_state: SequenceState | None = None
 
         super().__init__(
@@ -331,7 +343,9 @@ class SRL(SAC):
         """
         The temporal-recall actor loss: sum over the J actions of the per-step SAC actor loss.
 
-        The states between the actions come from the target dynamics model, without gradient.
+        The states between the actions come from the target dynamics model, without gradient. With
+        ``deterministic_loss_weight`` > 0 the deterministic sequence (mean actions fed back, the one that is
+        deployed) is scored the same way and ``weight * sum_j mean_batch[-min Q(s~_j, a_j)]`` added.
 
         :param replay_data: Minibatch (observations and previous actions are used)
         :param ent_coef: Current entropy coefficient (detached)
@@ -341,17 +355,31 @@ class SRL(SAC):
             replay_data.observations, replay_data.prev_actions, self.seq_len, with_log_prob=True
         )
         assert log_prob is not None
-        states = [replay_data.observations.float()]
+        # Mean over the batch, sum over the sequence: no discount over j, no division by J
+        loss = (ent_coef * log_prob - self._sequence_min_q(replay_data.observations, actions)).mean(dim=0).sum()
+        if self.deterministic_loss_weight > 0:
+            mean_actions, _ = self.actor.rollout(replay_data.observations, replay_data.prev_actions, self.seq_len, True)
+            loss = (
+                loss
+                - self.deterministic_loss_weight
+                * self._sequence_min_q(replay_data.observations, mean_actions).mean(dim=0).sum()
+            )
+        return loss, log_prob
+
+    def _sequence_min_q(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """
+        :param observations: The states the sequences start from, shape (batch, *obs_shape)
+        :param actions: Scaled action sequences, shape (batch, J, action_dim)
+        :return: min over the critics of Q(s~_j, a_j), shape (batch, J), with s~_j the target model's states
+        """
+        states = [observations.float()]
         target_model = self.dynamics_trainer.dynamics_target
         with th.no_grad():
-            for j in range(self.seq_len - 1):
+            for j in range(actions.shape[1] - 1):
                 states.append(target_model(states[-1], actions[:, j]))
         # All J (state, action) pairs through the critic in one call
-        batch = actions.shape[0]
         q_values = self.critic(th.stack(states, dim=1).flatten(0, 1), actions.flatten(0, 1))
-        min_q = th.min(th.cat(q_values, dim=1), dim=1).values.view(batch, self.seq_len)
-        # Mean over the batch, sum over the sequence: no discount over j, no division by J
-        return (ent_coef * log_prob - min_q).mean(dim=0).sum(), log_prob
+        return th.min(th.cat(q_values, dim=1), dim=1).values.view(actions.shape[0], actions.shape[1])
 
     def _actor_step(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
         batch = replay_data.observations.shape[0]
