@@ -89,7 +89,7 @@ class SwingDiagnostics(BaseCallback):
         env = gym.make(self.env_id)
         j_len = model.seq_len
         errors = [[] for _ in range(j_len)]
-        target = model.dynamics_learner.dynamics_target
+        target = model.dynamics_trainer.dynamics_target
         for episode in range(n_episodes):
             obs, _ = env.reset(seed=self.seed + episode)
             prev, done = None, False
@@ -111,7 +111,7 @@ class SwingDiagnostics(BaseCallback):
     def _rollout_stats(self) -> dict:
         model: SRL = self.model  # type: ignore[assignment]
         data = model.replay_buffer.sample(256)
-        target = model.dynamics_learner.dynamics_target
+        target = model.dynamics_trainer.dynamics_target
         stats = {}
         with th.no_grad():
             for name, deterministic in (("det", True), ("sampled", False)):

@@ -35,7 +35,16 @@ def main(argv: list[str] | None = None) -> None:
         device=args.device,
     )
     start = time.time()
-    model.learn(args.timesteps, progress_bar=True)
+    try:
+        model.learn(args.timesteps, progress_bar=True)
+    except KeyboardInterrupt:
+        # As RL Zoo does: keep what was trained
+        if args.save:
+            model.save(args.save)
+            print(f"Interrupted after {model.num_timesteps} steps: the model trained so far is saved to {args.save}.")
+        else:
+            print(f"Interrupted after {model.num_timesteps} steps (nothing saved: give --save PATH to keep the model).")
+        return
     elapsed = time.time() - start
     if args.save:
         model.save(args.save)

@@ -16,13 +16,16 @@ class CadenceEnv(gym.Env):
     :param action_dim: Action dimension
     :param low: Lower action bound
     :param high: Upper action bound
+    :param action_shape: Shape of the action space (default ``(action_dim,)``), e.g. (2, 2)
     """
 
-    def __init__(self, env_id: int = 0, action_dim: int = 2, low: float = -2.0, high: float = 3.0):
+    def __init__(
+        self, env_id: int = 0, action_dim: int = 2, low: float = -2.0, high: float = 3.0, action_shape: tuple | None = None
+    ):
         super().__init__()
         self.env_id = env_id
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32)
-        self.action_space = spaces.Box(low, high, shape=(action_dim,), dtype=np.float32)
+        self.action_space = spaces.Box(low, high, shape=action_shape or (action_dim,), dtype=np.float32)
         self.episode = -1
         self.t = 0
         # (episode, t, action) of every executed primitive action
@@ -41,6 +44,7 @@ class CadenceEnv(gym.Env):
         return self._obs(), {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        assert np.shape(action) == self.action_space.shape, f"action of shape {np.shape(action)} for {self.action_space}"
         self.log.append((self.episode, self.t, np.array(action, dtype=np.float32)))
         self.t += 1
         done = self.t >= self.episode_length(self.episode)

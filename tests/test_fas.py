@@ -1,5 +1,6 @@
 """FAS: the score, evaluate_fas on SRL and SAC, FASEvalCallback, the CLI."""
 
+import csv
 import json
 import math
 import os
@@ -144,6 +145,11 @@ def test_callback_from_kwargs_only(tmp_path):
     assert callback.env_id == "Pendulum-v1" and len(callback.evaluations_fas) == 2
     header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
     assert {"eval/fas", "eval_fas/return_asl_1", "eval_fas/return_asl_2"} <= set(header)
+    # zero-padded where the ASLs have two digits, so that the console's alphabetical order is numerical
+    callback = FASEvalCallback(eval_freq=150, asls=[1, 2, 10], n_eval_episodes=1, verbose=0)
+    model.learn(150, callback=callback)
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
+    assert {"eval_fas/return_asl_01", "eval_fas/return_asl_02", "eval_fas/return_asl_10"} <= set(header)
     # with no save_path, the history goes to the logger's folder
     assert (tmp_path / "fas_evaluations.npz").is_file()
 
@@ -215,10 +221,28 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
         ([str(path), "--env", "MountainCarContinuous-v0", "--offset", "0", "--max-reward", "100"], "spaces do not match"),
         ([str(tmp_path), "--env", "Pendulum-v1"], "No RL Zoo experiment"),
         ([f"dqn:{path}", "--env", "Pendulum-v1", "--algo", "nope"], "Unknown algorithm"),
+        ([str(path), "--env", "Pendulm-v1"], "unknown env 'Pendulm-v1'"),
     ]
     for argv, message in cases:
         assert fas_main([*argv, "--out", str(tmp_path / "o")]) == 2, argv
         assert message in capsys.readouterr().err, message
+
+
+def test_cli_csv_quotes_labels_and_zoo_runs_get_distinct_labels(tmp_path, srl_model):
+    """A label with a comma stays one CSV field; two zoo folders of one algorithm are told apart in table and legend."""
+    for folder in ("logs_a", "logs_b"):
+        os.makedirs(tmp_path / folder / "srl" / "Pendulum-v1_1")
+        srl_model.save(tmp_path / folder / "srl" / "Pendulum-v1_1" / "Pendulum-v1.zip")
+    common = ["--env", "Pendulum-v1", "--asls", "1", "2", "--n-eval-episodes", "1", "--no-plot"]
+    out = tmp_path / "out"
+    argv = [str(tmp_path / "logs_a"), str(tmp_path / "logs_b"), *common, "--labels", "SRL, J=4", "SRL, J=4 again"]
+    assert fas_main([*argv, "--out", str(out)]) == 0
+    with open(out / "results.csv", newline="") as f:
+        rows = list(csv.reader(f))
+    assert all(len(row) == 8 for row in rows) and {row[0] for row in rows[1:]} == {"SRL, J=4", "SRL, J=4 again"}
+    assert fas_main([str(tmp_path / "logs_a"), str(tmp_path / "logs_b"), *common, "--out", str(out)]) == 0
+    labels = [m["label"] for m in json.loads((out / "results.json").read_text())["models"]]
+    assert len(set(labels)) == 2 and "logs_a" in labels[0] and "logs_b" in labels[1], labels
 
 
 def test_cli_help(capsys):

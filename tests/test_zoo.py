@@ -145,6 +145,21 @@ def test_train_enjoy_continue(tmp_path):
     assert 0 < (continued_w - first_w).abs().max() < 0.1
 
 
+def test_continuing_keeps_the_saved_seq_len_unless_asked(tmp_path):
+    """-i with the YAML's seq_len (16) keeps the model's (4); -params seq_len:8 changes it, with a warning."""
+    from sb3_srl import SRL
+
+    run(["--algo", "srl", "--env", "Pendulum-v1", "-n", "200", "-f", "logs", *fast("seq_len:4")], tmp_path)
+    saved = tmp_path / "logs" / "srl" / "Pendulum-v1_1" / "Pendulum-v1.zip"
+    run(["--algo", "srl", "--env", "Pendulum-v1", "-n", "200", "-f", "logs", "-i", str(saved), *FAST], tmp_path)
+    assert SRL.load(tmp_path / "logs" / "srl" / "Pendulum-v1_2" / "Pendulum-v1.zip").seq_len == 4
+    out = run(
+        ["--algo", "srl", "--env", "Pendulum-v1", "-n", "200", "-f", "logs", "-i", str(saved), *fast("seq_len:8")], tmp_path
+    )
+    assert "trained with seq_len=4 as seq_len=8" in out
+    assert SRL.load(tmp_path / "logs" / "srl" / "Pendulum-v1_3" / "Pendulum-v1.zip").seq_len == 8
+
+
 def test_explicit_entry_point_and_default_entry(tmp_path):
     # MountainCarContinuous-v0 has no entry: the 'default' one is used
     out = run(
@@ -162,10 +177,11 @@ def test_explicit_entry_point_and_default_entry(tmp_path):
 
 
 def test_sac_drop_in_and_sac_j(tmp_path):
-    run(
-        ["--algo", "sac", "--env", "Pendulum-v1", "-n", "300", "-f", "logs", "-conf", str(HYPERPARAMS / "sac.yml"), *FAST],
-        tmp_path,
+    # The README's command as written, from a folder with no hyperparams/ in it (as after pip install)
+    out = run(
+        ["--algo", "sac", "--env", "Pendulum-v1", "-n", "300", "-f", "logs", "-conf", "hyperparams/sac.yml", *FAST], tmp_path
     )
+    assert "hyperparams/sac.yml not found here: using the packaged" in out
     run(
         ["--algo", "sac", "--env", "Pendulum-v1", "-n", "100", "-f", "logs", "-conf", str(HYPERPARAMS / "sac_j.yml"), *FAST],
         tmp_path,

@@ -1,5 +1,6 @@
 """What the RL Zoo hook adds to rl-zoo3's modules (imported only once rl-zoo3 itself is being imported)."""
 
+import os
 from importlib import resources
 from types import ModuleType
 from typing import Any
@@ -10,6 +11,22 @@ ALGO = "srl"
 def default_config(algo: str) -> str:
     """:return: Path of the packaged ``hyperparams/{algo}.yml`` (``srl`` or ``sac``)."""
     return str(resources.files("zoo_plugin.hyperparams") / f"{algo}.yml")
+
+
+def packaged_config(config: str | None) -> str | None:
+    """
+    :param config: The ``-conf`` file given to the zoo
+    :return: It, or the packaged YAML of that name where no such file exists (``-conf hyperparams/sac.yml``
+        works after ``pip install``, from any folder, not only from a clone's root)
+    """
+    if config is None or os.path.isfile(config):
+        return config
+    name = os.path.basename(config)
+    packaged = resources.files("zoo_plugin.hyperparams") / name
+    if name.endswith((".yml", ".yaml")) and packaged.is_file():
+        print(f"{config} not found here: using the packaged {packaged}")
+        return str(packaged)
+    return config
 
 
 def patch_utils(module: ModuleType) -> None:
@@ -29,8 +46,10 @@ def patch_hyperparams_opt(module: ModuleType) -> None:
 
 def patch_exp_manager(module: ModuleType) -> None:
     """
-    Make the experiment manager find ``hyperparams/srl.yml`` without ``-conf``, and point FASEvalCallbacks
-    attached by a YAML (which cannot know the run's folder) at the experiment's folder.
+    Make the experiment manager find ``hyperparams/srl.yml`` without ``-conf`` (and the packaged YAMLs by name,
+    see :func:`packaged_config`), keep a saved model's ``seq_len`` when training continues (``-i``) unless
+    ``-params seq_len:N`` asks for another, and point FASEvalCallbacks attached by a YAML (which cannot know
+    the run's folder) at the experiment's folder.
     """
     manager = module.ExperimentManager
     if getattr(manager, "_sb3_srl_patched", False):
@@ -41,6 +60,7 @@ def patch_exp_manager(module: ModuleType) -> None:
         original_init(self, args, algo, *rest, **kwargs)
         if algo == ALGO and kwargs.get("config") is None and getattr(args, "conf_file", None) is None:
             self.config = default_config(ALGO)
+        self.config = packaged_config(self.config)
 
     def learn(self: Any, model: Any) -> None:
         from sb3_srl import FASEvalCallback
@@ -50,7 +70,15 @@ def patch_exp_manager(module: ModuleType) -> None:
                 callback.save_path = self.save_path
         original_learn(self, model)
 
-    manager.__init__, manager.learn = __init__, learn
+    original_load = manager._load_pretrained_agent
+
+    def _load_pretrained_agent(self: Any, hyperparams: dict[str, Any], env: Any) -> Any:
+        if self.algo == ALGO and "seq_len" in hyperparams and "seq_len" not in (self.custom_hyperparams or {}):
+            # The YAML's seq_len is not a request to change the saved one (SRL.load warns when asked to)
+            del hyperparams["seq_len"]
+        return original_load(self, hyperparams, env)
+
+    manager.__init__, manager.learn, manager._load_pretrained_agent = __init__, learn, _load_pretrained_agent
     manager._sb3_srl_patched = True
 
 

@@ -16,3 +16,17 @@ def check_positive_int(name: str, value: Any, hint: str = "") -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(f"`{name}` must be an integer >= 1{f' ({hint})' if hint else ''}, got {value!r}.")
     return int(value)
+
+
+def check_finite_input(name: str, value: Any) -> None:
+    """
+    :param name: The argument's name, for the error message
+    :param value: An observation or action array
+    :raises ValueError: naming the argument, where it holds NaN or inf
+    """
+    array = np.asarray(value)
+    if array.dtype.kind in "fc" and not np.all(np.isfinite(array)):
+        raise ValueError(
+            f"`{name}` holds NaN or inf values: {np.array2string(array, threshold=20)}. "
+            "Check the env or the observation pipeline."
+        )

@@ -9,6 +9,7 @@ Examples::
 """
 
 import argparse
+import csv
 import glob
 import json
 import os
@@ -102,7 +103,32 @@ def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
         specs.append(ModelSpec(label, algo, path))
     if args.labels and len(args.labels) != len(specs):
         raise ValueError(f"Got {len(args.labels)} labels for {len(specs)} models.")
+    if not args.labels:
+        unique_labels(specs)
     return specs
+
+
+def unique_labels(specs: list[ModelSpec]) -> None:
+    """
+    Default labels that several models share (e.g. the final models of two RL Zoo runs of one algorithm, both
+    ``srl:Pendulum-v1``) get the folders that tell them apart, nearest first: ``srl:Pendulum-v1_1/Pendulum-v1``.
+
+    :param specs: The models, relabelled in place
+    """
+    for label in {spec.label for spec in specs}:
+        same = [spec for spec in specs if spec.label == label]
+        if len(same) < 2:
+            continue
+        folders = [os.path.abspath(os.path.dirname(spec.path)).split(os.sep) for spec in same]
+        for depth in range(1, max(map(len, folders)) + 1):
+            suffixes = ["/".join(parts[-depth:]) for parts in folders]
+            if len(set(suffixes)) == len(same):
+                break
+        else:  # the same file more than once
+            suffixes = [f"#{n}" for n in range(1, len(same) + 1)]
+        for spec, suffix in zip(same, suffixes):
+            stem = os.path.splitext(os.path.basename(spec.path))[0]
+            spec.label = f"{spec.algo}:{suffix}/{stem}" if not suffix.startswith("#") else f"{spec.label} {suffix}"
 
 
 #: Baselines evaluated through a wrapper: name -> the algorithm the zip was trained with
@@ -159,6 +185,22 @@ def print_table(results: list[dict[str, Any]], stochastic: bool) -> None:
     Console(width=max(100, 12 * (len(shown) + 3))).print(table)
 
 
+def check_env_id(env_id: str) -> None:
+    """
+    :param env_id: The ``--env`` argument
+    :raises ValueError: in one line with the fix, where Gymnasium does not know the id
+    """
+    import gymnasium as gym
+
+    try:
+        gym.spec(env_id)
+    except gym.error.Error as error:
+        raise ValueError(
+            f"unknown env {env_id!r} ({error}). Check the id (python -c \"import gymnasium; gymnasium.pprint_registry()\" "
+            "lists them) or register your env, e.g. --env my_package.envs:MyEnv-v0."
+        ) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m sb3_srl.fas", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -207,6 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm.auto import tqdm
 
     try:
+        check_env_id(args.env)
         asls = check_asls(args.asls)
         fas_constants(args.env, args.offset, args.max_reward)
         specs = parse_models(args)
@@ -262,11 +305,12 @@ def main(argv: list[str] | None = None) -> int:
         summary["pearson_fas_stochastic"] = float(np.corrcoef(fas_values, stochastic_means)[0, 1])
     with open(os.path.join(args.out, "results.json"), "w") as f:
         json.dump(summary, f, indent=2)
-    with open(os.path.join(args.out, "results.csv"), "w") as f:
-        f.write("label,algo,path,asl,mean_return,std_return,decisions_per_episode,fas\n")
+    with open(os.path.join(args.out, "results.csv"), "w", newline="") as f:
+        writer = csv.writer(f)  # quotes labels and paths that hold commas
+        writer.writerow(["label", "algo", "path", "asl", "mean_return", "std_return", "decisions_per_episode", "fas"])
         for r in results:
             for k, m, s, d in zip(r["asls"], r["mean_returns"], r["std_returns"], r["decisions_per_episode"]):
-                f.write(f"{r['label']},{r['algo']},{r['path']},{k},{m:.4f},{s:.4f},{d:.2f},{r['fas']:.6f}\n")
+                writer.writerow([r["label"], r["algo"], r["path"], k, f"{m:.4f}", f"{s:.4f}", f"{d:.2f}", f"{r['fas']:.6f}"])
     print_table(results, args.stochastic)
     if "pearson_fas_stochastic" in summary:
         print(f"Pearson correlation of FAS with the stochastic-timestep return: {summary['pearson_fas_stochastic']:.2f}")

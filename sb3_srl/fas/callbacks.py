@@ -22,8 +22,8 @@ class FASEvalCallback(EventCallback):
     It needs no env: without ``eval_env`` it builds one from ``env_id`` or, failing that, from the training
     env's Gymnasium id, so an RL Zoo YAML can attach it with kwargs only.
 
-    Logged: ``eval/fas`` and ``eval_fas/return_asl_{k}`` for every ASL k. Written to ``save_path``:
-    ``fas_evaluations.npz`` (timesteps, asls, fas, mean_returns, std_returns) and ``best_fas_model.zip``.
+    Logged: ``eval/fas`` and ``eval_fas/return_asl_{k}`` for every ASL k (zero-padded: ``return_asl_02``).
+    Written to ``save_path``: ``fas_evaluations.npz`` (timesteps, asls, fas, mean_returns, std_returns) and ``best_fas_model.zip``.
 
     :param eval_env: Env to evaluate on: id, gymnasium Env, factory, or DummyVecEnv/SubprocVecEnv (default: built)
     :param env_id: Gymnasium id to build the eval env from, and for the FAS constants
@@ -130,8 +130,10 @@ class FASEvalCallback(EventCallback):
         )
         self.last_fas = result.fas
         self.logger.record("eval/fas", result.fas)
+        # Zero-padded, so that the logger's alphabetical order is the numerical one (asl_02 before asl_10)
+        width = len(str(max(result.asls)))
         for k, mean in zip(result.asls, result.mean_returns):
-            self.logger.record(f"eval_fas/return_asl_{k}", mean)
+            self.logger.record(f"eval_fas/return_asl_{k:0{width}d}", mean)
         self.evaluations_timesteps.append(self.num_timesteps)
         self.evaluations_fas.append(result.fas)
         self.evaluations_means.append(result.mean_returns)

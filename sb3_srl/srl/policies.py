@@ -16,6 +16,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_srl.common.utils import check_finite_input
 from sb3_srl.srl.rollout import gru_rollout
 
 
@@ -298,7 +299,19 @@ class SequencePolicy(BasePolicy):
         if prev_action is None:
             return th.zeros(batch, action_dim, device=self.device)
         shape = (batch, *self.action_space.shape)  # type: ignore[misc]
-        scaled = self.scale_action(np.asarray(prev_action, dtype=np.float32).reshape(shape))
+        prev = np.asarray(prev_action, dtype=np.float32)
+        if prev.size != int(np.prod(shape)):
+            raise ValueError(f"`prev_action` has shape {prev.shape}; expected {shape} (one env-unit action per observation).")
+        prev = prev.reshape(shape)
+        low, high = self.action_space.low, self.action_space.high  # type: ignore[attr-defined]
+        # A little slack: actions that went through float32 scaling round-trips sit a hair outside the bounds
+        slack = 1e-4 * (high - low)
+        if not np.all(np.isfinite(prev)) or np.any(prev < low - slack) or np.any(prev > high + slack):
+            raise ValueError(
+                f"`prev_action` must be finite and within the action bounds [{low.min()}, {high.max()}] (env units: "
+                f"the action executed just before this decision, or None at an episode start); got {prev.tolist()}."
+            )
+        scaled = self.scale_action(prev)
         return th.as_tensor(scaled.reshape(batch, action_dim), device=self.device)
 
     def predict_sequence(
@@ -320,6 +333,7 @@ class SequencePolicy(BasePolicy):
         if not isinstance(n_actions, (int, np.integer)) or isinstance(n_actions, bool) or n_actions < 1:
             raise ValueError(f"`n_actions` must be an integer >= 1, got {n_actions!r}.")
         self.set_training_mode(False)
+        check_finite_input("observation", observation)
         obs_tensor, vectorized = self.obs_to_tensor(observation)
         batch = obs_tensor.shape[0]  # type: ignore[union-attr]
         prev = self.prev_action_tensor(prev_action, batch)

@@ -1,5 +1,8 @@
 """Sequence Reinforcement Learning (SRL): SAC with a GRU sequence actor trained through a learned model."""
 
+import io
+import pathlib
+import warnings
 from collections.abc import Sequence
 from typing import Any, ClassVar, TypeVar
 
@@ -9,23 +12,76 @@ from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ProgressBarCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
-from sb3_srl.common.utils import check_positive_int
+from sb3_srl.common.utils import check_finite_input, check_positive_int
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
 from sb3_srl.srl.dynamics import DynamicsModelTrainer, check_dynamics_args
 from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
 
 SelfSRL = TypeVar("SelfSRL", bound="SRL")
 
+#: SRL's own constructor arguments, checked again when :meth:`SRL.load` overrides them
+_SRL_ARGS = (
+    "seq_len",
+    "policy_delay",
+    "actor_micro_batch_size",
+    "actor_ema_tau",
+    "deterministic_loss_weight",
+    "dynamics_net_arch",
+    "dynamics_learning_rate",
+    "dynamics_tau",
+)
+
+
+def _progress_bars(callback: BaseCallback | None) -> list[ProgressBarCallback]:
+    if isinstance(callback, ProgressBarCallback):
+        return [callback]
+    if isinstance(callback, CallbackList):
+        return [bar for child in callback.callbacks for bar in _progress_bars(child)]
+    return []
+
+
 # Rollout/prediction state: (queued scaled actions (n, J, d), index of the next one (n,), previous scaled action (n, d))
 SequenceState = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _is_number(value: Any) -> bool:
+    return not isinstance(value, bool) and isinstance(value, (int, float, np.integer, np.floating))
+
+
+def check_srl_args(**kwargs: Any) -> None:
+    """
+    Check SRL's own arguments (any subset, by name), as the constructor and :meth:`SRL.load` take them.
+
+    :param kwargs: ``seq_len``, ``policy_delay``, ``actor_micro_batch_size``, ``actor_ema_tau``,
+        ``deterministic_loss_weight``, ``dynamics_net_arch``, ``dynamics_learning_rate``, ``dynamics_tau``
+    :raises ValueError: naming the argument, what it got and what it takes
+    """
+    for name in ("seq_len", "policy_delay"):
+        if name in kwargs:
+            check_positive_int(name, kwargs[name])
+    if kwargs.get("actor_micro_batch_size") is not None:
+        check_positive_int("actor_micro_batch_size", kwargs["actor_micro_batch_size"])
+    tau = kwargs.get("actor_ema_tau")
+    if tau is not None and not (_is_number(tau) and 0 < tau <= 1):
+        raise ValueError(f"`actor_ema_tau` must be a number in (0, 1] (or None for no actor average), got {tau!r}.")
+    weight = kwargs.get("deterministic_loss_weight", 0.0)
+    if not (_is_number(weight) and weight >= 0):
+        raise ValueError(f"`deterministic_loss_weight` must be a number >= 0 (0: the paper's loss), got {weight!r}.")
+    if any(name in kwargs for name in ("dynamics_net_arch", "dynamics_learning_rate", "dynamics_tau")):
+        check_dynamics_args(
+            kwargs.get("dynamics_net_arch", (400, 300)),
+            kwargs.get("dynamics_learning_rate", 3e-4),
+            kwargs.get("dynamics_tau", 0.005),
+        )
 
 
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
@@ -173,15 +229,16 @@ class SRL(SAC):
         _init_setup_model: bool = True,
     ):
         # Checked before the env is built, so that bad settings fail at once
-        check_positive_int("seq_len", seq_len)
-        check_positive_int("policy_delay", policy_delay)
-        if actor_micro_batch_size is not None:
-            check_positive_int("actor_micro_batch_size", actor_micro_batch_size)
-        if actor_ema_tau is not None:
-            if isinstance(actor_ema_tau, bool) or not isinstance(actor_ema_tau, (int, float)) or not 0 < actor_ema_tau <= 1:
-                raise ValueError(
-                    f"`actor_ema_tau` must be a number in (0, 1] (or None for no actor average), got {actor_ema_tau!r}."
-                )
+        check_srl_args(
+            seq_len=seq_len,
+            policy_delay=policy_delay,
+            actor_micro_batch_size=actor_micro_batch_size,
+            actor_ema_tau=actor_ema_tau,
+            deterministic_loss_weight=deterministic_loss_weight,
+            dynamics_net_arch=dynamics_net_arch,
+            dynamics_learning_rate=dynamics_learning_rate,
+            dynamics_tau=dynamics_tau,
+        )
         policy_kwargs = dict(policy_kwargs or {})
         if "actor_ema" in policy_kwargs and policy_kwargs["actor_ema"] != (actor_ema_tau is not None):
             raise ValueError(
@@ -208,14 +265,6 @@ class SRL(SAC):
         self.dynamics_tau = dynamics_tau
         self.actor_micro_batch_size = None if actor_micro_batch_size is None else int(actor_micro_batch_size)
         self.actor_ema_tau = None if actor_ema_tau is None else float(actor_ema_tau)
-        if (
-            isinstance(deterministic_loss_weight, bool)
-            or not isinstance(deterministic_loss_weight, (int, float))
-            or deterministic_loss_weight < 0
-        ):
-            raise ValueError(
-                f"`deterministic_loss_weight` must be a number >= 0 (0: the paper's loss), got {deterministic_loss_weight!r}."
-            )
         self.deterministic_loss_weight = float(deterministic_loss_weight)
         self._rollout_state: SequenceState | None = None
 
@@ -435,6 +484,7 @@ class SRL(SAC):
         :return: the action(s) in env units and the next state
         """
         self.policy.set_training_mode(False)
+        check_finite_input("observation", observation)
         obs_tensor, vectorized = self.policy.obs_to_tensor(observation)
         n_envs = obs_tensor.shape[0]  # type: ignore[union-attr]
         action_dim = self.actor.action_dim
@@ -462,7 +512,7 @@ class SRL(SAC):
         scaled_action = queue[np.arange(n_envs), step]
         step += 1
         prev = scaled_action.copy()
-        actions = self.policy.unscale_action(scaled_action).reshape((-1, *self.action_space.shape))  # type: ignore[misc]
+        actions = self.policy.unscale_action(scaled_action.reshape((-1, *self.action_space.shape)))  # type: ignore[misc]
         if not vectorized:
             actions = actions.squeeze(axis=0)
         return actions, (queue, step, prev)
@@ -481,7 +531,8 @@ class SRL(SAC):
         :param n_actions: Number of actions k >= 1 (default ``seq_len``); k > seq_len keeps rolling the GRU
         :param deterministic: Mean actions (fed back) instead of samples
         :param prev_action: Action executed just before this decision, env units (zeros in scaled units if None)
-        :return: Actions, shape (n_envs, k, *action_shape)
+        :return: Actions, shape (n_envs, k, *action_shape); (k, *action_shape) for one unbatched observation,
+            as SB3's ``predict`` drops the batch axis for unbatched input
         """
         n_actions = self.seq_len if n_actions is None else n_actions
         return self.policy.predict_sequence(observation, n_actions, deterministic, prev_action)
@@ -498,7 +549,8 @@ class SRL(SAC):
         else:
             assert self._rollout_state is not None
             _, self._rollout_state = self.predict(self._last_obs, self._rollout_state, deterministic=False)  # type: ignore[arg-type]
-            scaled_action = self._rollout_state[2]
+            # The queue is flat (n_envs, action_dim); SB3's noise, bounds and buffer take the env's action shape
+            scaled_action = self._rollout_state[2].reshape((n_envs, *self.action_space.shape))  # type: ignore[misc]
         if action_noise is not None:
             scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
         return self.policy.unscale_action(scaled_action), scaled_action
@@ -569,19 +621,96 @@ class SRL(SAC):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfSRL:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
+        try:
+            return super().learn(
+                total_timesteps=total_timesteps,
+                callback=callback,
+                log_interval=log_interval,
+                tb_log_name=tb_log_name,
+                reset_num_timesteps=reset_num_timesteps,
+                progress_bar=progress_bar,
+            )
+        except BaseException:
+            # SB3 closes its progress bar only when training ends normally; a bar left open is closed by its
+            # __del__ at interpreter exit, too late to import what closing needs (e.g. after Ctrl-C)
+            for bar_callback in _progress_bars(getattr(self, "_learn_callback", None)):
+                if bar_callback.pbar is not None:
+                    bar_callback.pbar.close()
+            raise
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        self._learn_callback = super()._init_callback(callback, progress_bar)
+        return self._learn_callback
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfSRL],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfSRL:
+        """
+        SB3's ``load``, with SRL's overrides in ``kwargs`` checked as the constructor checks them. A ``seq_len``
+        other than the saved one is allowed, with a warning (the GRU rolls any length; training on is a
+        different run); whether the model keeps an actor average (``actor_ema_tau`` None or not) cannot change.
+
+        :param path: path to the file (or a file-like) where to load the agent from
+        :param env: the new environment to run the loaded model on (can be None if you only need prediction)
+        :param device: Device on which the code should run
+        :param custom_objects: Dictionary of objects to replace upon loading (see SB3's ``load``)
+        :param print_system_info: Whether to print system info from the saved model
+        :param force_reset: Force call to ``reset()`` before training to avoid unexpected behavior
+        :param kwargs: extra arguments to change the model when loading
+        :return: new model instance with loaded parameters
+        """
+        check_srl_args(**{name: value for name, value in kwargs.items() if name in _SRL_ARGS})
+        if "seq_len" in kwargs or "actor_ema_tau" in kwargs:
+            saved, _, _ = load_from_zip_file(path, load_data=True, custom_objects=custom_objects, device=device)
+            if hasattr(path, "seek"):
+                path.seek(0)
+            saved = saved or {}
+            if "seq_len" in kwargs and saved.get("seq_len") is not None and int(kwargs["seq_len"]) != saved["seq_len"]:
+                warnings.warn(
+                    f"Loading an SRL model trained with seq_len={saved['seq_len']} as seq_len={kwargs['seq_len']}: it now "
+                    f"plans {kwargs['seq_len']} actions per decision with networks trained for {saved['seq_len']}, and "
+                    f"training on trains SRL-{kwargs['seq_len']} from these weights (a different run). Leave seq_len "
+                    "out to keep the saved one.",
+                    stacklevel=2,
+                )
+            if "actor_ema_tau" in kwargs and (kwargs["actor_ema_tau"] is None) != (saved.get("actor_ema_tau") is None):
+                raise ValueError(
+                    f"This model was saved with actor_ema_tau={saved.get('actor_ema_tau')!r}; a load override can change "
+                    "its value but not switch the actor average on or off (the saved networks differ)."
+                )
+        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        """
+        Load a replay buffer saved by an SRL model (a :class:`SequenceReplayBuffer`); any other is refused and the
+        current buffer kept.
+
+        :param path: Path to the pickled replay buffer
+        :param truncate_last_traj: Only for HER buffers, as in SB3
+        """
+        current = self.replay_buffer
+        super().load_replay_buffer(path, truncate_last_traj)
+        loaded = self.replay_buffer
+        if not isinstance(loaded, SequenceReplayBuffer):
+            self.replay_buffer = current
+            raise TypeError(
+                f"{path} holds a {type(loaded).__name__}, not a SequenceReplayBuffer: SRL's actor needs the previous "
+                "action of every transition, which other buffers do not store. The current buffer is kept; collect new "
+                "data with SRL (or load a buffer saved by an SRL model)."
+            )
 
     # ------------------------------------------------------------------ save / load
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "dynamics_trainer", "_rollout_state"]
+        return [*super()._excluded_save_params(), "dynamics_trainer", "_rollout_state", "_learn_callback"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
