@@ -23,7 +23,8 @@ class FASEvalCallback(EventCallback):
     env's Gymnasium id, so an RL Zoo YAML can attach it with kwargs only.
 
     Logged: ``eval/fas`` and ``eval_fas/return_asl_{k}`` for every ASL k (zero-padded: ``return_asl_02``).
-    Written to ``save_path``: ``fas_evaluations.npz`` (timesteps, asls, fas, mean_returns, std_returns) and ``best_fas_model.zip``.
+    Written to ``save_path``: ``fas_evaluations.npz`` (timesteps, asls, fas, mean_returns, std_returns) and
+    ``best_fas_model.zip``.
 
     :param eval_env: Env to evaluate on: id, gymnasium Env, factory, or DummyVecEnv/SubprocVecEnv (default: built)
     :param env_id: Gymnasium id to build the eval env from, and for the FAS constants
