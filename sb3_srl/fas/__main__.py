@@ -196,7 +196,7 @@ def check_env_id(env_id: str) -> None:
         gym.spec(env_id)
     except gym.error.Error as error:
         raise ValueError(
-            f"unknown env {env_id!r} ({error}). Check the id (python -c \"import gymnasium; gymnasium.pprint_registry()\" "
+            f'unknown env {env_id!r} ({error}). Check the id (python -c "import gymnasium; gymnasium.pprint_registry()" '
             "lists them) or register your env, e.g. --env my_package.envs:MyEnv-v0."
         ) from None
 
