@@ -1,23 +1,17 @@
 """
-Where SRL's training time goes: milliseconds per critic, model and actor update, against one SAC update,
-and the floor the matrix products alone set: the FLOPs of one gradient step (counted by torch's
-a dispatch mode) at the best matrix-product rate measured on this machine.
+Where SRL's training time goes: milliseconds per critic, model and actor update, against one SAC update;
+the GRU rollout node against the plain ``nn.GRUCell`` loop it replaces; and the floor the matrix products
+alone set: the FLOPs of one gradient step (counted by a torch dispatch mode) at the best matrix-product rate
+measured on this machine.
 
     python benchmarks/profile_step.py --threads 1 --seq-len 16
-    python benchmarks/profile_step.py --threads 1 --recompute-rollout
 """
 
 import argparse
-import os
-import sys
 import time
 
 import torch as th
 from torch.utils._python_dispatch import TorchDispatchMode
-
-# The plain, unoptimised actor loss of the equivalence test, as the "before" of the optimised one
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from tests.test_equivalence import plain_actor_loss
 
 
 def timeit(call, n: int = 10, rounds: int = 5) -> float:
@@ -73,15 +67,13 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seq-len", type=int, default=16)
     parser.add_argument("--env", default="Pendulum-v1")
-    parser.add_argument("--recompute-rollout", action="store_true", help="SRL with policy_kwargs=dict(recompute_rollout=True)")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     from stable_baselines3 import SAC
 
     from sb3_srl import SRL
 
-    policy_kwargs = dict(recompute_rollout=args.recompute_rollout)
-    model = SRL("MlpSequencePolicy", args.env, seq_len=args.seq_len, learning_starts=300, seed=0, policy_kwargs=policy_kwargs)
+    model = SRL("MlpSequencePolicy", args.env, seq_len=args.seq_len, learning_starts=300, seed=0)
     model.learn(300)
     data = model.replay_buffer.sample(256)
     ent_coef = model._current_ent_coef()
@@ -90,26 +82,29 @@ def main() -> None:
         actions, log_prob = model.actor.rollout(data.observations, data.prev_actions, args.seq_len, with_log_prob=True)
         (actions.sum() + log_prob.sum()).backward()
 
-    def plain_actor_step() -> None:
-        loss, _ = plain_actor_loss(model, data, ent_coef)
-        model.actor.optimizer.zero_grad()
-        loss.backward()
-        model.actor.optimizer.step()
+    def plain_rollout_forward_backward() -> None:
+        # The loop the node replaces, in autograd: nn.GRUCell, the heads, the squashed-Gaussian log-prob
+        actor = model.actor
+        h, action, actions, log_probs = actor.encoder(data.observations), data.prev_actions, [], []
+        for _ in range(args.seq_len):
+            h = actor.gru(action, h)
+            mean, log_std = actor.mu(h), actor.log_std(h).clamp(-20, 2)
+            u = mean + log_std.exp() * th.randn_like(mean)
+            action = th.tanh(u)
+            log_probs.append(
+                th.distributions.Normal(mean, log_std.exp()).log_prob(u).sum(1) - th.log(1 - action**2 + 1e-6).sum(1)
+            )
+            actions.append(action)
+        (th.stack(actions).sum() + th.stack(log_probs).sum()).backward()
 
     sac = SAC("MlpPolicy", args.env, learning_starts=300, seed=0)
     sac.learn(300)
-    recompute = ", recompute_rollout=True" if args.recompute_rollout else ""
-    print(f"torch threads {th.get_num_threads()}, {args.env}, batch 256, J={args.seq_len}{recompute}")
+    print(f"torch threads {th.get_num_threads()}, {args.env}, batch 256, J={args.seq_len}")
     print(f"SRL critic update      {timeit(lambda: model._critic_step(data, ent_coef)):8.2f} ms")
-    print(f"SRL model update       {timeit(lambda: model.dynamics_learner.train_step(data)):8.2f} ms")
-    rows = model._actor_micro_batch_rows(256)
-    actor_ms = timeit(lambda: model._actor_step(data, ent_coef))
-    print(f"SRL actor update       {actor_ms:8.2f} ms (every policy_delay steps, {rows}-row passes)")
-    model.actor_micro_batch_size = 256
-    print(f"  in one pass          {timeit(lambda: model._actor_step(data, ent_coef)):8.2f} ms (actor_micro_batch_size=256)")
-    model.actor_micro_batch_size = None
-    print(f"  plain version        {timeit(plain_actor_step):8.2f} ms (per-step critic calls, critic weights not frozen)")
-    print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms")
+    print(f"SRL model update       {timeit(lambda: model.dynamics_trainer.train_step(data)):8.2f} ms")
+    print(f"SRL actor update       {timeit(lambda: model._actor_step(data, ent_coef)):8.2f} ms (every policy_delay steps)")
+    print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms (the rollout node)")
+    print(f"  plain GRUCell loop   {timeit(plain_rollout_forward_backward):8.2f} ms (the same maths in autograd)")
     srl_ms = timeit(lambda: model.train(4, 256)) / 4
     sac_ms = timeit(lambda: sac.train(1, 256))
     print(f"SRL gradient step      {srl_ms:8.2f} ms (mean over policy_delay=4 steps)")

@@ -9,7 +9,6 @@ action, against SAC's ``predict`` per step.
 
     python benchmarks/throughput.py --envs Pendulum-v1 Hopper-v5 --threads 1 default
     python benchmarks/throughput.py --resident-buffer   # peak memory once the 1e6 buffer is filled
-    python benchmarks/throughput.py --recompute-rollout  # SRL with policy_kwargs=dict(recompute_rollout=True)
 """
 
 import argparse
@@ -31,9 +30,7 @@ def touch_unused_buffer(buffer) -> None:
             value[buffer.pos :] = 0
 
 
-def worker(
-    algo: str, j: int, env_id: str, threads: str, updates: int, buffer_size: int, resident_buffer: bool, recompute: bool
-) -> dict:
+def worker(algo: str, j: int, env_id: str, threads: str, updates: int, buffer_size: int, resident_buffer: bool) -> dict:
     import torch as th
 
     if threads != "default":
@@ -46,8 +43,7 @@ def worker(
     if algo == "sac":
         model = SAC("MlpPolicy", env_id, **common)
     else:
-        policy_kwargs = dict(recompute_rollout=recompute)
-        model = SRL("MlpSequencePolicy", env_id, seq_len=j, policy_delay=4, policy_kwargs=policy_kwargs, **common)
+        model = SRL("MlpSequencePolicy", env_id, seq_len=j, policy_delay=4, **common)
     model.learn(LEARNING_STARTS)
     if resident_buffer:
         touch_unused_buffer(model.replay_buffer)
@@ -97,20 +93,17 @@ def main() -> None:
         action="store_true",
         help="touch every row of every run's replay buffer first: peak memory as in a run that has filled it",
     )
-    parser.add_argument(
-        "--recompute-rollout", action="store_true", help="SRL runs with policy_kwargs=dict(recompute_rollout=True)"
-    )
     parser.add_argument("--json", default=None, help="also write the raw results here")
     parser.add_argument(
         "--worker",
-        nargs=8,
-        metavar=("ALGO", "J", "ENV", "THREADS", "UPDATES", "BUFFER", "RESIDENT", "RECOMPUTE"),
+        nargs=7,
+        metavar=("ALGO", "J", "ENV", "THREADS", "UPDATES", "BUFFER", "RESIDENT"),
         help=argparse.SUPPRESS,
     )
     args = parser.parse_args()
     if args.worker:
-        algo, j, env_id, threads, updates, buffer_size, resident, recompute = args.worker
-        result = worker(algo, int(j), env_id, threads, int(updates), int(buffer_size), resident == "1", recompute == "1")
+        algo, j, env_id, threads, updates, buffer_size, resident = args.worker
+        result = worker(algo, int(j), env_id, threads, int(updates), int(buffer_size), resident == "1")
         print(json.dumps(result))
         return
 
@@ -130,7 +123,6 @@ def main() -> None:
                         str(args.updates),
                         str(args.buffer_size),
                         str(int(args.resident_buffer)),
-                        str(int(args.recompute_rollout)),
                     ]
                     out = subprocess.run(cmd, capture_output=True, text=True, check=True)
                     results.append(json.loads(out.stdout.strip().splitlines()[-1]))
@@ -145,7 +137,6 @@ def main() -> None:
     print(
         f"\nTraining: {args.updates} updates after {LEARNING_STARTS} random steps, buffer {args.buffer_size}"
         f"{' (made resident first)' if args.resident_buffer else ''}, mean over {args.repeats} alternating round(s)"
-        f"{', SRL with recompute_rollout=True' if args.recompute_rollout else ''}"
     )
     print(f"{'env':<14}{'threads':>8}{'algo':>8}{'steps/s':>10}{'SRL/SAC':>9}{'peak RSS MB':>13}{'RSS/SAC':>9}")
     for env_id in args.envs:
