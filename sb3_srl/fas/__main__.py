@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_srl.fas.evaluation import evaluate_fas, run_episodes
+from sb3_srl.fas.evaluation import evaluate_fas, make_eval_env, run_episodes
 from sb3_srl.fas.plotting import Curve, plot_fas_curves
 from sb3_srl.fas.score import DEFAULT_ASLS, FAS_CONSTANTS, check_asls, fas_constants
 from sb3_srl.fas.sequence_wrapper import uniform_steps
@@ -282,9 +282,7 @@ def main(argv: list[str] | None = None) -> int:
                 return 2
             entry = {"label": spec.label, "algo": spec.algo, "path": spec.path, "env": args.env, **res.to_dict()}
             if args.stochastic:
-                from stable_baselines3.common.env_util import make_vec_env
-
-                env = make_vec_env(args.env, n_envs=args.n_envs, seed=args.seed)
+                env, _ = make_eval_env(args.env, args.n_envs, args.seed)
                 returns, decisions = run_episodes(
                     model, env, None, args.n_eval_episodes, step_sampler=uniform_steps(1, 16), seed=args.seed
                 )

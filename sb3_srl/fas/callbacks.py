@@ -6,11 +6,10 @@ from collections.abc import Callable, Sequence
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EventCallback
-from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_srl.common.utils import check_positive_int
-from sb3_srl.fas.evaluation import _spec_id, evaluate_fas
+from sb3_srl.fas.evaluation import _spec_id, evaluate_fas, make_eval_env
 from sb3_srl.fas.score import DEFAULT_ASLS, check_asls, fas_constants
 
 
@@ -92,12 +91,11 @@ class FASEvalCallback(EventCallback):
             self.env_id = _spec_id(self.eval_env) if isinstance(self.eval_env, (VecEnv, gym.Env)) else None
         if self.env_id is None:
             self.env_id = _spec_id(self.training_env)
-        if self.eval_env is None:
-            if self.env_id is None:
-                raise ValueError("FASEvalCallback could not tell the training env's id: give `env_id` or `eval_env`.")
-            self.eval_env = make_vec_env(self.env_id, n_envs=self.n_envs, seed=self.seed, env_kwargs=self.env_kwargs)
-        elif isinstance(self.eval_env, str) or (callable(self.eval_env) and not isinstance(self.eval_env, (VecEnv, gym.Env))):
-            self.eval_env = make_vec_env(self.eval_env, n_envs=self.n_envs, seed=self.seed, env_kwargs=self.env_kwargs)  # type: ignore[arg-type]
+        if self.eval_env is None and self.env_id is None:
+            raise ValueError("FASEvalCallback could not tell the training env's id: give `env_id` or `eval_env`.")
+        self.eval_env, _ = make_eval_env(
+            self.env_id if self.eval_env is None else self.eval_env, self.n_envs, self.seed, self.env_kwargs
+        )
         # Missing constants are an error now, not after the first evaluation
         fas_constants(self.env_id, self.offset, self.max_reward)
         if self.save_path is None:

@@ -20,17 +20,28 @@ def uses_sequences(model: Any) -> bool:
     return callable(getattr(model, "predict_sequence", None))
 
 
-def _make_eval_env(env: VecEnv | gym.Env | str | Callable[[], gym.Env], n_envs: int, seed: int | None) -> tuple[VecEnv, bool]:
+def make_eval_env(
+    env: VecEnv | gym.Env | str | Callable[[], gym.Env], n_envs: int = 1, seed: int | None = 0, env_kwargs: dict | None = None
+) -> tuple[VecEnv, bool]:
+    """
+    The evaluation env, as FAS evaluation steps it: a plain DummyVecEnv or SubprocVecEnv.
+
+    :param env: A DummyVecEnv or SubprocVecEnv (used as it is), a gymnasium Env, an env id or an env factory
+    :param n_envs: Number of envs when built here from an id or a factory
+    :param seed: Seed of the envs built here
+    :param env_kwargs: Keyword arguments for ``gymnasium.make`` when built here from an id
+    :return: The VecEnv, and whether it was built here (so the caller closes it)
+    """
     if isinstance(env, VecEnv):
         if not isinstance(env, (DummyVecEnv, SubprocVecEnv)):
             raise TypeError(
-                f"evaluate_fas needs a plain DummyVecEnv or SubprocVecEnv, got {type(env).__name__}: "
+                f"FAS evaluation needs a plain DummyVecEnv or SubprocVecEnv, got {type(env).__name__}: "
                 "it executes the sequences in the sub-envs itself."
             )
         return env, False
     if isinstance(env, gym.Env):
         return DummyVecEnv([lambda: env]), True
-    return make_vec_env(env, n_envs=n_envs, seed=seed), True  # type: ignore[arg-type]
+    return make_vec_env(env, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs), True  # type: ignore[arg-type]
 
 
 def run_episodes(
@@ -148,7 +159,7 @@ def evaluate_fas(
     if env_id is not None:
         # Fail on missing constants before spending minutes evaluating
         fas_constants(env_id, offset, max_reward)
-    vec_env, owned = _make_eval_env(env, n_envs, seed)
+    vec_env, owned = make_eval_env(env, n_envs, seed)
     try:
         if env_id is None:
             env_id = _spec_id(vec_env)

@@ -169,6 +169,9 @@ class SequenceVecWrapper(VecEnvWrapper):
     def _step_envs(self, indices: list[int], actions: list[np.ndarray]) -> list[tuple]:
         """One primitive step in each of the given sub-envs (in parallel for SubprocVecEnv)."""
         if isinstance(self.venv, SubprocVecEnv):
+            # SB3's public API steps all workers with auto-reset (step_async) or one at a time with the same
+            # arguments (env_method); sending to every worker first, then receiving, steps a subset in parallel
+            # (faster, see benchmarks/wrapper_step.py and docs/performance.md)
             for i, action in zip(indices, actions):
                 self.venv.remotes[i].send(("env_method", ("step", (action,), {})))
             return [self.venv.remotes[i].recv() for i in indices]
