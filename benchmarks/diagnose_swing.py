@@ -14,6 +14,7 @@ the training's random streams (their states are saved and restored around every 
 - the actor-loss gradient norm on a replay minibatch.
 
     python benchmarks/diagnose_swing.py --seq-len 16 --seed 100 --out benchmarks/results/diagnosis/srl-16-s100.json
+    python benchmarks/diagnose_swing.py --plot benchmarks/results/diagnosis/*.json --out diagnosis.png
 """
 
 import argparse
@@ -166,6 +167,43 @@ class SwingDiagnostics(BaseCallback):
         os.replace(self.out + ".tmp", self.out)
 
 
+def plot(paths: list[str], out: str) -> None:
+    """FAS per measurement (trained actor and each EMA) and the return at ASL 16 of the trained actor, one panel per run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(paths), figsize=(5 * len(paths), 7), squeeze=False, sharey="row")
+    for column, path in enumerate(paths):
+        with open(path) as f:
+            data = json.load(f)
+        records, config = data["records"], data["config"]
+        steps = [r["step"] for r in records]
+        axes[0, column].plot(steps, [r["actor"]["fas"] for r in records], "k-o", ms=3, label="trained actor")
+        for tau in config["ema_taus"]:
+            axes[0, column].plot(steps, [r[f"ema_{tau:g}"]["fas"] for r in records], "--", label=f"EMA, tau {tau:g}")
+        asls = [1, *range(2, 31, 2)]
+        for k in (1, 8, 16, 24):
+            i = asls.index(k)
+            axes[1, column].plot(steps, [r["actor"]["mean_returns"][i] for r in records], label=f"ASL {k}")
+        kwargs = {k: v for k, v in config["srl_kwargs"].items() if k != "actor_ema_tau"}
+        axes[0, column].set_title(
+            f"SRL-{config['seq_len']}, seed {config['seed']}" + (f", {kwargs}" if kwargs else ""), fontsize=9
+        )
+        axes[0, column].set_ylim(0.0, 1.0)
+        axes[1, column].set_xlabel("primitive env steps")
+        for ax in axes[:, column]:
+            ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("FAS")
+    axes[1, 0].set_ylabel("trained actor: mean return")
+    axes[0, -1].legend(fontsize=7)
+    axes[1, -1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     global ARGS
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -180,8 +218,14 @@ def main() -> None:
     parser.add_argument("--srl-kwargs", type=json.loads, default={}, help="extra SRL arguments as JSON")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--checkpoints", default=None, help="folder to save the model at every measurement")
+    parser.add_argument(
+        "--plot", nargs="+", default=None, help="plot these result JSONs into --out (a PNG) instead of training"
+    )
     parser.add_argument("--out", required=True)
     ARGS = parser.parse_args()
+    if ARGS.plot:
+        plot(ARGS.plot, ARGS.out)
+        return
     th.set_num_threads(ARGS.threads)
     model = SRL(
         "MlpSequencePolicy",
