@@ -1,0 +1,62 @@
+"""
+``python -m sb3_srl.export MODEL.zip --out actor.onnx``: export a trained SRL model's actor alone.
+
+The graph maps ``(observation, prev_action)`` to the decision's K actions in env units, shape
+(batch, K, *action_shape), deterministic, K fixed (default: the model's seq_len), batch dynamic.
+``--steps`` also writes the one-step graphs ``*_first`` and ``*_next`` for a controller that emits one
+action per tick from the GRU state. Examples::
+
+    python -m sb3_srl.export srl_pendulum.zip --out actor.onnx
+    python -m sb3_srl.export srl_pendulum.zip --out actor.pt --format torchscript --n-actions 30
+"""
+
+import argparse
+import os
+import sys
+import zipfile
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_srl.export", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("model", help="a saved SRL model (.zip)")
+    parser.add_argument("--out", required=True, help="output file (actor.onnx, or actor.pt for TorchScript)")
+    parser.add_argument("--n-actions", type=int, default=None, help="K, actions per call (default: the model's seq_len)")
+    parser.add_argument("--format", choices=["onnx", "torchscript"], default="onnx")
+    parser.add_argument("--steps", action="store_true", help="also write the one-step graphs *_first and *_next")
+    parser.add_argument("--vecnormalize", default=None, help="VecNormalize pickle the model was trained with, to bake in")
+    args = parser.parse_args(argv)
+    from sb3_srl import SRL
+    from sb3_srl.export import export_actor
+
+    try:
+        if args.n_actions is not None and args.n_actions < 1:
+            raise ValueError(f"--n-actions must be >= 1, got {args.n_actions}.")
+        if not os.path.isfile(args.model) or not zipfile.is_zipfile(args.model):
+            raise ValueError(f"{args.model} is not a saved model (.zip).")
+        beside = [
+            os.path.join(os.path.dirname(os.path.abspath(args.model)), *parts)
+            for parts in (("vecnormalize.pkl",), (os.path.splitext(os.path.basename(args.model))[0], "vecnormalize.pkl"))
+        ]
+        found = [path for path in beside if os.path.isfile(path)]
+        if found and args.vecnormalize is None:
+            raise ValueError(
+                f"{found[0]} lies beside the model: it was trained on normalised observations. Give --vecnormalize "
+                f"{found[0]} to bake the statistics into the graph."
+            )
+        try:
+            model = SRL.load(args.model, device="cpu")
+        except Exception as error:
+            raise ValueError(f"{args.model} is not an SRL model ({type(error).__name__}: {error}).") from error
+        written = export_actor(model, args.out, args.n_actions, args.format, args.vecnormalize, args.steps)
+    except (ValueError, TypeError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    for path in written:
+        print(f"wrote {path} ({os.path.getsize(path) / 1024:.0f} KiB)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

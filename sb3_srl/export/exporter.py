@@ -1,0 +1,157 @@
+"""Export a trained SRL model's deterministic actor to ONNX or TorchScript, alone: no critic, no dynamics model."""
+
+import copy
+import json
+import os
+import pathlib
+import pickle
+from typing import Any
+
+import numpy as np
+import torch as th
+
+from sb3_srl.common.utils import check_positive_int
+from sb3_srl.export.graphs import FirstStepGraph, NextStepGraph, SequenceGraph, _ActorGraph
+
+FORMATS = ("onnx", "torchscript")
+
+
+def _vec_normalize_stats(vec_normalize: Any) -> dict[str, Any]:
+    """
+    :param vec_normalize: None, a VecNormalize, or the path of its pickle (``VecNormalize.save``)
+    :return: The keyword arguments that bake its observation statistics into a graph
+    """
+    if vec_normalize is None:
+        return {}
+    if isinstance(vec_normalize, (str, pathlib.Path)):
+        with open(vec_normalize, "rb") as f:
+            vec_normalize = pickle.load(f)
+    if not hasattr(vec_normalize, "obs_rms"):
+        raise TypeError(
+            f"`vec_normalize` must be a VecNormalize or the path of its saved pickle, got {type(vec_normalize).__name__}."
+        )
+    if not vec_normalize.norm_obs:
+        return {}
+    return dict(
+        obs_mean=vec_normalize.obs_rms.mean,
+        obs_var=vec_normalize.obs_rms.var,
+        clip_obs=vec_normalize.clip_obs,
+        epsilon=vec_normalize.epsilon,
+    )
+
+
+def _check_model(model: Any) -> None:
+    if not callable(getattr(model, "predict_sequence", None)) or not hasattr(model.policy, "deterministic_actor"):
+        raise TypeError(
+            f"Only SRL models have a sequence actor to export, got {type(model).__name__}. For SB3's other "
+            "algorithms, see SB3's export guide (https://stable-baselines3.readthedocs.io/en/master/guide/export.html)."
+        )
+
+
+def _example_inputs(graph: _ActorGraph, obs_dim: int, batch: int = 2) -> tuple[th.Tensor, th.Tensor]:
+    observation = th.zeros(batch, obs_dim)
+    prev_action = (graph.low + graph.half_range).expand(batch, -1).reshape(batch, *graph.action_shape).clone()
+    return observation, prev_action
+
+
+def _write(
+    graph: _ActorGraph,
+    inputs: tuple[th.Tensor, ...],
+    input_names: list[str],
+    output_names: list[str],
+    path: str,
+    fmt: str,
+    metadata: dict[str, Any],
+) -> str:
+    graph.eval()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    if fmt == "torchscript":
+        module = th.jit.trace(graph, inputs)
+        th.jit.save(module, path, _extra_files={"sb3_srl.json": json.dumps(metadata)})
+        return path
+    dynamic = {name: {0: "batch"} for name in [*input_names, *output_names]}
+    th.onnx.export(graph, inputs, path, input_names=input_names, output_names=output_names, dynamic_axes=dynamic, dynamo=False)
+    try:
+        import onnx
+    except ImportError:  # the metadata is a convenience for the runner; the graph is complete without it
+        return path
+    proto = onnx.load(path)
+    for key, value in metadata.items():
+        proto.metadata_props.add(key=key, value=json.dumps(value))
+    onnx.save(proto, path)
+    return path
+
+
+def export_actor(
+    model: Any,
+    path: str,
+    n_actions: int | None = None,
+    fmt: str = "onnx",
+    vec_normalize: Any = None,
+    steps: bool = False,
+) -> list[str]:
+    """
+    Export the actor that acts deterministically (``policy.deterministic_actor()``: the actor average when the
+    model keeps one), with the tanh squashing, the rescaling to the action bounds and, if given, VecNormalize's
+    observation normalisation inside the graph. The batch size is dynamic.
+
+    :param model: A trained SRL model
+    :param path: Output file of the sequence graph ``(observation, prev_action) -> actions``
+    :param n_actions: K, the actions per call, fixed in the graph (default: the model's ``seq_len``)
+    :param fmt: ``"onnx"`` or ``"torchscript"``
+    :param vec_normalize: A VecNormalize (or the path of its pickle) the model was trained with, to bake in
+    :param steps: Also write the one-step graphs next to ``path``: ``*_first`` ``(observation, prev_action) ->
+        (action, hidden)`` and ``*_next`` ``(hidden, prev_action) -> (action, hidden)``
+    :return: The files written
+    """
+    _check_model(model)
+    if fmt not in FORMATS:
+        raise ValueError(f"Unknown format {fmt!r}: use one of {FORMATS}.")
+    n_actions = model.seq_len if n_actions is None else check_positive_int("n_actions", n_actions)
+    actor = copy.deepcopy(model.policy.deterministic_actor()).cpu().float()
+    stats = _vec_normalize_stats(vec_normalize)
+    obs_dim = int(np.prod(model.observation_space.shape))
+    action_space = model.action_space
+    metadata = {
+        "n_actions": n_actions,
+        "obs_dim": obs_dim,
+        "action_shape": list(action_space.shape),
+        "action_low": action_space.low.tolist(),
+        "action_high": action_space.high.tolist(),
+        "hidden_size": actor.gru_hidden_size,
+        "seq_len": model.seq_len,
+        "vec_normalize": bool(stats),
+    }
+    sequence = SequenceGraph(actor, action_space, n_actions, **stats)
+    written = [
+        _write(sequence, _example_inputs(sequence, obs_dim), ["observation", "prev_action"], ["actions"], path, fmt, metadata)
+    ]
+    if steps:
+        stem, ext = os.path.splitext(path)
+        first = FirstStepGraph(actor, action_space, **stats)
+        observation, prev_action = _example_inputs(first, obs_dim)
+        written.append(
+            _write(
+                first,
+                (observation, prev_action),
+                ["observation", "prev_action"],
+                ["action", "hidden"],
+                f"{stem}_first{ext}",
+                fmt,
+                metadata,
+            )
+        )
+        following = NextStepGraph(actor, action_space, **stats)
+        hidden = th.zeros(observation.shape[0], actor.gru_hidden_size)
+        written.append(
+            _write(
+                following,
+                (hidden, prev_action),
+                ["hidden", "prev_action"],
+                ["action", "hidden_out"],
+                f"{stem}_next{ext}",
+                fmt,
+                metadata,
+            )
+        )
+    return written

@@ -1,0 +1,160 @@
+"""The exported actor (ONNX, TorchScript) computes what predict_sequence computes, alone."""
+
+import os
+import sys
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from sb3_srl import SRL
+from sb3_srl.export import OnnxSequenceActor, export_actor
+from sb3_srl.export.__main__ import main as export_main
+from tests.envs import CadenceEnv
+
+ort = pytest.importorskip("onnxruntime")
+
+TINY = dict(policy_kwargs=dict(net_arch=[16], gru_hidden_size=16), dynamics_net_arch=(16,), batch_size=16, seed=0)
+
+
+@pytest.fixture(scope="module")
+def model():
+    srl = SRL("MlpSequencePolicy", CadenceEnv(action_shape=(2, 2)), seq_len=4, learning_starts=30, actor_ema_tau=0.05, **TINY)
+    srl.learn(120)
+    return srl
+
+
+def cases(model):
+    rng = np.random.default_rng(0)
+    space = model.action_space
+    for batch in (1, 3):
+        obs = rng.normal(size=(batch, 3)).astype(np.float32)
+        yield obs, None
+        yield obs, rng.uniform(space.low, space.high, size=(batch, *space.shape)).astype(np.float32)
+
+
+def middle(model, batch):
+    return np.broadcast_to((model.action_space.low + model.action_space.high) / 2, (batch, *model.action_space.shape))
+
+
+@pytest.mark.parametrize("n_actions", [None, 1, 7])
+def test_onnx_matches_predict_sequence(model, tmp_path, n_actions):
+    path = str(tmp_path / "actor.onnx")
+    export_actor(model, path, n_actions=n_actions, steps=True)
+    k = n_actions or model.seq_len
+    runner = OnnxSequenceActor(path)
+    first = ort.InferenceSession(str(tmp_path / "actor_first.onnx"))
+    following = ort.InferenceSession(str(tmp_path / "actor_next.onnx"))
+    for obs, prev in cases(model):
+        expected = model.predict_sequence(obs, n_actions=k, prev_action=prev)
+        assert expected.shape == (len(obs), k, 2, 2)
+        np.testing.assert_allclose(runner(obs, prev), expected, atol=1e-5)
+        # the one-step form: the same sequence, one action per tick from the GRU state
+        feed_prev = middle(model, len(obs)) if prev is None else prev
+        action, hidden = first.run(None, {"observation": obs, "prev_action": np.ascontiguousarray(feed_prev, np.float32)})
+        steps = [action]
+        for _ in range(k - 1):
+            action, hidden = following.run(None, {"hidden": hidden, "prev_action": action})
+            steps.append(action)
+        np.testing.assert_allclose(np.stack(steps, 1), expected, atol=1e-5)
+    assert runner(obs[0]).shape == (k, 2, 2)  # unbatched
+
+
+def test_the_deployed_actor_is_the_average_when_there_is_one(model, tmp_path):
+    export_actor(model, str(tmp_path / "actor.onnx"))
+    obs = np.ones((2, 3), np.float32)
+    model.policy.use_actor_ema = False
+    try:
+        trained = model.predict_sequence(obs)
+    finally:
+        model.policy.use_actor_ema = True
+    exported = OnnxSequenceActor(str(tmp_path / "actor.onnx"))(obs)
+    np.testing.assert_allclose(exported, model.predict_sequence(obs), atol=1e-5)
+    assert not np.allclose(exported, trained, atol=1e-4)
+
+
+def test_torchscript_matches_predict_sequence(model, tmp_path):
+    paths = export_actor(model, str(tmp_path / "actor.pt"), n_actions=6, fmt="torchscript", steps=True)
+    sequence, first, following = (th.jit.load(p) for p in paths)
+    for obs, prev in cases(model):
+        expected = model.predict_sequence(obs, n_actions=6, prev_action=prev)
+        feed_prev = th.tensor(middle(model, len(obs)) if prev is None else prev, dtype=th.float32)
+        np.testing.assert_allclose(sequence(th.as_tensor(obs), feed_prev).numpy(), expected, atol=1e-5)
+        action, hidden = first(th.as_tensor(obs), feed_prev)
+        steps = [action]
+        for _ in range(5):
+            action, hidden = following(hidden, action)
+            steps.append(action)
+        np.testing.assert_allclose(th.stack(steps, 1).numpy(), expected, atol=1e-5)
+
+
+def test_only_the_actor_is_exported(tmp_path):
+    """The file holds the actor's weights (the paper's network sizes), not the critics' or the model's."""
+    full = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=4)
+    path = tmp_path / "actor.onnx"
+    export_actor(full, str(path))
+    actor_bytes = sum(p.numel() for p in full.actor.parameters()) * 4
+    smallest_other = min(sum(p.numel() for p in net.parameters()) * 4 for net in (full.critic, full.dynamics))
+    assert 0.8 * actor_bytes < os.path.getsize(path) < min(1.05 * actor_bytes, actor_bytes + smallest_other)
+
+
+def test_vec_normalize_statistics_are_baked_in(tmp_path):
+    venv = VecNormalize(DummyVecEnv([CadenceEnv]), norm_reward=False)
+    srl = SRL("MlpSequencePolicy", venv, seq_len=3, learning_starts=30, **TINY)
+    srl.learn(80)
+    venv.save(str(tmp_path / "vecnormalize.pkl"))
+    export_actor(srl, str(tmp_path / "actor.onnx"), vec_normalize=str(tmp_path / "vecnormalize.pkl"))
+    raw = np.array([[0.0, 4.0, 2.0], [0.0, 1.0, 5.0]], np.float32)
+    expected = srl.predict_sequence(venv.normalize_obs(raw))
+    np.testing.assert_allclose(OnnxSequenceActor(str(tmp_path / "actor.onnx"))(raw), expected, atol=1e-5)
+    # the CLI refuses a model with statistics beside it unless they are given
+    srl.save(tmp_path / "model.zip")
+    assert export_main([str(tmp_path / "model.zip"), "--out", str(tmp_path / "cli.onnx")]) == 2
+    args = [
+        str(tmp_path / "model.zip"),
+        "--out",
+        str(tmp_path / "cli.onnx"),
+        "--vecnormalize",
+        str(tmp_path / "vecnormalize.pkl"),
+    ]
+    assert export_main(args) == 0
+
+
+def test_bad_input(model, tmp_path, capsys):
+    sac = SAC("MlpPolicy", CadenceEnv(), policy_kwargs=dict(net_arch=[8]))
+    sac.save(tmp_path / "sac.zip")
+    with pytest.raises(TypeError, match="Only SRL models"):
+        export_actor(sac, str(tmp_path / "x.onnx"))
+    with pytest.raises(ValueError, match="`n_actions` must be an integer >= 1"):
+        export_actor(model, str(tmp_path / "x.onnx"), n_actions=0)
+    with pytest.raises(ValueError, match="Unknown format"):
+        export_actor(model, str(tmp_path / "x.onnx"), fmt="tflite")
+    (tmp_path / "junk.zip").write_bytes(b"junk")
+    for argv, message in [
+        ([str(tmp_path / "sac.zip")], "is not an SRL model"),
+        ([str(tmp_path / "junk.zip")], "is not a saved model"),
+        ([str(tmp_path / "sac.zip"), "--n-actions", "0"], "--n-actions must be >= 1"),
+    ]:
+        assert export_main([*argv, "--out", str(tmp_path / "x.onnx")]) == 2
+        assert message in capsys.readouterr().err
+    path = str(tmp_path / "actor.onnx")
+    export_actor(model, path)
+    runner = OnnxSequenceActor(path)
+    with pytest.raises(ValueError, match=r"`observation` must have shape \(3,\) or \(batch, 3\)"):
+        runner(np.zeros((2, 4), np.float32))
+    with pytest.raises(TypeError, match="`observation` must be floating point"):
+        runner(np.zeros((2, 3), np.int64))
+    with pytest.raises(ValueError, match="NaN"):
+        runner(np.full((1, 3), np.nan, np.float32))
+    with pytest.raises(ValueError, match="one action of shape"):
+        runner(np.zeros((2, 3), np.float32), np.zeros((2, 3), np.float32))
+
+
+def test_import_sb3_srl_does_not_import_the_exporters():
+    import subprocess
+
+    code = "import sys, sb3_srl, sb3_srl.export; print('onnx' in sys.modules or 'onnxruntime' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "False", out.stderr
