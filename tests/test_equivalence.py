@@ -235,3 +235,7 @@ def test_deterministic_actions_are_the_plain_mean_loop():
             action = th.tanh(actor.mu(h))
             reference.append(action)
     th.testing.assert_close(actions, th.stack(reference, 1), rtol=1e-6, atol=1e-6)
+    # with gradients the rollout node runs it (zero noise): the same actions
+    differentiable, _ = actor.rollout(obs, prev, 9, deterministic=True)
+    assert differentiable.requires_grad
+    th.testing.assert_close(differentiable.detach(), actions, rtol=1e-5, atol=1e-6)

@@ -102,6 +102,15 @@ class SequenceActor(BasePolicy):
         """
         h = self.encoder(self.extract_features(obs, self.features_extractor))
         action = prev_action.to(h.dtype)
+        if deterministic and not th.is_grad_enabled() and not with_log_prob:
+            # Acting: the same maths as the node with zero noise, in the fewer kernel calls of nn.GRUCell, which
+            # is what a decision at batch 1 costs (docs/performance.md)
+            actions = []
+            for _ in range(n_actions):
+                h = self.gru(action, h)
+                action = th.tanh(self.mu(h))
+                actions.append(action)
+            return th.stack(actions, dim=1), None
         if deterministic:
             # Zero noise: the mean actions, fed back
             noise = h.new_zeros(n_actions, *action.shape)
