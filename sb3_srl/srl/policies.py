@@ -16,7 +16,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_srl.common.utils import check_finite_input
+from sb3_srl.common.utils import check_finite_input, check_positive_int
 from sb3_srl.srl.rollout import gru_rollout
 
 
@@ -339,8 +339,7 @@ class SequencePolicy(BasePolicy):
         :param prev_action: Action executed before this decision, in env units; zeros (in scaled units) if None
         :return: Actions, shape (n_envs, n_actions, *action_shape) (no n_envs axis for a single observation)
         """
-        if not isinstance(n_actions, (int, np.integer)) or isinstance(n_actions, bool) or n_actions < 1:
-            raise ValueError(f"`n_actions` must be an integer >= 1, got {n_actions!r}.")
+        check_positive_int("n_actions", n_actions)
         self.set_training_mode(False)
         check_finite_input("observation", observation)
         obs_tensor, vectorized = self.obs_to_tensor(observation)
