@@ -5,6 +5,11 @@ from typing import Any
 import numpy as np
 
 
+def is_positive_int(value: Any) -> bool:
+    """:return: Whether ``value`` is an integer >= 1 (Python or NumPy, not a bool)."""
+    return not isinstance(value, bool) and isinstance(value, (int, np.integer)) and value >= 1
+
+
 def check_positive_int(name: str, value: Any, hint: str = "") -> int:
     """
     :param name: The argument's name, for the error message
@@ -13,7 +18,7 @@ def check_positive_int(name: str, value: Any, hint: str = "") -> int:
     :return: ``value`` as an int, after checking it is an integer >= 1 (not a bool)
     :raises ValueError: naming the argument and what it got
     """
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+    if not is_positive_int(value):
         raise ValueError(f"`{name}` must be an integer >= 1{f' ({hint})' if hint else ''}, got {value!r}.")
     return int(value)
 

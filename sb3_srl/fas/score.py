@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from sb3_srl.common.utils import is_positive_int
+
 #: 1 and the even numbers to 30
 DEFAULT_ASLS: tuple[int, ...] = (1, *range(2, 31, 2))
 #: The FAS divisor uses 30 although the ASL span is 29 (so the best possible FAS is 29/30)
@@ -37,7 +39,7 @@ def check_asls(asls: Sequence[int]) -> tuple[int, ...]:
     if len(values) == 0:
         raise ValueError("The ASL list is empty: give at least one action-sequence length, e.g. (1, 2, 4, ..., 30).")
     for k in values:
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+        if not is_positive_int(k):
             raise ValueError(f"ASLs must be positive integers, got {k!r} in {list(values)}.")
     if any(b <= a for a, b in itertools.pairwise(values)):
         raise ValueError(f"ASLs must be strictly increasing (sorted, no repeats), got {list(values)}.")

@@ -16,6 +16,8 @@ from stable_baselines3.common.utils import get_device, polyak_update
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_srl.common.utils import is_positive_int
+
 
 def check_dynamics_args(net_arch: Sequence[int], learning_rate: float, tau: float) -> tuple[int, ...]:
     """
@@ -26,7 +28,7 @@ def check_dynamics_args(net_arch: Sequence[int], learning_rate: float, tau: floa
     :raises ValueError: naming the argument, what it got and what it takes
     """
     sizes = tuple(net_arch)
-    if any(isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1 for n in sizes):
+    if not all(is_positive_int(n) for n in sizes):
         raise ValueError(
             f"The dynamics model's hidden layer sizes must be integers >= 1, got {list(sizes)} "
             "(e.g. `dynamics_net_arch=(400, 300)`; an empty tuple gives a linear model)."
