@@ -5,6 +5,7 @@ import json
 import os
 import pathlib
 import pickle
+import warnings
 from typing import Any
 
 import numpy as np
@@ -70,7 +71,13 @@ def _write(
         th.jit.save(module, path, _extra_files={"sb3_srl.json": json.dumps(metadata)})
         return path
     dynamic = {name: {0: "batch"} for name in [*input_names, *output_names]}
-    th.onnx.export(graph, inputs, path, input_names=input_names, output_names=output_names, dynamic_axes=dynamic, dynamo=False)
+    # The TorchScript-based exporter on purpose: it keeps the batch dynamic for these small fixed-K graphs,
+    # where torch.export specialises a batch of one; its deprecation notice would only confuse users
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        th.onnx.export(
+            graph, inputs, path, input_names=input_names, output_names=output_names, dynamic_axes=dynamic, dynamo=False
+        )
     try:
         import onnx
     except ImportError:  # the metadata is a convenience for the runner; the graph is complete without it
