@@ -6,11 +6,13 @@ seed 0 -218 +- 125 and seed 1 -235 +- 157, i.e. a margin of about 470 over the t
 """
 
 import numpy as np
+import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_srl import SRL
+from sb3_srl.common.precision import bf16_supported
 
 THRESHOLD = -700.0
 
@@ -23,11 +25,18 @@ class RandomPolicy:
         return np.array([self.action_space.sample() for _ in range(len(obs))]), state
 
 
-def test_srl4_beats_random_on_pendulum():
+@pytest.mark.parametrize(
+    "precision",
+    [
+        "fp32",
+        pytest.param("bf16", marks=pytest.mark.skipif(not bf16_supported(th.device("cpu")), reason="no native bf16 here")),
+    ],
+)
+def test_srl4_beats_random_on_pendulum(precision):
     threads = th.get_num_threads()
     th.set_num_threads(1)
     try:
-        model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=1000, seed=0)
+        model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=1000, seed=0, precision=precision)
         model.learn(5000)
         eval_env = make_vec_env("Pendulum-v1", n_envs=1, seed=100)
         srl_mean, _ = evaluate_policy(model, eval_env, n_eval_episodes=10, deterministic=True)
@@ -35,6 +44,6 @@ def test_srl4_beats_random_on_pendulum():
         random_mean, _ = evaluate_policy(RandomPolicy(eval_env.action_space), eval_env, n_eval_episodes=10)
     finally:
         th.set_num_threads(threads)
-    print(f"SRL-4 {srl_mean:.0f}, random {random_mean:.0f}")
+    print(f"SRL-4 ({precision}) {srl_mean:.0f}, random {random_mean:.0f}")
     assert random_mean < -900
     assert srl_mean > THRESHOLD, f"SRL-4 mean return {srl_mean:.0f} <= {THRESHOLD} (random policy: {random_mean:.0f})"

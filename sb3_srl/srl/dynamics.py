@@ -16,6 +16,7 @@ from stable_baselines3.common.utils import get_device, polyak_update
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_srl.common.precision import matmul_precision
 from sb3_srl.common.utils import is_positive_int
 
 
@@ -111,6 +112,9 @@ class DynamicsModelTrainer:
         self.dynamics_target.load_state_dict(self.dynamics.state_dict())
         self.dynamics_target.requires_grad_(False)
         self.optimizer = th.optim.Adam(self.dynamics.parameters(), lr=learning_rate)
+        self.device = device
+        # "bf16": the model's products in bfloat16 (SRL sets it from its own ``precision``)
+        self.precision = "fp32"
 
     def train_step(self, replay_data: ReplayBufferSamples) -> th.Tensor:
         """
@@ -119,7 +123,9 @@ class DynamicsModelTrainer:
         :param replay_data: A minibatch of the replay buffer
         :return: The model loss (detached)
         """
-        loss = F.mse_loss(self.dynamics(replay_data.observations, replay_data.actions), replay_data.next_observations.float())
+        with matmul_precision(self.precision, self.device):
+            predicted = self.dynamics(replay_data.observations, replay_data.actions)
+        loss = F.mse_loss(predicted.float(), replay_data.next_observations.float())
         self.optimizer.zero_grad()
         loss.backward()
         self.optimizer.step()

@@ -1,5 +1,6 @@
 """Sequence Reinforcement Learning (SRL): SAC with a GRU sequence actor trained through a learned model."""
 
+import contextlib
 import io
 import pathlib
 import warnings
@@ -21,6 +22,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
+from sb3_srl.common.precision import PRECISIONS, matmul_precision, resolve_precision
 from sb3_srl.common.utils import check_finite_input, check_positive_int
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
 from sb3_srl.srl.dynamics import DynamicsModelTrainer, check_dynamics_args
@@ -38,6 +40,7 @@ _SRL_ARGS = (
     "dynamics_net_arch",
     "dynamics_learning_rate",
     "dynamics_tau",
+    "precision",
 )
 
 
@@ -76,6 +79,8 @@ def check_srl_args(**kwargs: Any) -> None:
     weight = kwargs.get("deterministic_loss_weight", 0.0)
     if not (_is_number(weight) and weight >= 0):
         raise ValueError(f"`deterministic_loss_weight` must be a number >= 0 (0: the paper's loss), got {weight!r}.")
+    if "precision" in kwargs and kwargs["precision"] not in PRECISIONS:
+        raise ValueError(f"`precision` must be one of {PRECISIONS}, got {kwargs['precision']!r}.")
     if any(name in kwargs for name in ("dynamics_net_arch", "dynamics_learning_rate", "dynamics_tau")):
         check_dynamics_args(
             kwargs.get("dynamics_net_arch", (400, 300)),
@@ -178,6 +183,11 @@ class SRL(SAC):
     :param deterministic_loss_weight: weight of a second term in the actor loss that scores the deterministic
         sequence (mean actions fed back, the one that acts at deployment) through the model and the critic;
         0: the paper's loss, which scores only the sampled sequence
+    :param precision: ``"fp32"``, or ``"bf16"``: the critic's, the target critic's and the dynamics model's matrix
+        products (critic update, model update, the model rollout and the J critic evaluations of the actor
+        update) run in bfloat16, with fp32 weights, optimizer states, losses, log-probs, TD targets, Q outputs
+        and entropy coefficient; the GRU rollout stays fp32. Where the device has no native bf16 (CPU without
+        AVX512-BF16/AMX, GPU before Ampere) it warns and trains in fp32. Measured effect: docs/performance.md
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -226,6 +236,7 @@ class SRL(SAC):
         actor_micro_batch_size: int | None = None,
         actor_ema_tau: float | None = None,
         deterministic_loss_weight: float = 0.0,
+        precision: str = "fp32",
         _init_setup_model: bool = True,
     ):
         # Checked before the env is built, so that bad settings fail at once
@@ -238,6 +249,7 @@ class SRL(SAC):
             dynamics_net_arch=dynamics_net_arch,
             dynamics_learning_rate=dynamics_learning_rate,
             dynamics_tau=dynamics_tau,
+            precision=precision,
         )
         policy_kwargs = dict(policy_kwargs or {})
         if "actor_ema" in policy_kwargs and policy_kwargs["actor_ema"] != (actor_ema_tau is not None):
@@ -266,6 +278,7 @@ class SRL(SAC):
         self.actor_micro_batch_size = None if actor_micro_batch_size is None else int(actor_micro_batch_size)
         self.actor_ema_tau = None if actor_ema_tau is None else float(actor_ema_tau)
         self.deterministic_loss_weight = float(deterministic_loss_weight)
+        self.precision = precision
         self._rollout_state: SequenceState | None = None
 
         super().__init__(
@@ -313,6 +326,8 @@ class SRL(SAC):
             self.dynamics_tau,
             self.device,
         )
+        self.precision = resolve_precision(self.precision, self.device)
+        self.dynamics_trainer.precision = self.precision
 
     @property
     def dynamics(self) -> th.nn.Module:
@@ -376,12 +391,14 @@ class SRL(SAC):
             next_actions, next_log_prob = self.actor.rollout(
                 replay_data.next_observations, replay_data.actions, 1, with_log_prob=True
             )
-            next_q_values = th.cat(self.critic_target(replay_data.next_observations, next_actions[:, 0]), dim=1)
-            next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
+            with self._matmul_precision():
+                next_q_values = th.cat(self.critic_target(replay_data.next_observations, next_actions[:, 0]), dim=1)
+            next_q_values, _ = th.min(next_q_values.float(), dim=1, keepdim=True)
             next_q_values = next_q_values - ent_coef * next_log_prob  # type: ignore[operator]
             target_q_values = replay_data.rewards + (1 - replay_data.dones) * self.gamma * next_q_values
-        current_q_values = self.critic(replay_data.observations, replay_data.actions)
-        critic_loss = 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
+        with self._matmul_precision():
+            current_q_values = self.critic(replay_data.observations, replay_data.actions)
+        critic_loss = 0.5 * sum(F.mse_loss(current_q.float(), target_q_values) for current_q in current_q_values)
         assert isinstance(critic_loss, th.Tensor)
         self.critic.optimizer.zero_grad()
         critic_loss.backward()
@@ -423,12 +440,17 @@ class SRL(SAC):
         """
         states = [observations.float()]
         target_model = self.dynamics_trainer.dynamics_target
-        with th.no_grad():
+        with th.no_grad(), self._matmul_precision():
             for j in range(actions.shape[1] - 1):
-                states.append(target_model(states[-1], actions[:, j]))
+                states.append(target_model(states[-1], actions[:, j]).float())
         # All J (state, action) pairs through the critic in one call
-        q_values = self.critic(th.stack(states, dim=1).flatten(0, 1), actions.flatten(0, 1))
-        return th.min(th.cat(q_values, dim=1), dim=1).values.view(actions.shape[0], actions.shape[1])
+        with self._matmul_precision():
+            q_values = self.critic(th.stack(states, dim=1).flatten(0, 1), actions.flatten(0, 1))
+        return th.min(th.cat(q_values, dim=1).float(), dim=1).values.view(actions.shape[0], actions.shape[1])
+
+    def _matmul_precision(self) -> contextlib.AbstractContextManager:
+        """The context of the critic's and the model's products: bfloat16 with ``precision="bf16"``."""
+        return matmul_precision(self.precision, self.device)
 
     def _actor_step(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
         batch = replay_data.observations.shape[0]

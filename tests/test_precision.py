@@ -1,0 +1,73 @@
+"""bfloat16 mixed precision: the same training step to bf16's resolution, and a clear fallback where it is not native."""
+
+import io
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_srl import SRL
+from sb3_srl.common import precision as precision_module
+from tests.envs import CadenceEnv
+
+needs_bf16 = pytest.mark.skipif(not precision_module.bf16_supported(th.device("cpu")), reason="no native bf16 on this CPU")
+
+
+def clones(**kwargs):
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=8, learning_starts=200, batch_size=128, seed=0, **kwargs)
+    model.learn(300)
+    buffer = io.BytesIO()
+    model.save(buffer)
+    copies = []
+    for precision in ("fp32", "bf16"):
+        buffer.seek(0)
+        copy = SRL.load(buffer, precision=precision, device="cpu")
+        copy.replay_buffer, _ = model.replay_buffer, copy.set_logger(model.logger)
+        copies.append(copy)
+    return copies
+
+
+@needs_bf16
+def test_bf16_step_matches_fp32_to_bf16_resolution():
+    """
+    bf16 keeps 8 significant bits (relative rounding 2^-9, about 0.2%) of each product's inputs and accumulates in
+    fp32, so losses agree to well under 1% and gradients point the same way (cosine > 0.99; the relative error of
+    a whole gradient, a sum of thousands of rounded terms, is a few percent).
+    """
+    fp32, bf16 = clones()
+    assert (fp32.precision, bf16.precision) == ("fp32", "bf16")
+    data = fp32.replay_buffer.sample(128)
+    ent_coef = fp32._current_ent_coef()
+    results = []
+    for model in (fp32, bf16):
+        th.manual_seed(0)
+        model.actor.optimizer.zero_grad()
+        actor_loss, _ = model.actor_loss(data, ent_coef)
+        actor_loss.backward()
+        critic_loss = model._critic_step(data, ent_coef)
+        dynamics_loss = model.dynamics_trainer.train_step(data)
+        assert actor_loss.dtype == critic_loss.dtype == dynamics_loss.dtype == th.float32
+        results.append(
+            (actor_loss.item(), critic_loss.item(), dynamics_loss.item(), [p.grad.clone() for p in model.actor.parameters()])
+        )
+    (a32, c32, d32, g32), (a16, c16, d16, g16) = results
+    np.testing.assert_allclose([a16, c16, d16], [a32, c32, d32], rtol=1e-2)
+    for grad32, grad16 in zip(g32, g16):
+        assert th.nn.functional.cosine_similarity(grad32.flatten(), grad16.flatten(), dim=0) > 0.99
+    # master weights and optimizer states stay fp32
+    assert all(
+        p.dtype == th.float32 for p in [*bf16.critic.parameters(), *bf16.dynamics.parameters(), *bf16.actor.parameters()]
+    )
+    bf16.train(gradient_steps=4, batch_size=128)  # a whole train() call runs
+
+
+def test_bf16_falls_back_to_fp32_where_it_is_not_native(monkeypatch):
+    monkeypatch.setattr(precision_module, "bf16_supported", lambda device: False)
+    with pytest.warns(UserWarning, match="no native bfloat16 matrix products"):
+        model = SRL("MlpSequencePolicy", CadenceEnv(), precision="bf16", policy_kwargs=dict(net_arch=[8], gru_hidden_size=8))
+    assert model.precision == "fp32"
+
+
+def test_bad_precision():
+    with pytest.raises(ValueError, match="`precision` must be one of"):
+        SRL("MlpSequencePolicy", CadenceEnv(), precision="fp16")
