@@ -9,6 +9,7 @@ action, against SAC's ``predict`` per step.
 
     python benchmarks/throughput.py --envs Pendulum-v1 Hopper-v5 --threads 1 default
     python benchmarks/throughput.py --resident-buffer   # peak memory once the 1e6 buffer is filled
+    python benchmarks/throughput.py --envs Pendulum-v1 --threads 1 --precision fp32 bf16  # SRL in bf16 as well
 """
 
 import argparse
@@ -30,7 +31,9 @@ def touch_unused_buffer(buffer) -> None:
             value[buffer.pos :] = 0
 
 
-def worker(algo: str, j: int, env_id: str, threads: str, updates: int, buffer_size: int, resident_buffer: bool) -> dict:
+def worker(
+    algo: str, j: int, env_id: str, threads: str, updates: int, buffer_size: int, resident_buffer: bool, precision: str
+) -> dict:
     import torch as th
 
     if threads != "default":
@@ -43,7 +46,7 @@ def worker(algo: str, j: int, env_id: str, threads: str, updates: int, buffer_si
     if algo == "sac":
         model = SAC("MlpPolicy", env_id, **common)
     else:
-        model = SRL("MlpSequencePolicy", env_id, seq_len=j, policy_delay=4, **common)
+        model = SRL("MlpSequencePolicy", env_id, seq_len=j, policy_delay=4, precision=precision, **common)
     model.learn(LEARNING_STARTS)
     if resident_buffer:
         touch_unused_buffer(model.replay_buffer)
@@ -61,6 +64,7 @@ def worker(algo: str, j: int, env_id: str, threads: str, updates: int, buffer_si
     return {
         "algo": algo,
         "j": j,
+        "precision": getattr(model, "precision", "fp32"),
         "env": env_id,
         "threads": th.get_num_threads(),
         "steps_per_s": updates / elapsed,
@@ -93,25 +97,28 @@ def main() -> None:
         action="store_true",
         help="touch every row of every run's replay buffer first: peak memory as in a run that has filled it",
     )
+    parser.add_argument("--precision", nargs="+", choices=["fp32", "bf16"], default=["fp32"], help="SRL precisions to time")
     parser.add_argument("--json", default=None, help="also write the raw results here")
     parser.add_argument(
         "--worker",
-        nargs=7,
-        metavar=("ALGO", "J", "ENV", "THREADS", "UPDATES", "BUFFER", "RESIDENT"),
+        nargs=8,
+        metavar=("ALGO", "J", "ENV", "THREADS", "UPDATES", "BUFFER", "RESIDENT", "PRECISION"),
         help=argparse.SUPPRESS,
     )
     args = parser.parse_args()
     if args.worker:
-        algo, j, env_id, threads, updates, buffer_size, resident = args.worker
-        result = worker(algo, int(j), env_id, threads, int(updates), int(buffer_size), resident == "1")
+        algo, j, env_id, threads, updates, buffer_size, resident, precision = args.worker
+        result = worker(algo, int(j), env_id, threads, int(updates), int(buffer_size), resident == "1", precision)
         print(json.dumps(result))
         return
 
+    # SAC (SB3's, fp32) is the reference of every ratio; SRL at each precision asked for
+    configurations = [("sac", 1, "fp32"), *[("srl", j, precision) for j in args.js for precision in args.precision]]
     results = []
     for env_id in args.envs:
         for threads in args.threads:
             for _ in range(args.repeats):
-                for algo, j in [("sac", 1), *[("srl", j) for j in args.js]]:
+                for algo, j, precision in configurations:
                     cmd = [
                         sys.executable,
                         __file__,
@@ -123,11 +130,13 @@ def main() -> None:
                         str(args.updates),
                         str(args.buffer_size),
                         str(int(args.resident_buffer)),
+                        precision,
                     ]
                     out = subprocess.run(cmd, capture_output=True, text=True, check=True)
                     results.append(json.loads(out.stdout.strip().splitlines()[-1]))
                     print(
-                        f"  measured {env_id} {algo}-{j} threads={threads}: {results[-1]['steps_per_s']:.1f} steps/s",
+                        f"  measured {env_id} {algo}-{j} {precision} threads={threads}: "
+                        f"{results[-1]['steps_per_s']:.1f} steps/s",
                         file=sys.stderr,
                     )
     if args.json:
@@ -138,18 +147,18 @@ def main() -> None:
         f"\nTraining: {args.updates} updates after {LEARNING_STARTS} random steps, buffer {args.buffer_size}"
         f"{' (made resident first)' if args.resident_buffer else ''}, mean over {args.repeats} alternating round(s)"
     )
-    print(f"{'env':<14}{'threads':>8}{'algo':>8}{'steps/s':>10}{'SRL/SAC':>9}{'peak RSS MB':>13}{'RSS/SAC':>9}")
+    print(f"{'env':<14}{'threads':>8}{'algo':>12}{'steps/s':>10}{'SRL/SAC':>9}{'peak RSS MB':>13}{'RSS/SAC':>9}")
     for env_id in args.envs:
         for threads in {r["threads"] for r in results if r["env"] == env_id}:
             rows = [r for r in results if r["env"] == env_id and r["threads"] == threads]
             sac = [r for r in rows if r["algo"] == "sac"]
             sac_speed, sac_rss = np.mean([r["steps_per_s"] for r in sac]), np.mean([r["peak_rss_mb"] for r in sac])
-            for algo, j in [("sac", 1), *[("srl", j) for j in args.js]]:
-                group = [r for r in rows if r["algo"] == algo and r["j"] == j]
+            for algo, j, precision in configurations:
+                group = [r for r in rows if r["algo"] == algo and r["j"] == j and r.get("precision", "fp32") == precision]
                 speed, rss = np.mean([r["steps_per_s"] for r in group]), np.mean([r["peak_rss_mb"] for r in group])
-                name = "SAC" if algo == "sac" else f"SRL-{j}"
+                name = "SAC" if algo == "sac" else f"SRL-{j} {precision}"
                 ratios = f"{speed / sac_speed:>9.2f}{rss:>13.0f}{rss / sac_rss:>9.2f}"
-                print(f"{env_id:<14}{threads:>8}{name:>8}{speed:>10.1f}{ratios}")
+                print(f"{env_id:<14}{threads:>8}{name:>12}{speed:>10.1f}{ratios}")
     print("\nInference at batch 1 (median microseconds)")
     print(
         f"{'env':<14}{'threads':>8}{'algo':>8}{'decision k=16':>15}{'per action':>12}{'decision k=30':>15}{'per action':>12}"
