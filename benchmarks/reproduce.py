@@ -50,7 +50,7 @@ BUDGETS = {
 }
 ALGOS = ("srl", "sac", "chunked")
 LABELS = {"srl": "SRL", "sac": "SAC", "chunked": "chunked SAC", "planning": "online planning"}
-ORDER = ["srl", "srl-trained", "sac", "chunked", "planning", "planning-trained"]
+ORDER = ["srl-trained", "srl", "sac", "chunked", "planning-trained", "planning"]
 
 
 @dataclass(frozen=True)
@@ -230,7 +230,6 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
             record = {
                 **{k: v for k, v in asdict(spec).items() if k not in ("out", "planning")},
                 "algo": algo,
-                "label": label(algo, spec.j),
                 "fas_final": final["fas"],
                 "fas_best": best_result["fas"],
                 "asls": final["asls"],
@@ -257,12 +256,17 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
     return written
 
 
-def label(algo: str, j: int) -> str:
-    """:return: The table's name for an algorithm at J."""
+def label(record: dict) -> str:
+    """
+    :param record: A run's JSON record
+    :return: The table's name for it: ``SRL-16`` for the trained actor (the paper's policy), ``SRL-16, actor
+        average`` for the same run acting with its average (``actor_ema_tau``), ``SAC`` for SAC-1
+    """
+    algo, j = record["algo"], record["j"]
     if (algo, j) == ("sac", 1):
         return "SAC"
-    base = algo.removesuffix("-trained")
-    return f"{LABELS[base]}-{j}" + (" (trained actor: the paper's policy)" if base != algo else "")
+    averaged = algo in ("srl", "planning") and (record.get("srl_kwargs") or {}).get("actor_ema_tau") is not None
+    return f"{LABELS[algo.removesuffix('-trained')]}-{j}" + (", actor average" if averaged else "")
 
 
 def run(args: argparse.Namespace) -> None:
@@ -352,7 +356,7 @@ def summary(args: argparse.Namespace) -> None:
         returns = np.array([r["mean_returns_final"] for r in rs])
         paper_value = paper.get((algo.removesuffix("-trained"), j))
         cells = [
-            rs[0]["label"],
+            label(rs[0]),
             str(j),
             str(len(rs)),
             f"{final.mean():.2f} +- {final.std(ddof=0):.2f}",
@@ -388,8 +392,8 @@ def plot(groups: dict, order: list, env_id: str, path: str) -> None:
     for key in order:
         rs = groups[key]
         returns = np.array([r["mean_returns_final"] for r in rs])
-        label = f"{rs[0]['label']} (final FAS {np.mean([r['fas_final'] for r in rs]):.2f}, {len(rs)} seeds)"
-        curves.append(Curve(label, rs[0]["asls"], returns.mean(axis=0), returns.std(axis=0)))
+        name = f"{label(rs[0])} (final FAS {np.mean([r['fas_final'] for r in rs]):.2f}, {len(rs)} seeds)"
+        curves.append(Curve(name, rs[0]["asls"], returns.mean(axis=0), returns.std(axis=0)))
     plot_fas_curves(curves, f"{env_id}: final models, return vs. decision interval (mean +- std over seeds)", path)
 
 
@@ -407,7 +411,7 @@ def plot_curves(groups: dict, order: list, env_id: str, path: str) -> None:
         at_j = np.array([[p["return_at_j"] for p in r["curve"][:n]] for r in rs])
         at_1 = np.array([[p["return_at_asl1"] for p in r["curve"][:n]] for r in rs])
         curves.append(
-            LearningCurve(rs[0]["label"], steps, at_j.mean(axis=0), at_j.std(axis=0), at_1.mean(axis=0), at_1.std(axis=0))
+            LearningCurve(label(rs[0]), steps, at_j.mean(axis=0), at_j.std(axis=0), at_1.mean(axis=0), at_1.std(axis=0))
         )
     plot_learning_curves(curves, f"{env_id}: learning curves (mean +- std over {len(groups[order[0]])} seeds)", path)
 

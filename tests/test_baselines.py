@@ -160,7 +160,7 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
     assert record["train_primitive_steps_per_s"] > 0
     summary = (out / "summary.md").read_text()
     assert "| SRL-2 | 2 | 1 |" in summary and "| online planning-2 |" in summary and "| chunked SAC-2 |" in summary
-    assert "FAS, final model | FAS, best checkpoint" in summary and "(trained actor: the paper's policy)" in summary
+    assert "FAS, final model | FAS, best checkpoint" in summary and "| SRL-2, actor average | 2 | 1 |" in summary
     for plot in ("fas_vs_asl.png", "learning_curves.png"):
         assert (out / plot).read_bytes().startswith(b"\x89PNG")
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
