@@ -9,22 +9,14 @@ deterministic action). Untrained networks of the paper's sizes: latency does not
 
 import argparse
 import os
+import sys
 import tempfile
-import time
 
 import numpy as np
 import torch as th
 
-
-def median_us(call, n: int = 300) -> float:
-    for _ in range(20):
-        call()
-    times = []
-    for _ in range(n):
-        start = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times) * 1e6)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from throughput import _median_us as median_us
 
 
 class SACActorGraph(th.nn.Module):
