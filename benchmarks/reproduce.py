@@ -72,10 +72,19 @@ class RunSpec:
 
     @property
     def name(self) -> str:
-        return f"{self.algo}-{self.j}-s{self.seed}"
+        return f"{self.algo}-{self.j}{kwargs_tag(self.srl_kwargs)}-s{self.seed}"
 
     def path(self, algo: str | None = None) -> str:
-        return os.path.join(self.out, f"{algo or self.algo}-{self.j}-s{self.seed}.json")
+        return os.path.join(self.out, f"{algo or self.algo}-{self.j}{kwargs_tag(self.srl_kwargs)}-s{self.seed}.json")
+
+
+def kwargs_tag(srl_kwargs: dict | None) -> str:
+    """
+    :param srl_kwargs: A run's extra SRL arguments
+    :return: What sets its files and table row apart from the paper's SRL-J: ``-h32`` for ``train_seq_len=32``
+    """
+    horizon = (srl_kwargs or {}).get("train_seq_len")
+    return "" if horizon is None else f"-h{horizon}"
 
 
 def versions() -> dict[str, str]:
@@ -265,8 +274,14 @@ def label(record: dict) -> str:
     algo, j = record["algo"], record["j"]
     if (algo, j) == ("sac", 1):
         return "SAC"
-    averaged = algo in ("srl", "planning") and (record.get("srl_kwargs") or {}).get("actor_ema_tau") is not None
-    return f"{LABELS[algo.removesuffix('-trained')]}-{j}" + (", actor average" if averaged else "")
+    srl_kwargs = record.get("srl_kwargs") or {}
+    averaged = algo in ("srl", "planning") and srl_kwargs.get("actor_ema_tau") is not None
+    horizon = srl_kwargs.get("train_seq_len")
+    return (
+        f"{LABELS[algo.removesuffix('-trained')]}-{j}"
+        + ("" if horizon is None else f", trained on {horizon}")
+        + (", actor average" if averaged else "")
+    )
 
 
 def run(args: argparse.Namespace) -> None:
@@ -334,10 +349,10 @@ def summary(args: argparse.Namespace) -> None:
     if not records:
         raise SystemExit(f"No finished runs in {args.out}.")
     env_id = records[0]["env_id"]
-    groups: dict[tuple[str, int], list[dict]] = {}
+    groups: dict[tuple[str, int, str], list[dict]] = {}
     for r in records:
-        groups.setdefault((r["algo"], r["j"]), []).append(r)
-    order = sorted(groups, key=lambda key: (ORDER.index(key[0]), key[1]))
+        groups.setdefault((r["algo"], r["j"], kwargs_tag(r.get("srl_kwargs"))), []).append(r)
+    order = sorted(groups, key=lambda key: (ORDER.index(key[0]), key[1], key[2]))
     paper = PAPER_FAS.get(env_id, {})
     columns = [
         "J",
@@ -350,11 +365,11 @@ def summary(args: argparse.Namespace) -> None:
         "train s/run",
     ]
     lines = [f"| {env_id} | " + " | ".join(columns) + " |", "|" + " --- |" * (len(columns) + 1)]
-    for algo, j in order:
-        rs = groups[(algo, j)]
+    for algo, j, tag in order:
+        rs = groups[(algo, j, tag)]
         final, best = np.array([r["fas_final"] for r in rs]), np.array([r["fas_best"] for r in rs])
         returns = np.array([r["mean_returns_final"] for r in rs])
-        paper_value = paper.get((algo.removesuffix("-trained"), j))
+        paper_value = None if tag else paper.get((algo.removesuffix("-trained"), j))
         cells = [
             label(rs[0]),
             str(j),

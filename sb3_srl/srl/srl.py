@@ -33,6 +33,7 @@ SelfSRL = TypeVar("SelfSRL", bound="SRL")
 #: SRL's own constructor arguments, checked again when :meth:`SRL.load` overrides them
 _SRL_ARGS = (
     "seq_len",
+    "train_seq_len",
     "policy_delay",
     "actor_micro_batch_size",
     "actor_ema_tau",
@@ -64,13 +65,21 @@ def check_srl_args(**kwargs: Any) -> None:
     """
     Check SRL's own arguments (any subset, by name), as the constructor and :meth:`SRL.load` take them.
 
-    :param kwargs: ``seq_len``, ``policy_delay``, ``actor_micro_batch_size``, ``actor_ema_tau``,
+    :param kwargs: ``seq_len``, ``train_seq_len``, ``policy_delay``, ``actor_micro_batch_size``, ``actor_ema_tau``,
         ``deterministic_loss_weight``, ``dynamics_net_arch``, ``dynamics_learning_rate``, ``dynamics_tau``
     :raises ValueError: naming the argument, what it got and what it takes
     """
     for name in ("seq_len", "policy_delay"):
         if name in kwargs:
             check_positive_int(name, kwargs[name])
+    if kwargs.get("train_seq_len") is not None:
+        check_positive_int("train_seq_len", kwargs["train_seq_len"])
+        if "seq_len" in kwargs and kwargs["train_seq_len"] < kwargs["seq_len"]:
+            raise ValueError(
+                f"`train_seq_len` ({kwargs['train_seq_len']}) must be >= `seq_len` ({kwargs['seq_len']}): the actor "
+                "executes seq_len actions per decision, and actions past train_seq_len would never be trained. "
+                "Use None for the paper's method (train_seq_len = seq_len)."
+            )
     if kwargs.get("actor_micro_batch_size") is not None:
         check_positive_int("actor_micro_batch_size", kwargs["actor_micro_batch_size"])
     tau = kwargs.get("actor_ema_tau")
@@ -167,6 +176,11 @@ class SRL(SAC):
     :param seed: Seed for the pseudo random generators
     :param device: Device (cpu, cuda, ...) on which the code should be run; ``"auto"`` picks the GPU if there is one.
     :param seq_len: J, the number of primitive actions the actor produces per decision
+    :param train_seq_len: H >= J, the length of the action sequences the actor loss scores through the model
+        (temporal recall over H actions, from the same replay states); acting still plans ``seq_len`` actions per
+        decision. Longer than J trains the actions at the end of a deployed sequence as mid-sequence ones and the
+        unrolls past J that FAS evaluates; the actor update costs about H / J times more.
+        ``None``: ``seq_len`` (the paper's method). Measured effect: docs/srl.md
     :param policy_delay: the actor and the entropy coefficient are updated every ``policy_delay`` gradient steps,
         counted on the global update counter (update 0 included)
     :param dynamics_net_arch: hidden layers of the dynamics model
@@ -229,6 +243,7 @@ class SRL(SAC):
         seed: int | None = None,
         device: th.device | str = "auto",
         seq_len: int = 4,
+        train_seq_len: int | None = None,
         policy_delay: int = 4,
         dynamics_net_arch: Sequence[int] = (400, 300),
         dynamics_learning_rate: float = 3e-4,
@@ -242,6 +257,7 @@ class SRL(SAC):
         # Checked before the env is built, so that bad settings fail at once
         check_srl_args(
             seq_len=seq_len,
+            train_seq_len=train_seq_len,
             policy_delay=policy_delay,
             actor_micro_batch_size=actor_micro_batch_size,
             actor_ema_tau=actor_ema_tau,
@@ -271,6 +287,7 @@ class SRL(SAC):
             env = maybe_make_env(env, verbose)
             check_spaces(env.observation_space, env.action_space)
         self.seq_len = int(seq_len)
+        self.train_seq_len = None if train_seq_len is None else int(train_seq_len)
         self.policy_delay = int(policy_delay)
         self.dynamics_net_arch = check_dynamics_args(dynamics_net_arch, dynamics_learning_rate, dynamics_tau)
         self.dynamics_learning_rate = dynamics_learning_rate
@@ -407,7 +424,8 @@ class SRL(SAC):
 
     def actor_loss(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
-        The temporal-recall actor loss: sum over the J actions of the per-step SAC actor loss.
+        The temporal-recall actor loss: sum over the H = ``train_seq_len`` (default J) actions of the per-step SAC
+        actor loss.
 
         The states between the actions come from the target dynamics model, without gradient. With
         ``deterministic_loss_weight`` > 0 the deterministic sequence (mean actions fed back, the one that is
@@ -415,16 +433,15 @@ class SRL(SAC):
 
         :param replay_data: Minibatch (observations and previous actions are used)
         :param ent_coef: Current entropy coefficient (detached)
-        :return: The actor loss and the log-probs of the sampled sequence, shape (batch, J)
+        :return: The actor loss and the log-probs of the sampled sequence, shape (batch, H)
         """
-        actions, log_prob = self.actor.rollout(
-            replay_data.observations, replay_data.prev_actions, self.seq_len, with_log_prob=True
-        )
+        length = self.train_seq_len or self.seq_len
+        actions, log_prob = self.actor.rollout(replay_data.observations, replay_data.prev_actions, length, with_log_prob=True)
         assert log_prob is not None
         # Mean over the batch, sum over the sequence: no discount over j, no division by J
         loss = (ent_coef * log_prob - self._sequence_min_q(replay_data.observations, actions)).mean(dim=0).sum()
         if self.deterministic_loss_weight > 0:
-            mean_actions, _ = self.actor.rollout(replay_data.observations, replay_data.prev_actions, self.seq_len, True)
+            mean_actions, _ = self.actor.rollout(replay_data.observations, replay_data.prev_actions, length, True)
             loss = (
                 loss
                 - self.deterministic_loss_weight
@@ -690,11 +707,16 @@ class SRL(SAC):
         :return: new model instance with loaded parameters
         """
         check_srl_args(**{name: value for name, value in kwargs.items() if name in _SRL_ARGS})
-        if "seq_len" in kwargs or "actor_ema_tau" in kwargs:
+        if "seq_len" in kwargs or "actor_ema_tau" in kwargs or "train_seq_len" in kwargs:
             saved, _, _ = load_from_zip_file(path, load_data=True, custom_objects=custom_objects, device=device)
             if hasattr(path, "seek"):
                 path.seek(0)
             saved = saved or {}
+            # The saved value of whichever of the two is not overridden must agree with the new one
+            check_srl_args(
+                seq_len=kwargs.get("seq_len", saved.get("seq_len", 1)),
+                train_seq_len=kwargs.get("train_seq_len", saved.get("train_seq_len")),
+            )
             if "seq_len" in kwargs and saved.get("seq_len") is not None and int(kwargs["seq_len"]) != saved["seq_len"]:
                 warnings.warn(
                     f"Loading an SRL model trained with seq_len={saved['seq_len']} as seq_len={kwargs['seq_len']}: it now "
