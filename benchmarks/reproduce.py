@@ -69,22 +69,25 @@ class RunSpec:
     planning: bool
     out: str
     srl_kwargs: dict = field(default_factory=dict)
+    precision: str = "fp32"
 
     @property
     def name(self) -> str:
-        return f"{self.algo}-{self.j}{kwargs_tag(self.srl_kwargs)}-s{self.seed}"
+        return f"{self.algo}-{self.j}{run_tag(asdict(self))}-s{self.seed}"
 
     def path(self, algo: str | None = None) -> str:
-        return os.path.join(self.out, f"{algo or self.algo}-{self.j}{kwargs_tag(self.srl_kwargs)}-s{self.seed}.json")
+        return os.path.join(self.out, f"{algo or self.algo}-{self.j}{run_tag(asdict(self))}-s{self.seed}.json")
 
 
-def kwargs_tag(srl_kwargs: dict | None) -> str:
+def run_tag(record: dict) -> str:
     """
-    :param srl_kwargs: A run's extra SRL arguments
-    :return: What sets its files and table row apart from the paper's SRL-J: ``-h32`` for ``train_seq_len=32``
+    :param record: A run's spec or JSON record
+    :return: What sets its files and table row apart from the paper's settings: ``-h32`` for ``train_seq_len=32``,
+        ``-bf16`` for ``precision="bf16"``
     """
-    horizon = (srl_kwargs or {}).get("train_seq_len")
-    return "" if horizon is None else f"-h{horizon}"
+    horizon = (record.get("srl_kwargs") or {}).get("train_seq_len")
+    precision = record.get("precision", "fp32")
+    return ("" if horizon is None else f"-h{horizon}") + ("" if precision == "fp32" else f"-{precision}")
 
 
 def versions() -> dict[str, str]:
@@ -181,10 +184,9 @@ class CurveCallback(BaseCallback):
 def train_and_evaluate(spec: RunSpec) -> list[str]:
     """Train one run; evaluate FAS of the model ``learn()`` returned and of the best checkpoint; write its JSONs."""
     import torch as th
-    from stable_baselines3 import SAC
 
     from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
-    from sb3_srl.baselines import ChunkedPolicy, ChunkReplayBuffer, OnlinePlanningPolicy
+    from sb3_srl.baselines import ChunkedPolicy, ChunkReplayBuffer, MixedPrecisionSAC, OnlinePlanningPolicy
 
     th.set_num_threads(1)
     run_dir = os.path.join(spec.out, "models", spec.name)
@@ -200,13 +202,27 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
     per_decision = spec.j if spec.algo in ("sac", "chunked") else 1
     if spec.algo == "srl":
         model = SRL(
-            "MlpSequencePolicy", env, seq_len=spec.j, learning_starts=spec.learning_starts, seed=spec.seed, **spec.srl_kwargs
+            "MlpSequencePolicy",
+            env,
+            seq_len=spec.j,
+            learning_starts=spec.learning_starts,
+            seed=spec.seed,
+            precision=spec.precision,
+            **spec.srl_kwargs,
         )
     else:
         kwargs: dict[str, Any] = {}
         if spec.algo == "chunked":
             kwargs = dict(replay_buffer_class=ChunkReplayBuffer, replay_buffer_kwargs=dict(gamma=0.99))
-        model = SAC("MlpPolicy", env, learning_starts=spec.learning_starts // per_decision, seed=spec.seed, **kwargs)
+        # SB3 SAC itself at fp32 (tests/test_precision.py), with the same precision option as SRL
+        model = MixedPrecisionSAC(
+            "MlpPolicy",
+            env,
+            learning_starts=spec.learning_starts // per_decision,
+            seed=spec.seed,
+            precision=spec.precision,
+            **kwargs,
+        )
 
     def as_policy(m: Any) -> Any:
         return ChunkedPolicy(m, venv.action_space) if spec.algo == "chunked" else m
@@ -272,15 +288,16 @@ def label(record: dict) -> str:
         average`` for the same run acting with its average (``actor_ema_tau``), ``SAC`` for SAC-1
     """
     algo, j = record["algo"], record["j"]
-    if (algo, j) == ("sac", 1):
-        return "SAC"
     srl_kwargs = record.get("srl_kwargs") or {}
     averaged = algo in ("srl", "planning") and srl_kwargs.get("actor_ema_tau") is not None
     horizon = srl_kwargs.get("train_seq_len")
+    precision = record.get("precision", "fp32")
+    name = "SAC" if (algo, j) == ("sac", 1) else f"{LABELS[algo.removesuffix('-trained')]}-{j}"
     return (
-        f"{LABELS[algo.removesuffix('-trained')]}-{j}"
+        name
         + ("" if horizon is None else f", trained on {horizon}")
         + (", actor average" if averaged else "")
+        + ("" if precision == "fp32" else f", {precision}")
     )
 
 
@@ -316,6 +333,7 @@ def run(args: argparse.Namespace) -> None:
                         algo == "srl" and j in args.planning_js,
                         out,
                         args.srl_kwargs if algo == "srl" else {},
+                        args.precision,
                     )
                 )
     todo = [s for s in specs if not (os.path.isfile(s.path()) and (not s.planning or os.path.isfile(s.path("planning"))))]
@@ -351,7 +369,7 @@ def summary(args: argparse.Namespace) -> None:
     env_id = records[0]["env_id"]
     groups: dict[tuple[str, int, str], list[dict]] = {}
     for r in records:
-        groups.setdefault((r["algo"], r["j"], kwargs_tag(r.get("srl_kwargs"))), []).append(r)
+        groups.setdefault((r["algo"], r["j"], run_tag(r)), []).append(r)
     order = sorted(groups, key=lambda key: (ORDER.index(key[0]), key[1], key[2]))
     paper = PAPER_FAS.get(env_id, {})
     columns = [
@@ -445,6 +463,9 @@ def main() -> None:
     p.add_argument("--eval-freq", type=int, default=None, help="primitive steps between evaluations at J")
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("--fas-episodes", type=int, default=10)
+    p.add_argument(
+        "--precision", choices=["fp32", "bf16"], default="fp32", help="SRL's and SAC's matrix products (docs/performance.md)"
+    )
     p.add_argument("--jobs", type=int, default=2, help="runs side by side, one torch thread each")
     p.add_argument(
         "--srl-kwargs", type=json.loads, default={}, help="extra SRL arguments as JSON, e.g. '{\"actor_ema_tau\": null}'"

@@ -1,6 +1,7 @@
 """The temporal-recall actor loss against a value computed by hand."""
 
 import numpy as np
+import pytest
 import torch as th
 from torch import nn
 from torch.nn import functional as F
@@ -41,12 +42,14 @@ def by_hand_mlp(x, linears):
     return x
 
 
-def test_actor_loss_by_hand():
+@pytest.mark.parametrize("train_seq_len", [None, 5])
+def test_actor_loss_by_hand(train_seq_len):
     seq_len, batch, action_dim = 3, 5, 2
     model = SRL(
         "MlpSequencePolicy",
         CadenceEnv(action_dim=action_dim),
         seq_len=seq_len,
+        train_seq_len=train_seq_len,
         policy_kwargs=dict(net_arch=dict(pi=[6], qf=[7]), gru_hidden_size=4),
         dynamics_net_arch=(8,),
         seed=0,
@@ -79,7 +82,8 @@ def test_actor_loss_by_hand():
         a = data.prev_actions
         s = data.observations
         expected, expected_log_probs = 0.0, []
-        for _ in range(seq_len):
+        # The loss scores train_seq_len actions (the paper: seq_len) from the same replay state
+        for _ in range(train_seq_len or seq_len):
             h = by_hand_gru(a, h, actor.gru)
             mean = F.linear(h, actor.mu.weight, actor.mu.bias)
             log_std = F.linear(h, actor.log_std.weight, actor.log_std.bias).clamp(-20, 2)
@@ -106,6 +110,8 @@ def test_actor_loss_by_hand():
     assert all(th.equal(a, b) for a, b in zip(critic_before, critic.parameters()))
     assert all(p.requires_grad for p in critic.parameters())
     assert not th.equal(gru_before, actor.gru.weight_hh)
+    # Acting still plans seq_len actions per decision
+    assert model.predict_sequence(np.zeros(3, dtype=np.float32)).shape == (seq_len, action_dim)
 
 
 def test_policy_delay_and_entropy_target():

@@ -76,6 +76,21 @@ def test_unsupported_options():
         SRL("MlpSequencePolicy", CadenceEnv(), actor_ema_tau=0.01, policy_kwargs=dict(actor_ema=False))
 
 
+def test_train_seq_len_shorter_than_seq_len(tmp_path):
+    with pytest.raises(ValueError, match="`train_seq_len` must be an integer >= 1"):
+        SRL("MlpSequencePolicy", CadenceEnv(), train_seq_len=0)
+    with pytest.raises(ValueError, match=r"`train_seq_len` \(3\) must be >= `seq_len` \(4\)"):
+        SRL("MlpSequencePolicy", CadenceEnv(), seq_len=4, train_seq_len=3)
+    model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=2, train_seq_len=4, **TINY)
+    model.save(tmp_path / "model.zip")
+    # A load override of either must agree with the saved value of the other
+    with pytest.raises(ValueError, match=r"`train_seq_len` \(4\) must be >= `seq_len` \(6\)"):
+        SRL.load(tmp_path / "model.zip", seq_len=6)
+    with pytest.raises(ValueError, match=r"`train_seq_len` \(1\) must be >= `seq_len` \(2\)"):
+        SRL.load(tmp_path / "model.zip", train_seq_len=1)
+    assert SRL.load(tmp_path / "model.zip").train_seq_len == 4
+
+
 def test_bad_prediction_state_and_n_actions():
     model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=4, **TINY)
     _, state = model.predict(np.zeros((2, 3), np.float32))

@@ -5,8 +5,10 @@ import io
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3 import SAC
 
 from sb3_srl import SRL
+from sb3_srl.baselines import MixedPrecisionSAC
 from sb3_srl.common import precision as precision_module
 from tests.envs import CadenceEnv
 
@@ -71,3 +73,67 @@ def test_bf16_falls_back_to_fp32_where_it_is_not_native(monkeypatch):
 def test_bad_precision():
     with pytest.raises(ValueError, match="`precision` must be one of"):
         SRL("MlpSequencePolicy", CadenceEnv(), precision="fp16")
+
+
+def sac_clones():
+    model = MixedPrecisionSAC("MlpPolicy", "Pendulum-v1", learning_starts=100, batch_size=128, seed=0, device="cpu")
+    model.learn(200)
+    buffer = io.BytesIO()
+    model.save(buffer)
+    copies = []
+    for precision in ("fp32", "bf16"):
+        buffer.seek(0)
+        copy = MixedPrecisionSAC.load(buffer, precision=precision, device="cpu")
+        copy.replay_buffer, _ = model.replay_buffer, copy.set_logger(model.logger)
+        copies.append(copy)
+    return copies
+
+
+@needs_bf16
+def test_bf16_sac_matches_fp32_to_bf16_resolution():
+    """The SAC baseline's bf16 products, against its fp32 ones, to the resolution justified above."""
+    fp32, bf16 = sac_clones()
+    assert (fp32.precision, bf16.precision) == ("fp32", "bf16")
+    data = fp32.replay_buffer.sample(128)
+    results = []
+    for model in (fp32, bf16):
+        th.manual_seed(0)
+        actions, log_prob = model.actor.action_log_prob(data.observations)
+        q_values = model.critic(data.observations, actions)
+        assert log_prob.dtype == th.float32 and all(q.dtype == th.float32 for q in q_values)
+        model.actor.optimizer.zero_grad()
+        (0.2 * log_prob - th.min(*q_values)).mean().backward()
+        results.append((log_prob.detach(), q_values[0].detach(), [p.grad.clone() for p in model.actor.parameters()]))
+    (lp32, q32, g32), (lp16, q16, g16) = results
+    np.testing.assert_allclose(lp16.mean().item(), lp32.mean().item(), rtol=1e-2)
+    np.testing.assert_allclose(q16.numpy(), q32.numpy(), rtol=2e-2, atol=2e-2)
+    for grad32, grad16 in zip(g32, g16):
+        assert th.nn.functional.cosine_similarity(grad32.flatten(), grad16.flatten(), dim=0) > 0.99
+    bf16.train(gradient_steps=4, batch_size=128)  # SB3's whole train() runs, on fp32 master weights
+    assert all(p.dtype == th.float32 for p in bf16.policy.parameters())
+
+
+def test_sac_precision_option_save_load_and_fallback(tmp_path, monkeypatch):
+    with pytest.raises(ValueError, match="`precision` must be one of"):
+        MixedPrecisionSAC("MlpPolicy", "Pendulum-v1", precision="fp16")
+    with pytest.raises(ValueError, match="not with policy_kwargs"):
+        MixedPrecisionSAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(precision="bf16"))
+    model = MixedPrecisionSAC("MlpPolicy", "Pendulum-v1", device="cpu")
+    model.save(tmp_path / "sac.zip")
+    # fp32 is SB3 SAC: the same weights load into it
+    SAC("MlpPolicy", "Pendulum-v1", device="cpu").policy.load_state_dict(model.policy.state_dict())
+    monkeypatch.setattr(precision_module, "bf16_supported", lambda device: False)
+    with pytest.warns(UserWarning, match="no native bfloat16 matrix products"):
+        loaded = MixedPrecisionSAC.load(tmp_path / "sac.zip", precision="bf16", device="cpu")
+    assert loaded.precision == loaded.policy.precision == loaded.critic_target.precision == "fp32"
+
+
+def test_fp32_mixed_precision_sac_is_sb3_sac():
+    models = [
+        cls("MlpPolicy", "Pendulum-v1", learning_starts=50, batch_size=32, seed=3, device="cpu")
+        for cls in (SAC, MixedPrecisionSAC)
+    ]
+    for model in models:
+        model.learn(120)
+    for ours, theirs in zip(models[1].policy.state_dict().values(), models[0].policy.state_dict().values()):
+        assert th.equal(ours, theirs)

@@ -7,9 +7,11 @@ and ``python -m sb3_srl.fas`` take:
   through :class:`~sb3_srl.fas.SequenceVecWrapper`, and :class:`ChunkedPolicy` to act.
 
 SAC-J needs no code of its own: SB3 SAC trained through ``SequenceVecWrapper(venv, steps_per_decision=J, mode="repeat")``.
+:class:`MixedPrecisionSAC` is SB3 SAC with SRL's ``precision`` option, for comparisons at equal precision.
 """
 
 from sb3_srl.baselines.chunked import ChunkedPolicy, ChunkReplayBuffer
 from sb3_srl.baselines.planning import OnlinePlanningPolicy
+from sb3_srl.baselines.sac import MixedPrecisionSAC, MixedPrecisionSACPolicy
 
-__all__ = ["ChunkReplayBuffer", "ChunkedPolicy", "OnlinePlanningPolicy"]
+__all__ = ["ChunkReplayBuffer", "ChunkedPolicy", "MixedPrecisionSAC", "MixedPrecisionSACPolicy", "OnlinePlanningPolicy"]
