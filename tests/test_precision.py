@@ -129,11 +129,11 @@ def test_sac_precision_option_save_load_and_fallback(tmp_path, monkeypatch):
 
 
 def test_fp32_mixed_precision_sac_is_sb3_sac():
-    models = [
-        cls("MlpPolicy", "Pendulum-v1", learning_starts=50, batch_size=32, seed=3, device="cpu")
-        for cls in (SAC, MixedPrecisionSAC)
-    ]
-    for model in models:
+    weights = []
+    for cls in (SAC, MixedPrecisionSAC):
+        # One after the other: each seeds the global random streams when it is built
+        model = cls("MlpPolicy", "Pendulum-v1", learning_starts=50, batch_size=32, seed=3, device="cpu")
         model.learn(120)
-    for ours, theirs in zip(models[1].policy.state_dict().values(), models[0].policy.state_dict().values()):
-        assert th.equal(ours, theirs)
+        weights.append(model.policy.state_dict())
+    for name, value in weights[0].items():
+        assert th.equal(weights[1][name], value), name
