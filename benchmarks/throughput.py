@@ -9,7 +9,7 @@ action, against SAC's ``predict`` per step.
 
     python benchmarks/throughput.py --envs Pendulum-v1 Hopper-v5 --threads 1 default
     python benchmarks/throughput.py --resident-buffer   # peak memory once the 1e6 buffer is filled
-    python benchmarks/throughput.py --envs Pendulum-v1 --threads 1 --precision fp32 bf16  # SRL in bf16 as well
+    python benchmarks/throughput.py --envs Pendulum-v1 --threads 1 --precision fp32 bf16  # SAC and SRL at both
 """
 
 import argparse
@@ -38,13 +38,12 @@ def worker(
 
     if threads != "default":
         th.set_num_threads(int(threads))
-    from stable_baselines3 import SAC
-
     from sb3_srl import SRL
+    from sb3_srl.baselines import MixedPrecisionSAC
 
     common = dict(learning_starts=LEARNING_STARTS, buffer_size=buffer_size, seed=0, device="cpu")
     if algo == "sac":
-        model = SAC("MlpPolicy", env_id, **common)
+        model = MixedPrecisionSAC("MlpPolicy", env_id, precision=precision, **common)
     else:
         model = SRL("MlpSequencePolicy", env_id, seq_len=j, policy_delay=4, precision=precision, **common)
     model.learn(LEARNING_STARTS)
@@ -97,7 +96,9 @@ def main() -> None:
         action="store_true",
         help="touch every row of every run's replay buffer first: peak memory as in a run that has filled it",
     )
-    parser.add_argument("--precision", nargs="+", choices=["fp32", "bf16"], default=["fp32"], help="SRL precisions to time")
+    parser.add_argument(
+        "--precision", nargs="+", choices=["fp32", "bf16"], default=["fp32"], help="precisions to time SAC and SRL at"
+    )
     parser.add_argument("--json", default=None, help="also write the raw results here")
     parser.add_argument(
         "--worker",
@@ -112,8 +113,11 @@ def main() -> None:
         print(json.dumps(result))
         return
 
-    # SAC (SB3's, fp32) is the reference of every ratio; SRL at each precision asked for
-    configurations = [("sac", 1, "fp32"), *[("srl", j, precision) for j in args.js for precision in args.precision]]
+    # SAC fp32 (SB3's SAC exactly) is the reference of the ratios; SAC and SRL at each precision asked for
+    configurations = [
+        *[("sac", 1, precision) for precision in args.precision],
+        *[("srl", j, precision) for j in args.js for precision in args.precision],
+    ]
     results = []
     for env_id in args.envs:
         for threads in args.threads:
@@ -147,29 +151,41 @@ def main() -> None:
         f"\nTraining: {args.updates} updates after {LEARNING_STARTS} random steps, buffer {args.buffer_size}"
         f"{' (made resident first)' if args.resident_buffer else ''}, mean over {args.repeats} alternating round(s)"
     )
-    print(f"{'env':<14}{'threads':>8}{'algo':>12}{'steps/s':>10}{'SRL/SAC':>9}{'peak RSS MB':>13}{'RSS/SAC':>9}")
+    print(
+        f"{'env':<14}{'threads':>8}{'algo':>15}{'steps/s':>10}{'/SAC fp32':>10}{'/SAC same':>10}"
+        f"{'peak RSS MB':>13}{'RSS/SAC':>9}"
+    )
     for env_id in args.envs:
         for threads in {r["threads"] for r in results if r["env"] == env_id}:
             rows = [r for r in results if r["env"] == env_id and r["threads"] == threads]
-            sac = [r for r in rows if r["algo"] == "sac"]
-            sac_speed, sac_rss = np.mean([r["steps_per_s"] for r in sac]), np.mean([r["peak_rss_mb"] for r in sac])
+
+            def group(algo: str, j: int, precision: str, rows: list[dict] = rows) -> list[dict]:
+                return [r for r in rows if r["algo"] == algo and r["j"] == j and r.get("precision", "fp32") == precision]
+
+            def speed(runs: list[dict]) -> float:
+                return float(np.mean([r["steps_per_s"] for r in runs])) if runs else float("nan")
+
+            # The reference is SAC fp32 when it was measured (a bf16-only run compares with SAC bf16)
+            sac = group("sac", 1, "fp32") or group("sac", 1, args.precision[0])
+            sac_rss = np.mean([r["peak_rss_mb"] for r in sac])
             for algo, j, precision in configurations:
-                group = [r for r in rows if r["algo"] == algo and r["j"] == j and r.get("precision", "fp32") == precision]
-                speed, rss = np.mean([r["steps_per_s"] for r in group]), np.mean([r["peak_rss_mb"] for r in group])
-                name = "SAC" if algo == "sac" else f"SRL-{j} {precision}"
-                ratios = f"{speed / sac_speed:>9.2f}{rss:>13.0f}{rss / sac_rss:>9.2f}"
-                print(f"{env_id:<14}{threads:>8}{name:>12}{speed:>10.1f}{ratios}")
+                runs = group(algo, j, precision)
+                rss = np.mean([r["peak_rss_mb"] for r in runs])
+                name = f"{'SAC' if algo == 'sac' else f'SRL-{j}'} {precision}"
+                same = speed(runs) / speed(group("sac", 1, precision))
+                ratios = f"{speed(runs) / speed(sac):>10.2f}{same:>10.2f}{rss:>13.0f}{rss / sac_rss:>9.2f}"
+                print(f"{env_id:<14}{threads:>8}{name:>15}{speed(runs):>10.1f}{ratios}")
     print("\nInference at batch 1 (median microseconds)")
     print(
         f"{'env':<14}{'threads':>8}{'algo':>8}{'decision k=16':>15}{'per action':>12}{'decision k=30':>15}{'per action':>12}"
     )
     for r in results:
         if r["algo"] == "sac":
-            print(f"{r['env']:<14}{r['threads']:>8}{'SAC':>8}{'':>15}{r['predict_per_step_us']:>12.0f}")
+            print(f"{r['env']:<14}{r['threads']:>8}{'SAC':>8}{'':>15}{r['predict_per_step_us']:>12.0f}  {r['precision']}")
         else:
             print(
                 f"{r['env']:<14}{r['threads']:>8}{'SRL-' + str(r['j']):>8}{r['decision_16_us']:>15.0f}"
-                f"{r['per_action_16_us']:>12.0f}{r['decision_30_us']:>15.0f}{r['per_action_30_us']:>12.0f}"
+                f"{r['per_action_16_us']:>12.0f}{r['decision_30_us']:>15.0f}{r['per_action_30_us']:>12.0f}  {r['precision']}"
             )
 
 

@@ -97,6 +97,7 @@ def test_bf16_sac_matches_fp32_to_bf16_resolution():
     data = fp32.replay_buffer.sample(128)
     results = []
     for model in (fp32, bf16):
+        model.policy.set_training_mode(True)  # as in SAC.train(); acting (eval mode) stays fp32, checked below
         th.manual_seed(0)
         actions, log_prob = model.actor.action_log_prob(data.observations)
         q_values = model.critic(data.observations, actions)
@@ -105,12 +106,19 @@ def test_bf16_sac_matches_fp32_to_bf16_resolution():
         (0.2 * log_prob - th.min(*q_values)).mean().backward()
         results.append((log_prob.detach(), q_values[0].detach(), [p.grad.clone() for p in model.actor.parameters()]))
     (lp32, q32, g32), (lp16, q16, g16) = results
+    assert not th.equal(q16, q32)  # the bf16 products did run
     np.testing.assert_allclose(lp16.mean().item(), lp32.mean().item(), rtol=1e-2)
     np.testing.assert_allclose(q16.numpy(), q32.numpy(), rtol=2e-2, atol=2e-2)
     for grad32, grad16 in zip(g32, g16):
         assert th.nn.functional.cosine_similarity(grad32.flatten(), grad16.flatten(), dim=0) > 0.99
     bf16.train(gradient_steps=4, batch_size=128)  # SB3's whole train() runs, on fp32 master weights
     assert all(p.dtype == th.float32 for p in bf16.policy.parameters())
+    for model in (fp32, bf16):
+        model.policy.set_training_mode(False)
+    bf16.policy.load_state_dict(fp32.policy.state_dict())
+    with th.no_grad():
+        assert th.equal(bf16.critic(data.observations, data.actions)[0], fp32.critic(data.observations, data.actions)[0])
+        assert th.equal(bf16.actor(data.observations, deterministic=True), fp32.actor(data.observations, deterministic=True))
 
 
 def test_sac_precision_option_save_load_and_fallback(tmp_path, monkeypatch):

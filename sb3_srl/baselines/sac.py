@@ -13,8 +13,8 @@ from sb3_srl.common.precision import PRECISIONS, matmul_precision, resolve_preci
 
 class MixedPrecisionActor(Actor):
     """
-    SB3's SAC actor whose hidden layers run in ``precision``; the mean and log-std heads, the clamp and everything
-    after them (sampling, tanh, log-prob) stay float32.
+    SB3's SAC actor whose hidden layers run in ``precision`` in training mode; the mean and log-std heads, the
+    clamp and everything after them (sampling, tanh, log-prob) stay float32, and so does acting (eval mode).
 
     :param args: SB3's :class:`~stable_baselines3.sac.policies.Actor` arguments
     :param precision: ``"fp32"`` or ``"bf16"`` (already resolved for the device)
@@ -25,9 +25,13 @@ class MixedPrecisionActor(Actor):
         super().__init__(*args, **kwargs)
         self.precision = precision
 
+    def _precision(self) -> str:
+        # Acting (eval mode: collection, predict) stays fp32: at a batch of one, autocast only adds casts
+        return self.precision if self.training else "fp32"
+
     def get_action_dist_params(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
         features = self.extract_features(obs, self.features_extractor)
-        with matmul_precision(self.precision, self.device):
+        with matmul_precision(self._precision(), self.device):
             latent_pi = self.latent_pi(features)
         latent_pi = latent_pi.float()
         mean_actions = self.mu(latent_pi)
@@ -39,7 +43,7 @@ class MixedPrecisionActor(Actor):
 
 class MixedPrecisionCritic(ContinuousCritic):
     """
-    SB3's twin Q critic whose products run in ``precision``; the Q-values come out as float32.
+    SB3's twin Q critic whose products run in ``precision`` in training mode; the Q-values come out as float32.
 
     :param args: SB3's :class:`~stable_baselines3.common.policies.ContinuousCritic` arguments
     :param precision: ``"fp32"`` or ``"bf16"`` (already resolved for the device)
@@ -50,13 +54,17 @@ class MixedPrecisionCritic(ContinuousCritic):
         super().__init__(*args, **kwargs)
         self.precision = precision
 
+    def _precision(self) -> str:
+        # Acting (eval mode: collection, predict) stays fp32: at a batch of one, autocast only adds casts
+        return self.precision if self.training else "fp32"
+
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
-        with matmul_precision(self.precision, self.device):
+        with matmul_precision(self._precision(), self.device):
             q_values = super().forward(obs, actions)
         return tuple(q.float() for q in q_values)
 
     def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        with matmul_precision(self.precision, self.device):
+        with matmul_precision(self._precision(), self.device):
             return super().q1_forward(obs, actions).float()
 
 
@@ -93,8 +101,8 @@ class MixedPrecisionSAC(SAC):
     SB3 SAC with SRL's ``precision`` option, for side-by-side tables at equal precision (SAC-J through
     :class:`~sb3_srl.fas.SequenceVecWrapper`, chunked SAC with :class:`~sb3_srl.baselines.ChunkReplayBuffer`).
     ``precision="fp32"`` is SB3 SAC exactly; ``"bf16"`` runs the critic's, the target critic's and the actor's
-    hidden layers in bfloat16 (autocast) with float32 weights, optimizer states, heads, log-probs, TD targets,
-    Q outputs and entropy coefficient, and falls back to fp32 with a warning where bf16 is not native.
+    hidden layers in bfloat16 (autocast) during ``train()``, with float32 weights, optimizer states, heads,
+    log-probs, TD targets, Q outputs and entropy coefficient; acting stays fp32. It falls back to fp32 with a warning where bf16 is not native.
 
     :param policy: ``"MlpPolicy"`` or a :class:`MixedPrecisionSACPolicy` subclass
     :param env: The environment to learn from (if registered in Gym, can be str)
