@@ -102,7 +102,8 @@ class MixedPrecisionSAC(SAC):
     :class:`~sb3_srl.fas.SequenceVecWrapper`, chunked SAC with :class:`~sb3_srl.baselines.ChunkReplayBuffer`).
     ``precision="fp32"`` is SB3 SAC exactly; ``"bf16"`` runs the critic's, the target critic's and the actor's
     hidden layers in bfloat16 (autocast) during ``train()``, with float32 weights, optimizer states, heads,
-    log-probs, TD targets, Q outputs and entropy coefficient; acting stays fp32. It falls back to fp32 with a warning where bf16 is not native.
+    log-probs, TD targets, Q outputs and entropy coefficient; acting stays fp32. It falls back to fp32 with a
+    warning where bf16 is not native.
 
     :param policy: ``"MlpPolicy"`` or a :class:`MixedPrecisionSACPolicy` subclass
     :param env: The environment to learn from (if registered in Gym, can be str)
