@@ -9,6 +9,7 @@ import torch as th
 from torch.nn import functional as F
 
 from sb3_srl import SRL
+from sb3_srl.common.precision import bf16_supported
 from sb3_srl.srl.rollout import GRURolloutFunction, gru_rollout
 from tests.envs import CadenceEnv
 
@@ -239,3 +240,32 @@ def test_deterministic_actions_are_the_plain_mean_loop():
     differentiable, _ = actor.rollout(obs, prev, 9, deterministic=True)
     assert differentiable.requires_grad
     th.testing.assert_close(differentiable.detach(), actions, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.skipif(not bf16_supported(th.device("cpu")), reason="no native bf16 on this CPU")
+def test_rollout_node_bf16_matches_fp32_loop_to_bf16_resolution():
+    """bf16 hidden-side products: actions to about 1% (8 significant bits per input), gradients aligned (cosine)."""
+    actor = make_model().actor
+    th.manual_seed(0)
+    batch, steps = 64, 16
+    h0 = th.randn(batch, actor.gru_hidden_size, requires_grad=True)
+    prev = (th.rand(batch, actor.action_dim) * 2 - 1).requires_grad_(True)
+    noise = th.randn(steps, batch, actor.action_dim)
+    weights_a, weights_lp = th.randn(batch, steps, actor.action_dim), th.randn(batch, steps)
+    inputs = (h0, prev, *actor.gru.parameters(), *actor.mu.parameters(), *actor.log_std.parameters())
+    results = []
+    for outputs in (
+        gru_rollout(actor.gru, actor.mu, actor.log_std, h0, prev, noise, bf16=True),
+        step_by_step_rollout(actor, h0, prev, noise),
+    ):
+        actions, log_prob = outputs
+        assert actions.dtype == log_prob.dtype == th.float32
+        grads = th.autograd.grad((actions * weights_a).sum() + (log_prob * weights_lp).sum(), inputs)
+        results.append((actions.detach(), log_prob.detach(), grads))
+    (actions, log_prob, grads), (ref_actions, ref_log_prob, ref_grads) = results
+    assert not th.equal(actions, ref_actions)  # the bf16 products did run
+    th.testing.assert_close(actions, ref_actions, rtol=0, atol=2e-2)
+    th.testing.assert_close(log_prob, ref_log_prob, rtol=2e-2, atol=5e-2)
+    for grad, ref in zip(grads, ref_grads):
+        assert grad.dtype == th.float32
+        assert th.nn.functional.cosine_similarity(grad.flatten(), ref.flatten(), dim=0) > 0.99

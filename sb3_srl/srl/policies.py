@@ -68,6 +68,8 @@ class SequenceActor(BasePolicy):
         self.gru = nn.GRUCell(action_dim, gru_hidden_size)
         self.mu = nn.Linear(gru_hidden_size, action_dim)
         self.log_std = nn.Linear(gru_hidden_size, action_dim)
+        #: The rollout node's hidden-side products in bfloat16; SRL sets it from its ``precision``
+        self.rollout_bf16 = False
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -117,7 +119,7 @@ class SequenceActor(BasePolicy):
         else:
             # One draw per step, in step order: the same random stream as sampling inside a step-by-step loop
             noise = th.stack([th.randn_like(action) for _ in range(n_actions)])
-        actions, log_prob = gru_rollout(self.gru, self.mu, self.log_std, h, action, noise)
+        actions, log_prob = gru_rollout(self.gru, self.mu, self.log_std, h, action, noise, self.rollout_bf16)
         return actions, log_prob if with_log_prob else None
 
     def forward(self, obs: PyTorchObs, prev_action: th.Tensor, n_actions: int = 1, deterministic: bool = False) -> th.Tensor:

@@ -30,6 +30,27 @@ def _gates(
     n.addcmul_(rz[:, :hidden], hidden_n).tanh_()
 
 
+def _gates_bf16(
+    h: th.Tensor,
+    x: th.Tensor,
+    weight_ih: th.Tensor,
+    weight_hh_bf16: th.Tensor,
+    bias_ih: th.Tensor,
+    bias_hh: th.Tensor,
+    rz: th.Tensor,
+    n: th.Tensor,
+    hidden_n: th.Tensor,
+) -> None:
+    """:func:`_gates` with the hidden-side product (the large one) in bfloat16, accumulated and kept in float32."""
+    hidden = h.shape[1]
+    hidden_side = th.mm(h.bfloat16(), weight_hh_bf16.t())
+    th.add(bias_hh[: 2 * hidden], hidden_side[:, : 2 * hidden], out=rz)
+    rz.addmm_(x, weight_ih[: 2 * hidden].t()).add_(bias_ih[: 2 * hidden]).sigmoid_()
+    th.add(bias_hh[2 * hidden :], hidden_side[:, 2 * hidden :], out=hidden_n)
+    th.addmm(bias_ih[2 * hidden :], x, weight_ih[2 * hidden :].t(), out=n)
+    n.addcmul_(rz[:, :hidden], hidden_n).tanh_()
+
+
 class GRURolloutFunction(th.autograd.Function):
     r"""
     J steps of the sequence actor, with the sampled a_j fed back and differentiated through::
@@ -54,6 +75,10 @@ class GRURolloutFunction(th.autograd.Function):
     gradients through separate additions; this node keeps five hidden-sized rows per step in a few
     preallocated tensors, accumulates in place and computes the heads' non-recurrent terms for all steps at
     once, for a faster actor update (docs/performance.md). The tests check it against the plain loop.
+
+    With ``bf16`` the three hidden-sized products of each step (W_hh h forward; W_hh^T g and the W_hh gradient
+    backward, the latter for all steps in one product) take bfloat16 inputs and accumulate in float32;
+    everything else (gates, heads, noise, log-probs) stays float32.
     """
 
     @staticmethod
@@ -70,8 +95,10 @@ class GRURolloutFunction(th.autograd.Function):
         bias_mu: th.Tensor,
         weight_log_std: th.Tensor,
         bias_log_std: th.Tensor,
+        bf16: bool = False,
     ) -> tuple[th.Tensor, th.Tensor]:
         n_steps, batch, action_dim = noise.shape
+        weight_hh_bf16 = weight_hh.bfloat16() if bf16 else None
         hidden = h0.shape[1]
         # Both heads in one product per step: mean | raw log-std
         weight_heads = th.cat([weight_mu, weight_log_std])
@@ -88,7 +115,10 @@ class GRURolloutFunction(th.autograd.Function):
         # Only what feeds the next step runs per step; the log-probs follow for all steps at once
         for j in range(n_steps):
             h = hs[j]
-            _gates(h, actions[j], weight_ih, weight_hh, bias_ih, bias_hh, rz[j], ns[j], hidden_ns[j])
+            if weight_hh_bf16 is None:
+                _gates(h, actions[j], weight_ih, weight_hh, bias_ih, bias_hh, rz[j], ns[j], hidden_ns[j])
+            else:
+                _gates_bf16(h, actions[j], weight_ih, weight_hh_bf16, bias_ih, bias_hh, rz[j], ns[j], hidden_ns[j])
             n, z = ns[j], rz[j, :, hidden:]
             h_new = th.addcmul(n, z, h - n, out=hs[j + 1])  # (1 - z) * n + z * h
             head = th.addmm(bias_heads, h_new, weight_heads.t(), out=heads[j])
@@ -103,6 +133,7 @@ class GRURolloutFunction(th.autograd.Function):
         log_prob = distribution.log_prob(actions[1:].reshape(-1, action_dim), gaussian_actions).view(n_steps, batch)
         weights = (weight_ih, weight_hh, bias_ih, bias_hh, weight_heads)
         ctx.save_for_backward(noise, *weights, hs, actions, heads, rz, ns, hidden_ns)
+        ctx.bf16 = bf16  # type: ignore[attr-defined]
         # Batch first, as the actor returns them
         return actions[1:].transpose(0, 1).contiguous(), log_prob.t().contiguous()
 
@@ -135,8 +166,14 @@ class GRURolloutFunction(th.autograd.Function):
         grad_heads = hs.new_empty(n_steps, batch, 2 * action_dim)  # d loss / d (mean | raw log-std), every step
         grad_h = hs.new_zeros(batch, hidden)
         grad_next_input = hs.new_zeros(batch, action_dim)  # d loss / d a_j through the GRU input of step j + 1
+        bf16 = ctx.bf16  # type: ignore[attr-defined]
+        weight_hh_bf16 = weight_hh.bfloat16() if bf16 else None
+        # In bf16 the hidden-side gate gradients of every step are kept for one W_hh-gradient product at the end
+        grad_gates_all = hs.new_empty(n_steps, batch, 3 * hidden) if bf16 else None
         grad_gates_h = hs.new_empty(batch, 3 * hidden)  # rewritten at every step
         for j in reversed(range(n_steps)):
+            if grad_gates_all is not None:
+                grad_gates_h = grad_gates_all[j]
             grad_u = th.add(grad_next_input, grad_action_direct[j], out=grad_heads[j, :, :action_dim]).mul_(one_minus_a2[j])
             grad_raw = th.mul(grad_u, grad_raw_per_u[j], out=grad_heads[j, :, action_dim:])
             if grad_raw_direct is not None:
@@ -155,13 +192,21 @@ class GRURolloutFunction(th.autograd.Function):
             th.mul(grad_h, h - n, out=grad_rz[:, hidden:])
             grad_rz.mul_(th.addcmul(rz, rz, rz, value=-1))  # sigmoid' = s (1 - s)
             th.mul(grad_n_pre, r, out=grad_gates_h[:, 2 * hidden :])
-            grad_weight_hh.addmm_(grad_gates_h.t(), h)
+            if weight_hh_bf16 is None:
+                grad_weight_hh.addmm_(grad_gates_h.t(), h)
             grad_weight_ih[: 2 * hidden].addmm_(grad_rz.t(), actions[j])
             grad_weight_ih[2 * hidden :].addmm_(grad_n_pre.t(), actions[j])
             grad_bias_hh += grad_gates_h.sum(dim=0)
             grad_bias_in += grad_n_pre.sum(dim=0)
             grad_next_input = th.addmm(grad_n_pre @ weight_ih[2 * hidden :], grad_rz, weight_ih[: 2 * hidden])
-            grad_h = th.addmm(grad_h - grad_h_1mz, grad_gates_h, weight_hh)  # grad_h * z + ...
+            if weight_hh_bf16 is None:
+                grad_h = th.addmm(grad_h - grad_h_1mz, grad_gates_h, weight_hh)  # grad_h * z + ...
+            else:
+                grad_h = (grad_h - grad_h_1mz).add_(th.mm(grad_gates_h.bfloat16(), weight_hh_bf16))
+        if grad_gates_all is not None:
+            grad_weight_hh = th.mm(
+                grad_gates_all.view(-1, 3 * hidden).t().bfloat16(), hs[:-1].reshape(-1, hidden).bfloat16()
+            ).float()
         # The heads' weights, every step in one product
         grad_heads_rows = grad_heads.view(-1, 2 * action_dim)
         grad_weight_heads = grad_heads_rows.t() @ hs[1:].reshape(-1, hidden)
@@ -179,6 +224,7 @@ class GRURolloutFunction(th.autograd.Function):
             grad_bias_heads[:action_dim],
             grad_weight_heads[action_dim:],
             grad_bias_heads[action_dim:],
+            None,
         )
         return tuple(grad if need else None for grad, need in zip(grads, needs))
 
@@ -190,6 +236,7 @@ def gru_rollout(
     h0: th.Tensor,
     prev_action: th.Tensor,
     noise: th.Tensor,
+    bf16: bool = False,
 ) -> tuple[th.Tensor, th.Tensor]:
     """
     :param gru: The actor's GRU cell
@@ -198,6 +245,7 @@ def gru_rollout(
     :param h0: Initial hidden state, shape (batch, hidden)
     :param prev_action: Scaled action before the decision, shape (batch, action_dim)
     :param noise: Standard normal noise, shape (n_actions, batch, action_dim); zeros for the deterministic rollout
+    :param bf16: The hidden-side products in bfloat16 (fp32 accumulation), for ``precision="bf16"``
     :return: Scaled actions (batch, n_actions, action_dim) and their log-probs (batch, n_actions)
     """
     return GRURolloutFunction.apply(  # type: ignore[no-any-return]
@@ -212,4 +260,5 @@ def gru_rollout(
         mu.bias,
         log_std.weight,
         log_std.bias,
+        bf16,
     )

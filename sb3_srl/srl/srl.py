@@ -199,8 +199,8 @@ class SRL(SAC):
         0: the paper's loss, which scores only the sampled sequence
     :param precision: ``"fp32"``, or ``"bf16"``: the critic's, the target critic's and the dynamics model's matrix
         products (critic update, model update, the model rollout and the J critic evaluations of the actor
-        update) run in bfloat16, with fp32 weights, optimizer states, losses, log-probs, TD targets, Q outputs
-        and entropy coefficient; the GRU rollout stays fp32. Where the device has no native bf16 (CPU without
+        update) and the GRU's hidden-side products in training run in bfloat16, with fp32 weights, optimizer
+        states, losses, log-probs, TD targets, Q outputs and entropy coefficient; acting stays fp32. Where the device has no native bf16 (CPU without
         AVX512-BF16/AMX, GPU before Ampere) it warns and trains in fp32. Measured effect: docs/performance.md
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
@@ -345,6 +345,7 @@ class SRL(SAC):
         )
         self.precision = resolve_precision(self.precision, self.device)
         self.dynamics_trainer.precision = self.precision
+        self.actor.rollout_bf16 = self.precision == "bf16"
 
     @property
     def dynamics(self) -> th.nn.Module:
