@@ -200,8 +200,9 @@ class SRL(SAC):
     :param precision: ``"fp32"``, or ``"bf16"``: the critic's, the target critic's and the dynamics model's matrix
         products (critic update, model update, the model rollout and the J critic evaluations of the actor
         update) and the GRU's hidden-side products in training run in bfloat16, with fp32 weights, optimizer
-        states, losses, log-probs, TD targets, Q outputs and entropy coefficient; acting stays fp32. Where the device has no native bf16 (CPU without
-        AVX512-BF16/AMX, GPU before Ampere) it warns and trains in fp32. Measured effect: docs/performance.md
+        states, losses, log-probs, TD targets, Q outputs and entropy coefficient; acting stays fp32. Where the
+        device has no native bf16 (CPU without AVX512-BF16/AMX, GPU before Ampere) it warns and trains in fp32.
+        Measured effect: docs/performance.md
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
