@@ -5,6 +5,7 @@ alone set: the FLOPs of one gradient step (counted by a torch dispatch mode) at 
 measured on this machine.
 
     python benchmarks/profile_step.py --threads 1 --seq-len 16
+    python benchmarks/profile_step.py --threads 1 --seq-len 16 --precision bf16   # SRL and SAC in bf16
 """
 
 import argparse
@@ -67,13 +68,13 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seq-len", type=int, default=16)
     parser.add_argument("--env", default="Pendulum-v1")
+    parser.add_argument("--precision", choices=["fp32", "bf16"], default="fp32", help="of SRL and SAC (MixedPrecisionSAC)")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    from stable_baselines3 import SAC
-
     from sb3_srl import SRL
+    from sb3_srl.baselines import MixedPrecisionSAC
 
-    model = SRL("MlpSequencePolicy", args.env, seq_len=args.seq_len, learning_starts=300, seed=0)
+    model = SRL("MlpSequencePolicy", args.env, seq_len=args.seq_len, learning_starts=300, seed=0, precision=args.precision)
     model.learn(300)
     data = model.replay_buffer.sample(256)
     ent_coef = model._current_ent_coef()
@@ -83,7 +84,7 @@ def main() -> None:
         (actions.sum() + log_prob.sum()).backward()
 
     def plain_rollout_forward_backward() -> None:
-        # The loop the node replaces, in autograd: nn.GRUCell, the heads, the squashed-Gaussian log-prob
+        # The loop the node replaces, in autograd (fp32): nn.GRUCell, the heads, the squashed-Gaussian log-prob
         actor = model.actor
         h, action, actions, log_probs = actor.encoder(data.observations), data.prev_actions, [], []
         for _ in range(args.seq_len):
@@ -97,9 +98,10 @@ def main() -> None:
             actions.append(action)
         (th.stack(actions).sum() + th.stack(log_probs).sum()).backward()
 
-    sac = SAC("MlpPolicy", args.env, learning_starts=300, seed=0)
+    sac = MixedPrecisionSAC("MlpPolicy", args.env, learning_starts=300, seed=0, precision=args.precision)
     sac.learn(300)
-    print(f"torch threads {th.get_num_threads()}, {args.env}, batch 256, J={args.seq_len}")
+    sac.policy.set_training_mode(True)
+    print(f"torch threads {th.get_num_threads()}, {args.env}, batch 256, J={args.seq_len}, precision {model.precision}")
     print(f"SRL critic update      {timeit(lambda: model._critic_step(data, ent_coef)):8.2f} ms")
     print(f"SRL model update       {timeit(lambda: model.dynamics_trainer.train_step(data)):8.2f} ms")
     print(f"SRL actor update       {timeit(lambda: model._actor_step(data, ent_coef)):8.2f} ms (every policy_delay steps)")

@@ -83,11 +83,15 @@ def run_tag(record: dict) -> str:
     """
     :param record: A run's spec or JSON record
     :return: What sets its files and table row apart from the paper's settings: ``-h32`` for ``train_seq_len=32``,
-        ``-bf16`` for ``precision="bf16"``
+        ``-bptm`` for ``backprop_through_model=True``, ``-bf16`` for ``precision="bf16"``
     """
-    horizon = (record.get("srl_kwargs") or {}).get("train_seq_len")
-    precision = record.get("precision", "fp32")
-    return ("" if horizon is None else f"-h{horizon}") + ("" if precision == "fp32" else f"-{precision}")
+    srl_kwargs = record.get("srl_kwargs") or {}
+    horizon, precision = srl_kwargs.get("train_seq_len"), record.get("precision", "fp32")
+    return (
+        ("" if horizon is None else f"-h{horizon}")
+        + ("-bptm" if srl_kwargs.get("backprop_through_model") else "")
+        + ("" if precision == "fp32" else f"-{precision}")
+    )
 
 
 def versions() -> dict[str, str]:
@@ -296,6 +300,7 @@ def label(record: dict) -> str:
     return (
         name
         + ("" if horizon is None else f", trained on {horizon}")
+        + (", through the model" if srl_kwargs.get("backprop_through_model") else "")
         + (", actor average" if averaged else "")
         + ("" if precision == "fp32" else f", {precision}")
     )

@@ -136,3 +136,44 @@ def test_policy_delay_and_entropy_target():
     # global counter: updates 10..16, actor on those divisible by 3
     assert actor_steps == [12, 15]
     assert model.log_ent_coef.item() != log_alpha
+
+
+def test_backprop_through_model_by_hand():
+    """With backprop_through_model the model's states keep the actions' gradient (model weights fixed)."""
+    seq_len, batch, action_dim = 3, 5, 2
+    grads = {}
+    for through in (False, True):
+        model = SRL(
+            "MlpSequencePolicy",
+            CadenceEnv(action_dim=action_dim),
+            seq_len=seq_len,
+            backprop_through_model=through,
+            policy_kwargs=dict(net_arch=dict(pi=[6], qf=[7]), gru_hidden_size=4),
+            dynamics_net_arch=(8,),
+            seed=0,
+            device="cpu",
+        )
+        model.dynamics_trainer.dynamics_target = FixedModel().requires_grad_(False)
+        gen = th.Generator().manual_seed(1)
+        observations, prev_actions = th.randn(batch, 3, generator=gen), th.rand(batch, action_dim, generator=gen) * 2 - 1
+        data = SequenceReplayBufferSamples(
+            observations, th.zeros(batch, action_dim), th.zeros(batch, 3), th.zeros(batch, 1), th.zeros(batch, 1), prev_actions
+        )
+        alpha = th.tensor(0.37)
+        th.manual_seed(123)
+        loss, _ = model.actor_loss(data, alpha)
+        grads[through] = th.autograd.grad(loss, list(model.actor.parameters()))
+        # By hand, in autograd: the same sampled sequence, states with or without their graph
+        th.manual_seed(123)
+        actions, log_prob = model.actor.rollout(observations, prev_actions, seq_len, with_log_prob=True)
+        states, expected = observations, 0.0
+        for j in range(seq_len):
+            q = th.min(*model.critic(states, actions[:, j])).squeeze(1)
+            expected = expected + (alpha * log_prob[:, j] - q).mean()
+            states = 0.9 * states + 0.5 * actions[:, j].sum(1, keepdim=True)
+            states = states if through else states.detach()
+        np.testing.assert_allclose(loss.item(), expected.item(), rtol=1e-5)
+        for grad, ref in zip(grads[through], th.autograd.grad(expected, list(model.actor.parameters()))):
+            th.testing.assert_close(grad, ref, rtol=1e-5, atol=1e-6)
+    # Same loss value, another gradient
+    assert any(not th.allclose(a, b) for a, b in zip(grads[False], grads[True]))

@@ -72,6 +72,8 @@ def test_unsupported_options():
         SRL("MlpSequencePolicy", CadenceEnv(), policy_kwargs=dict(gru_hidden_size=0))
     with pytest.raises(ValueError, match="actor_ema_tau"):
         SRL("MlpSequencePolicy", CadenceEnv(), actor_ema_tau=0.0)
+    with pytest.raises(ValueError, match="`backprop_through_model` must be True or False"):
+        SRL("MlpSequencePolicy", CadenceEnv(), backprop_through_model="yes")
     with pytest.raises(ValueError, match="actor_ema_tau"):
         SRL("MlpSequencePolicy", CadenceEnv(), actor_ema_tau=0.01, policy_kwargs=dict(actor_ema=False))
 

@@ -38,6 +38,7 @@ _SRL_ARGS = (
     "actor_micro_batch_size",
     "actor_ema_tau",
     "deterministic_loss_weight",
+    "backprop_through_model",
     "dynamics_net_arch",
     "dynamics_learning_rate",
     "dynamics_tau",
@@ -66,7 +67,8 @@ def check_srl_args(**kwargs: Any) -> None:
     Check SRL's own arguments (any subset, by name), as the constructor and :meth:`SRL.load` take them.
 
     :param kwargs: ``seq_len``, ``train_seq_len``, ``policy_delay``, ``actor_micro_batch_size``, ``actor_ema_tau``,
-        ``deterministic_loss_weight``, ``dynamics_net_arch``, ``dynamics_learning_rate``, ``dynamics_tau``
+        ``deterministic_loss_weight``, ``backprop_through_model``, ``dynamics_net_arch``, ``dynamics_learning_rate``,
+        ``dynamics_tau``
     :raises ValueError: naming the argument, what it got and what it takes
     """
     for name in ("seq_len", "policy_delay"):
@@ -88,6 +90,8 @@ def check_srl_args(**kwargs: Any) -> None:
     weight = kwargs.get("deterministic_loss_weight", 0.0)
     if not (_is_number(weight) and weight >= 0):
         raise ValueError(f"`deterministic_loss_weight` must be a number >= 0 (0: the paper's loss), got {weight!r}.")
+    if "backprop_through_model" in kwargs and not isinstance(kwargs["backprop_through_model"], (bool, np.bool_)):
+        raise ValueError(f"`backprop_through_model` must be True or False, got {kwargs['backprop_through_model']!r}.")
     if "precision" in kwargs and kwargs["precision"] not in PRECISIONS:
         raise ValueError(f"`precision` must be one of {PRECISIONS}, got {kwargs['precision']!r}.")
     if any(name in kwargs for name in ("dynamics_net_arch", "dynamics_learning_rate", "dynamics_tau")):
@@ -197,6 +201,10 @@ class SRL(SAC):
     :param deterministic_loss_weight: weight of a second term in the actor loss that scores the deterministic
         sequence (mean actions fed back, the one that acts at deployment) through the model and the critic;
         0: the paper's loss, which scores only the sampled sequence
+    :param backprop_through_model: differentiate the actor loss through the target model's states as well
+        (s~_{j+1} = model(s~_j, a_j) keeps its graph; the model's weights stay fixed), so that each action is
+        also scored by how the states it leads to are valued later in the sequence. ``False``: the paper's
+        loss, whose model states carry no gradient. Measured effect: docs/srl.md
     :param precision: ``"fp32"``, or ``"bf16"``: the critic's, the target critic's and the dynamics model's matrix
         products (critic update, model update, the model rollout and the J critic evaluations of the actor
         update) and the GRU's hidden-side products in training run in bfloat16, with fp32 weights, optimizer
@@ -252,6 +260,7 @@ class SRL(SAC):
         actor_micro_batch_size: int | None = None,
         actor_ema_tau: float | None = None,
         deterministic_loss_weight: float = 0.0,
+        backprop_through_model: bool = False,
         precision: str = "fp32",
         _init_setup_model: bool = True,
     ):
@@ -263,6 +272,7 @@ class SRL(SAC):
             actor_micro_batch_size=actor_micro_batch_size,
             actor_ema_tau=actor_ema_tau,
             deterministic_loss_weight=deterministic_loss_weight,
+            backprop_through_model=backprop_through_model,
             dynamics_net_arch=dynamics_net_arch,
             dynamics_learning_rate=dynamics_learning_rate,
             dynamics_tau=dynamics_tau,
@@ -296,6 +306,7 @@ class SRL(SAC):
         self.actor_micro_batch_size = None if actor_micro_batch_size is None else int(actor_micro_batch_size)
         self.actor_ema_tau = None if actor_ema_tau is None else float(actor_ema_tau)
         self.deterministic_loss_weight = float(deterministic_loss_weight)
+        self.backprop_through_model = bool(backprop_through_model)
         self.precision = precision
         self._rollout_state: SequenceState | None = None
 
@@ -429,7 +440,8 @@ class SRL(SAC):
         The temporal-recall actor loss: sum over the H = ``train_seq_len`` (default J) actions of the per-step SAC
         actor loss.
 
-        The states between the actions come from the target dynamics model, without gradient. With
+        The states between the actions come from the target dynamics model, without gradient (with
+        ``backprop_through_model``, with the actions' gradient). With
         ``deterministic_loss_weight`` > 0 the deterministic sequence (mean actions fed back, the one that is
         deployed) is scored the same way and ``weight * sum_j mean_batch[-min Q(s~_j, a_j)]`` added.
 
@@ -459,7 +471,8 @@ class SRL(SAC):
         """
         states = [observations.float()]
         target_model = self.dynamics_trainer.dynamics_target
-        with th.no_grad(), self._matmul_precision():
+        # The paper's states carry no gradient; with backprop_through_model they keep the actions' graph
+        with th.set_grad_enabled(self.backprop_through_model and th.is_grad_enabled()), self._matmul_precision():
             for j in range(actions.shape[1] - 1):
                 states.append(target_model(states[-1], actions[:, j]).float())
         # All J (state, action) pairs through the critic in one call
