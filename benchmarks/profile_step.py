@@ -105,6 +105,10 @@ def main() -> None:
     print(f"SRL critic update      {timeit(lambda: model._critic_step(data, ent_coef)):8.2f} ms")
     print(f"SRL model update       {timeit(lambda: model.dynamics_trainer.train_step(data)):8.2f} ms")
     print(f"SRL actor update       {timeit(lambda: model._actor_step(data, ent_coef)):8.2f} ms (every policy_delay steps)")
+    model.backprop_through_model = True
+    through_ms = timeit(lambda: model._actor_step(data, ent_coef))
+    print(f"  backprop_through_model {through_ms:6.2f} ms (the same update, differentiated through the model)")
+    model.backprop_through_model = False
     print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms (the rollout node)")
     print(f"  plain GRUCell loop   {timeit(plain_rollout_forward_backward):8.2f} ms (the same maths in autograd)")
     srl_ms = timeit(lambda: model.train(4, 256)) / 4
