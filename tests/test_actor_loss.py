@@ -42,19 +42,23 @@ def by_hand_mlp(x, linears):
     return x
 
 
-@pytest.mark.parametrize("train_seq_len", [None, 5])
-def test_actor_loss_by_hand(train_seq_len):
-    seq_len, batch, action_dim = 3, 5, 2
-    model = SRL(
+def tiny_model(seq_len, action_dim, **kwargs):
+    return SRL(
         "MlpSequencePolicy",
         CadenceEnv(action_dim=action_dim),
         seq_len=seq_len,
-        train_seq_len=train_seq_len,
         policy_kwargs=dict(net_arch=dict(pi=[6], qf=[7]), gru_hidden_size=4),
         dynamics_net_arch=(8,),
         seed=0,
         device="cpu",
+        **kwargs,
     )
+
+
+@pytest.mark.parametrize("train_seq_len", [None, 5])
+def test_actor_loss_by_hand(train_seq_len):
+    seq_len, batch, action_dim = 3, 5, 2
+    model = tiny_model(seq_len, action_dim, train_seq_len=train_seq_len)
     fixed = FixedModel()
     model.dynamics_trainer.dynamics_target = fixed
     gen = th.Generator().manual_seed(1)
@@ -143,16 +147,7 @@ def test_backprop_through_model_by_hand():
     seq_len, batch, action_dim = 3, 5, 2
     grads = {}
     for through in (False, True):
-        model = SRL(
-            "MlpSequencePolicy",
-            CadenceEnv(action_dim=action_dim),
-            seq_len=seq_len,
-            backprop_through_model=through,
-            policy_kwargs=dict(net_arch=dict(pi=[6], qf=[7]), gru_hidden_size=4),
-            dynamics_net_arch=(8,),
-            seed=0,
-            device="cpu",
-        )
+        model = tiny_model(seq_len, action_dim, backprop_through_model=through)
         model.dynamics_trainer.dynamics_target = FixedModel().requires_grad_(False)
         gen = th.Generator().manual_seed(1)
         observations, prev_actions = th.randn(batch, 3, generator=gen), th.rand(batch, action_dim, generator=gen) * 2 - 1

@@ -15,18 +15,23 @@ from tests.envs import CadenceEnv
 needs_bf16 = pytest.mark.skipif(not precision_module.bf16_supported(th.device("cpu")), reason="no native bf16 on this CPU")
 
 
-def clones(**kwargs):
-    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=8, learning_starts=200, batch_size=128, seed=0, **kwargs)
-    model.learn(300)
+def precision_copies(model, steps):
+    """Train ``model`` a little, then the same model loaded at fp32 and at bf16, sharing its replay buffer."""
+    model.learn(steps)
     buffer = io.BytesIO()
     model.save(buffer)
     copies = []
     for precision in ("fp32", "bf16"):
         buffer.seek(0)
-        copy = SRL.load(buffer, precision=precision, device="cpu")
+        copy = type(model).load(buffer, precision=precision, device="cpu")
         copy.replay_buffer, _ = model.replay_buffer, copy.set_logger(model.logger)
         copies.append(copy)
     return copies
+
+
+def clones(**kwargs):
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=8, learning_starts=200, batch_size=128, seed=0, **kwargs)
+    return precision_copies(model, 300)
 
 
 @needs_bf16
@@ -77,16 +82,7 @@ def test_bad_precision():
 
 def sac_clones():
     model = MixedPrecisionSAC("MlpPolicy", "Pendulum-v1", learning_starts=100, batch_size=128, seed=0, device="cpu")
-    model.learn(200)
-    buffer = io.BytesIO()
-    model.save(buffer)
-    copies = []
-    for precision in ("fp32", "bf16"):
-        buffer.seek(0)
-        copy = MixedPrecisionSAC.load(buffer, precision=precision, device="cpu")
-        copy.replay_buffer, _ = model.replay_buffer, copy.set_logger(model.logger)
-        copies.append(copy)
-    return copies
+    return precision_copies(model, 200)
 
 
 @needs_bf16
@@ -107,6 +103,9 @@ def test_bf16_sac_matches_fp32_to_bf16_resolution():
         results.append((log_prob.detach(), q_values[0].detach(), [p.grad.clone() for p in model.actor.parameters()]))
     (lp32, q32, g32), (lp16, q16, g16) = results
     assert not th.equal(q16, q32)  # the bf16 products did run
+    with th.no_grad():  # and the target critic's too, which computes the TD targets
+        targets = [model.critic_target(data.next_observations, data.actions)[0] for model in (fp32, bf16)]
+    assert not th.equal(*targets) and targets[1].dtype == th.float32
     np.testing.assert_allclose(lp16.mean().item(), lp32.mean().item(), rtol=1e-2)
     np.testing.assert_allclose(q16.numpy(), q32.numpy(), rtol=2e-2, atol=2e-2)
     for grad32, grad16 in zip(g32, g16):
@@ -118,6 +117,9 @@ def test_bf16_sac_matches_fp32_to_bf16_resolution():
     bf16.policy.load_state_dict(fp32.policy.state_dict())
     with th.no_grad():
         assert th.equal(bf16.critic(data.observations, data.actions)[0], fp32.critic(data.observations, data.actions)[0])
+        assert th.equal(
+            bf16.critic_target(data.observations, data.actions)[0], fp32.critic_target(data.observations, data.actions)[0]
+        )
         assert th.equal(bf16.actor(data.observations, deterministic=True), fp32.actor(data.observations, deterministic=True))
 
 
@@ -133,7 +135,8 @@ def test_sac_precision_option_save_load_and_fallback(tmp_path, monkeypatch):
     monkeypatch.setattr(precision_module, "bf16_supported", lambda device: False)
     with pytest.warns(UserWarning, match="no native bfloat16 matrix products"):
         loaded = MixedPrecisionSAC.load(tmp_path / "sac.zip", precision="bf16", device="cpu")
-    assert loaded.precision == loaded.policy.precision == loaded.critic_target.precision == "fp32"
+    loaded.policy.set_training_mode(True)
+    assert loaded.precision == loaded.policy.precision == loaded.critic_target.active_precision == "fp32"
 
 
 def test_fp32_mixed_precision_sac_is_sb3_sac():

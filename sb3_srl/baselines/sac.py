@@ -11,27 +11,22 @@ from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN, Actor, SACP
 from sb3_srl.common.precision import PRECISIONS, matmul_precision, resolve_precision
 
 
-class MixedPrecisionActor(Actor):
+class _PrecisionSwitch:
+    """The precision a network's products run in now, set by :meth:`MixedPrecisionSACPolicy.set_training_mode`."""
+
+    #: the policy's precision while training, fp32 while acting (at a batch of one, autocast only adds casts)
+    active_precision = "fp32"
+
+
+class MixedPrecisionActor(_PrecisionSwitch, Actor):
     """
-    SB3's SAC actor whose hidden layers run in ``precision`` in training mode; the mean and log-std heads, the
-    clamp and everything after them (sampling, tanh, log-prob) stay float32, and so does acting (eval mode).
-
-    :param args: SB3's :class:`~stable_baselines3.sac.policies.Actor` arguments
-    :param precision: ``"fp32"`` or ``"bf16"`` (already resolved for the device)
-    :param kwargs: SB3's :class:`~stable_baselines3.sac.policies.Actor` keyword arguments
+    SB3's SAC actor whose hidden layers run in ``active_precision``; the mean and log-std heads, the clamp and
+    everything after them (sampling, tanh, log-prob) stay float32.
     """
-
-    def __init__(self, *args: Any, precision: str = "fp32", **kwargs: Any):
-        super().__init__(*args, **kwargs)
-        self.precision = precision
-
-    def _precision(self) -> str:
-        # Acting (eval mode: collection, predict) stays fp32: at a batch of one, autocast only adds casts
-        return self.precision if self.training else "fp32"
 
     def get_action_dist_params(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
         features = self.extract_features(obs, self.features_extractor)
-        with matmul_precision(self._precision(), self.device):
+        with matmul_precision(self.active_precision, self.device):
             latent_pi = self.latent_pi(features)
         latent_pi = latent_pi.float()
         mean_actions = self.mu(latent_pi)
@@ -41,30 +36,16 @@ class MixedPrecisionActor(Actor):
         return mean_actions, log_std, {}
 
 
-class MixedPrecisionCritic(ContinuousCritic):
-    """
-    SB3's twin Q critic whose products run in ``precision`` in training mode; the Q-values come out as float32.
-
-    :param args: SB3's :class:`~stable_baselines3.common.policies.ContinuousCritic` arguments
-    :param precision: ``"fp32"`` or ``"bf16"`` (already resolved for the device)
-    :param kwargs: SB3's :class:`~stable_baselines3.common.policies.ContinuousCritic` keyword arguments
-    """
-
-    def __init__(self, *args: Any, precision: str = "fp32", **kwargs: Any):
-        super().__init__(*args, **kwargs)
-        self.precision = precision
-
-    def _precision(self) -> str:
-        # Acting (eval mode: collection, predict) stays fp32: at a batch of one, autocast only adds casts
-        return self.precision if self.training else "fp32"
+class MixedPrecisionCritic(_PrecisionSwitch, ContinuousCritic):
+    """SB3's twin Q critic whose products run in ``active_precision``; the Q-values come out as float32."""
 
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
-        with matmul_precision(self._precision(), self.device):
+        with matmul_precision(self.active_precision, self.device):
             q_values = super().forward(obs, actions)
         return tuple(q.float() for q in q_values)
 
     def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        with matmul_precision(self._precision(), self.device):
+        with matmul_precision(self.active_precision, self.device):
             return super().q1_forward(obs, actions).float()
 
 
@@ -84,11 +65,17 @@ class MixedPrecisionSACPolicy(SACPolicy):
 
     def make_actor(self, features_extractor: Any = None) -> MixedPrecisionActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
-        return MixedPrecisionActor(**actor_kwargs, precision=self.precision).to(self.device)
+        return MixedPrecisionActor(**actor_kwargs).to(self.device)
 
     def make_critic(self, features_extractor: Any = None) -> MixedPrecisionCritic:
         critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
-        return MixedPrecisionCritic(**critic_kwargs, precision=self.precision).to(self.device)
+        return MixedPrecisionCritic(**critic_kwargs).to(self.device)
+
+    def set_training_mode(self, mode: bool) -> None:
+        super().set_training_mode(mode)
+        # The target critic too: SB3 keeps it in eval mode, but it computes the TD targets of train()
+        for net in (self.actor, self.critic, self.critic_target):
+            net.active_precision = self.precision if mode else "fp32"
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

@@ -19,34 +19,22 @@ def _gates(
     rz: th.Tensor,
     n: th.Tensor,
     hidden_n: th.Tensor,
+    weight_hh_bf16: th.Tensor | None = None,
 ) -> None:
-    """One GRU cell's gates, written into ``rz`` (sigmoid r|z), ``n`` (candidate) and ``hidden_n`` (W_hn h + b_hn)."""
+    """
+    One GRU cell's gates, written into ``rz`` (sigmoid r|z), ``n`` (candidate) and ``hidden_n`` (W_hn h + b_hn);
+    with ``weight_hh_bf16`` the hidden-side product (the large one) takes bfloat16 inputs, its result float32.
+    """
     hidden = h.shape[1]
     # Straight into the outputs, no temporaries: this runs once per step
-    th.addmm(bias_hh[: 2 * hidden], h, weight_hh[: 2 * hidden].t(), out=rz)
+    if weight_hh_bf16 is None:
+        th.addmm(bias_hh[: 2 * hidden], h, weight_hh[: 2 * hidden].t(), out=rz)
+        th.addmm(bias_hh[2 * hidden :], h, weight_hh[2 * hidden :].t(), out=hidden_n)
+    else:
+        hidden_side = th.mm(h.bfloat16(), weight_hh_bf16.t())
+        th.add(bias_hh[: 2 * hidden], hidden_side[:, : 2 * hidden], out=rz)
+        th.add(bias_hh[2 * hidden :], hidden_side[:, 2 * hidden :], out=hidden_n)
     rz.addmm_(x, weight_ih[: 2 * hidden].t()).add_(bias_ih[: 2 * hidden]).sigmoid_()
-    th.addmm(bias_hh[2 * hidden :], h, weight_hh[2 * hidden :].t(), out=hidden_n)
-    th.addmm(bias_ih[2 * hidden :], x, weight_ih[2 * hidden :].t(), out=n)
-    n.addcmul_(rz[:, :hidden], hidden_n).tanh_()
-
-
-def _gates_bf16(
-    h: th.Tensor,
-    x: th.Tensor,
-    weight_ih: th.Tensor,
-    weight_hh_bf16: th.Tensor,
-    bias_ih: th.Tensor,
-    bias_hh: th.Tensor,
-    rz: th.Tensor,
-    n: th.Tensor,
-    hidden_n: th.Tensor,
-) -> None:
-    """:func:`_gates` with the hidden-side product (the large one) in bfloat16, accumulated and kept in float32."""
-    hidden = h.shape[1]
-    hidden_side = th.mm(h.bfloat16(), weight_hh_bf16.t())
-    th.add(bias_hh[: 2 * hidden], hidden_side[:, : 2 * hidden], out=rz)
-    rz.addmm_(x, weight_ih[: 2 * hidden].t()).add_(bias_ih[: 2 * hidden]).sigmoid_()
-    th.add(bias_hh[2 * hidden :], hidden_side[:, 2 * hidden :], out=hidden_n)
     th.addmm(bias_ih[2 * hidden :], x, weight_ih[2 * hidden :].t(), out=n)
     n.addcmul_(rz[:, :hidden], hidden_n).tanh_()
 
@@ -115,10 +103,7 @@ class GRURolloutFunction(th.autograd.Function):
         # Only what feeds the next step runs per step; the log-probs follow for all steps at once
         for j in range(n_steps):
             h = hs[j]
-            if weight_hh_bf16 is None:
-                _gates(h, actions[j], weight_ih, weight_hh, bias_ih, bias_hh, rz[j], ns[j], hidden_ns[j])
-            else:
-                _gates_bf16(h, actions[j], weight_ih, weight_hh_bf16, bias_ih, bias_hh, rz[j], ns[j], hidden_ns[j])
+            _gates(h, actions[j], weight_ih, weight_hh, bias_ih, bias_hh, rz[j], ns[j], hidden_ns[j], weight_hh_bf16)
             n, z = ns[j], rz[j, :, hidden:]
             h_new = th.addcmul(n, z, h - n, out=hs[j + 1])  # (1 - z) * n + z * h
             head = th.addmm(bias_heads, h_new, weight_heads.t(), out=heads[j])
