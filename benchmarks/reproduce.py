@@ -2,8 +2,9 @@
 Reproduce the paper side by side: SRL-J, SAC-J, chunked SAC and online planning on one env, FAS for each.
 
 Every run trains with the paper's settings for a budget in primitive steps, evaluates every ``--eval-freq``
-primitive steps at its training J (10 deterministic episodes, EvalCallback), and the best checkpoint is
-evaluated for FAS (16 ASLs x 10 episodes). One JSON per run under ``--out``; finished runs are skipped
+primitive steps at its training J and at ASL 1 (10 deterministic episodes: the learning curve), and both the
+final model (the one ``learn()`` returns) and the checkpoint with the best return at J are evaluated for FAS
+(16 ASLs x 10 episodes). One JSON per run under ``--out``; finished runs are skipped
 (resumable). ``--jobs`` runs that many single-threaded runs side by side.
 
     python benchmarks/reproduce.py run --env Pendulum-v1 --algos srl sac --js 2 4 8 16 --seeds 0 1 2 --jobs 2
@@ -85,13 +86,18 @@ def run_tag(record: dict) -> str:
     :return: What sets its files and table row apart from the paper's settings: ``-h32`` for ``train_seq_len=32``,
         ``-bptm`` for ``backprop_through_model=True``, ``-bf16`` for ``precision="bf16"``
     """
+    precision = record.get("precision", "fp32")
+    return method_tag(record) + ("" if precision == "fp32" else f"-{precision}")
+
+
+def method_tag(record: dict) -> str:
+    """
+    :param record: A run's spec or JSON record
+    :return: The part of :func:`run_tag` that changes the method (not the precision): such rows get no paper FAS
+    """
     srl_kwargs = record.get("srl_kwargs") or {}
-    horizon, precision = srl_kwargs.get("train_seq_len"), record.get("precision", "fp32")
-    return (
-        ("" if horizon is None else f"-h{horizon}")
-        + ("-bptm" if srl_kwargs.get("backprop_through_model") else "")
-        + ("" if precision == "fp32" else f"-{precision}")
-    )
+    horizon = srl_kwargs.get("train_seq_len")
+    return ("" if horizon is None else f"-h{horizon}") + ("-bptm" if srl_kwargs.get("backprop_through_model") else "")
 
 
 def versions() -> dict[str, str]:
@@ -392,7 +398,8 @@ def summary(args: argparse.Namespace) -> None:
         rs = groups[(algo, j, tag)]
         final, best = np.array([r["fas_final"] for r in rs]), np.array([r["fas_best"] for r in rs])
         returns = np.array([r["mean_returns_final"] for r in rs])
-        paper_value = None if tag else paper.get((algo.removesuffix("-trained"), j))
+        # bf16 is the paper's method at another precision (docs/results.md), so it keeps the paper's column
+        paper_value = None if method_tag(rs[0]) else paper.get((algo.removesuffix("-trained"), j))
         cells = [
             label(rs[0]),
             str(j),

@@ -165,3 +165,18 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
         assert (out / plot).read_bytes().startswith(b"\x89PNG")
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert "4 runs, 4 already finished, 0 to do" in second.stdout
+
+
+def test_reproduce_row_names_and_tags():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import reproduce
+
+    paper = dict(algo="srl", j=16, srl_kwargs={"actor_ema_tau": None})
+    bf16 = dict(paper, precision="bf16")
+    through_model = dict(algo="srl", j=16, srl_kwargs={"backprop_through_model": True, "train_seq_len": 32})
+    assert (reproduce.run_tag(paper), reproduce.label(paper)) == ("", "SRL-16")
+    # bf16 gets its own files and row but is the paper's method (the paper's FAS stays in its row)
+    assert (reproduce.run_tag(bf16), reproduce.method_tag(bf16), reproduce.label(bf16)) == ("-bf16", "", "SRL-16, bf16")
+    assert reproduce.run_tag(through_model) == reproduce.method_tag(through_model) == "-h32-bptm"
+    assert reproduce.label(through_model) == "SRL-16, trained on 32, through the model"
+    assert reproduce.label(dict(algo="sac", j=1, precision="bf16")) == "SAC, bf16"
