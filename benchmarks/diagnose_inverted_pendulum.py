@@ -53,7 +53,7 @@ def rollout_statistics(model: SRL, states: np.ndarray, seed: int) -> tuple[np.nd
     observations = th.as_tensor(states)
     with th.no_grad():
         actions, _ = model.actor.rollout(observations, th.zeros(len(states), model.action_space.shape[0]), model.seq_len)
-        q = model._sequence_min_q(observations, actions)
+        q, _ = model._sequence_min_q(observations, actions)
         predicted = [observations]
         for j in range(model.seq_len - 1):
             predicted.append(model.dynamics_trainer.dynamics_target(predicted[-1], actions[:, j]))

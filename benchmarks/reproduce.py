@@ -84,7 +84,8 @@ def run_tag(record: dict) -> str:
     """
     :param record: A run's spec or JSON record
     :return: What sets its files and table row apart from the paper's settings: ``-h32`` for ``train_seq_len=32``,
-        ``-bptm`` for ``backprop_through_model=True``, ``-bf16`` for ``precision="bf16"``
+        ``-bptm`` for ``backprop_through_model=True``, ``-term`` for ``termination_model=True``, ``-bf16`` for
+        ``precision="bf16"``
     """
     precision = record.get("precision", "fp32")
     return method_tag(record) + ("" if precision == "fp32" else f"-{precision}")
@@ -97,7 +98,11 @@ def method_tag(record: dict) -> str:
     """
     srl_kwargs = record.get("srl_kwargs") or {}
     horizon = srl_kwargs.get("train_seq_len")
-    return ("" if horizon is None else f"-h{horizon}") + ("-bptm" if srl_kwargs.get("backprop_through_model") else "")
+    return (
+        ("" if horizon is None else f"-h{horizon}")
+        + ("-bptm" if srl_kwargs.get("backprop_through_model") else "")
+        + ("-term" if srl_kwargs.get("termination_model") else "")
+    )
 
 
 def versions() -> dict[str, str]:
@@ -307,6 +312,7 @@ def label(record: dict) -> str:
         name
         + ("" if horizon is None else f", trained on {horizon}")
         + (", through the model" if srl_kwargs.get("backprop_through_model") else "")
+        + (", termination model" if srl_kwargs.get("termination_model") else "")
         + (", actor average" if averaged else "")
         + ("" if precision == "fp32" else f", {precision}")
     )

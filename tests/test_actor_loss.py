@@ -172,3 +172,43 @@ def test_backprop_through_model_by_hand():
             th.testing.assert_close(grad, ref, rtol=1e-5, atol=1e-6)
     # Same loss value, another gradient
     assert any(not th.allclose(a, b) for a, b in zip(grads[False], grads[True]))
+
+
+class FixedTermination(nn.Module):
+    """Termination logit 3 * s[0]: a known P(terminated | s') for the by-hand loss."""
+
+    def forward(self, obs):
+        return 3.0 * obs[:, 0]
+
+
+def test_termination_model_weights_the_loss_by_hand():
+    """With termination_model, step j's term is weighted by prod_{i=1..j} (1 - P(terminated at s~_i)), no gradient."""
+    seq_len, batch, action_dim = 4, 5, 2
+    model = tiny_model(seq_len, action_dim, termination_model=True)
+    model.dynamics_trainer.dynamics_target = FixedModel().requires_grad_(False)
+    model.dynamics_trainer.termination = FixedTermination()
+    gen = th.Generator().manual_seed(1)
+    observations, prev_actions = th.randn(batch, 3, generator=gen), th.rand(batch, action_dim, generator=gen) * 2 - 1
+    data = SequenceReplayBufferSamples(
+        observations, th.zeros(batch, action_dim), th.zeros(batch, 3), th.zeros(batch, 1), th.zeros(batch, 1), prev_actions
+    )
+    alpha = th.tensor(0.37)
+    th.manual_seed(123)
+    loss, _ = model.actor_loss(data, alpha)
+    grads = th.autograd.grad(loss, list(model.actor.parameters()))
+    th.manual_seed(123)
+    actions, log_prob = model.actor.rollout(observations, prev_actions, seq_len, with_log_prob=True)
+    states, alive, expected = observations, th.ones(batch), 0.0
+    for j in range(seq_len):
+        if j > 0:
+            alive = alive * (1 - th.sigmoid(3.0 * states[:, 0]))
+        q = th.min(*model.critic(states, actions[:, j])).squeeze(1)
+        expected = expected + (alive * (alpha * log_prob[:, j] - q)).mean()
+        states = (0.9 * states + 0.5 * actions[:, j].sum(1, keepdim=True)).detach()
+    np.testing.assert_allclose(loss.item(), expected.item(), rtol=1e-5)
+    for grad, ref in zip(grads, th.autograd.grad(expected, list(model.actor.parameters()))):
+        th.testing.assert_close(grad, ref, rtol=1e-5, atol=1e-6)
+    # Without a termination model every step counts fully: the paper's loss
+    assert th.equal(model.dynamics_trainer.survival(th.zeros(2, 3, 3))[:, 0], th.ones(2))
+    model.dynamics_trainer.termination = None
+    assert th.equal(model.dynamics_trainer.survival(th.randn(2, 3, 3)), th.ones(2, 3))

@@ -6,10 +6,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_srl import SRL, DynamicsModelLearner, DynamicsModelTrainer, SequenceReplayBuffer
@@ -335,3 +337,44 @@ def test_policy_kwargs_shape_the_networks():
     assert len(model.critic.q_networks) == 3 and model.critic.q_networks[0][0].out_features == 24
     dynamics = [m for m in model.dynamics.net if isinstance(m, nn.Linear)]
     assert [(m.in_features, m.out_features) for m in dynamics] == [(4, 20), (20, 10), (10, 3)]
+
+
+def test_termination_model_learns_terminations_and_round_trips(tmp_path):
+    box = spaces.Box(-1, 1, (3,))
+    trainer = DynamicsModelTrainer(
+        box, spaces.Box(-1, 1, (1,)), net_arch=(32,), learning_rate=3e-3, device="cpu", termination=True
+    )
+    gen = th.Generator().manual_seed(0)
+
+    def batch(n=256):
+        next_obs = th.rand(n, 3, generator=gen) * 2 - 1
+        # Terminated on arriving past 0.5 in the first coordinate (as a pole angle past its bound)
+        return ReplayBufferSamples(th.zeros(n, 3), th.zeros(n, 1), next_obs, (next_obs[:, :1] > 0.5).float(), th.zeros(n, 1))
+
+    for _ in range(300):
+        trainer.train_step(batch())
+    test = batch(1000)
+    with th.no_grad():
+        predicted = th.sigmoid(trainer.termination(test.next_observations)) > 0.5
+    assert (predicted.float() == test.dones.flatten()).float().mean() > 0.95
+    # Saved with the model and loaded back; a trainer without one refuses the saved state
+    state = trainer.state_dict()
+    other = DynamicsModelTrainer(box, spaces.Box(-1, 1, (1,)), net_arch=(32,), device="cpu", termination=True)
+    other.load_state_dict(state)
+    assert all(th.equal(a, b) for a, b in zip(trainer.termination.parameters(), other.termination.parameters()))
+    with pytest.raises(ValueError, match="termination model"):
+        DynamicsModelTrainer(box, spaces.Box(-1, 1, (1,)), net_arch=(32,), device="cpu").load_state_dict(state)
+
+
+def test_srl_termination_model_save_load(tmp_path):
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", termination_model=True, learning_starts=10, batch_size=8, **TINY)
+    model.learn(20)
+    model.save(tmp_path / "m.zip")
+    loaded = SRL.load(tmp_path / "m.zip")
+    assert loaded.termination_model and loaded.dynamics_trainer.termination is not None
+    for a, b in zip(model.dynamics_trainer.termination.parameters(), loaded.dynamics_trainer.termination.parameters()):
+        assert th.equal(a.cpu(), b.cpu())
+    with pytest.raises(ValueError, match="cannot switch the termination model"):
+        SRL.load(tmp_path / "m.zip", termination_model=False)
+    with pytest.raises(ValueError, match="`termination_model` must be True or False"):
+        SRL("MlpSequencePolicy", "Pendulum-v1", termination_model="yes")

@@ -76,10 +76,35 @@ class DynamicsModel(nn.Module):
         return out.view(-1, *self.obs_shape)
 
 
+class TerminationModel(nn.Module):
+    """
+    MLP classifier of terminations: s' -> logit of P(the episode terminated on arriving at s'). Trained on the
+    replay buffer's ``dones``, which SB3 clears for time-limit truncations, so it learns terminations only.
+
+    :param observation_space: Observation space (a flat Box)
+    :param net_arch: Hidden layer sizes
+    :param activation_fn: Activation function between hidden layers
+    """
+
+    def __init__(
+        self, observation_space: spaces.Box, net_arch: Sequence[int] = (400, 300), activation_fn: type[nn.Module] = nn.ReLU
+    ):
+        super().__init__()
+        self.net = nn.Sequential(*create_mlp(get_flattened_obs_dim(observation_space), 1, list(net_arch), activation_fn))
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        """
+        :param obs: states, shape (batch, *obs_shape)
+        :return: termination logits, shape (batch,)
+        """
+        return self.net(obs.flatten(1).float()).squeeze(1)
+
+
 class DynamicsModelTrainer:
     """
     A :class:`DynamicsModel`, its EMA target (the one SRL's actor is trained through) and its optimizer,
-    fitted by MSE on real transitions. SRL owns one and calls :meth:`train_step` from its gradient step.
+    fitted by MSE on real transitions; optionally a :class:`TerminationModel` beside it, fitted by binary
+    cross-entropy on the same minibatches. SRL owns one and calls :meth:`train_step` from its gradient step.
 
     :param observation_space: Observation space (a flat Box)
     :param action_space: Action space (a Box)
@@ -87,6 +112,7 @@ class DynamicsModelTrainer:
     :param learning_rate: Adam learning rate of the model
     :param tau: Soft-update coefficient of the target model
     :param device: Torch device
+    :param termination: Also learn a :class:`TerminationModel` (same hidden layers and learning rate)
     """
 
     def __init__(
@@ -97,6 +123,7 @@ class DynamicsModelTrainer:
         learning_rate: float = 3e-4,
         tau: float = 0.005,
         device: th.device | str = "auto",
+        termination: bool = False,
     ):
         if not isinstance(observation_space, spaces.Box) or not isinstance(action_space, spaces.Box):
             raise TypeError(
@@ -112,13 +139,19 @@ class DynamicsModelTrainer:
         self.dynamics_target.load_state_dict(self.dynamics.state_dict())
         self.dynamics_target.requires_grad_(False)
         self.optimizer = th.optim.Adam(self.dynamics.parameters(), lr=learning_rate)
+        self.termination: TerminationModel | None = None
+        self.termination_optimizer: th.optim.Optimizer | None = None
+        if termination:
+            self.termination = TerminationModel(observation_space, self.net_arch).to(device)
+            self.termination_optimizer = th.optim.Adam(self.termination.parameters(), lr=learning_rate)
         self.device = device
         # "bf16": the model's products in bfloat16 (SRL sets it from its own ``precision``)
         self.precision = "fp32"
 
     def train_step(self, replay_data: ReplayBufferSamples) -> th.Tensor:
         """
-        One MSE step on real transitions, then the EMA update of the target model.
+        One MSE step on real transitions, then the EMA update of the target model; with a termination model,
+        one cross-entropy step of it on the same transitions (next states and terminations).
 
         :param replay_data: A minibatch of the replay buffer
         :return: The model loss (detached)
@@ -130,7 +163,28 @@ class DynamicsModelTrainer:
         loss.backward()
         self.optimizer.step()
         polyak_update(self.dynamics.parameters(), self.dynamics_target.parameters(), self.tau)
+        if self.termination is not None and self.termination_optimizer is not None:
+            with matmul_precision(self.precision, self.device):
+                logits = self.termination(replay_data.next_observations)
+            termination_loss = F.binary_cross_entropy_with_logits(logits.float(), replay_data.dones.flatten().float())
+            self.termination_optimizer.zero_grad()
+            termination_loss.backward()
+            self.termination_optimizer.step()
         return loss.detach()
+
+    def survival(self, states: th.Tensor) -> th.Tensor:
+        """
+        :param states: A sequence of states s~_0 (real) .. s~_{n-1}, shape (batch, n, *obs_shape)
+        :return: P(the episode is still running at s~_j), shape (batch, n): 1 at j = 0, then the product of
+            ``1 - P(terminated at s~_i)`` over i = 1..j (no gradient); all ones without a termination model
+        """
+        batch, n = states.shape[:2]
+        if self.termination is None:
+            return states.new_ones(batch, n)
+        with th.no_grad(), matmul_precision(self.precision, self.device):
+            logits = self.termination(states[:, 1:].flatten(0, 1)).float().view(batch, n - 1)
+        alive = th.sigmoid(-logits).cumprod(dim=1)
+        return th.cat([alive.new_ones(batch, 1), alive], dim=1)
 
     @th.no_grad()
     def predict(self, obs: np.ndarray, actions: np.ndarray, target: bool = True) -> np.ndarray:
@@ -147,8 +201,8 @@ class DynamicsModelTrainer:
         return net(th.as_tensor(obs, device=device), th.as_tensor(actions, device=device)).cpu().numpy()
 
     def state_dict(self) -> dict[str, Any]:
-        """:return: Weights of the model, its target and the optimizer, plus the settings."""
-        return {
+        """:return: Weights of the model, its target and the optimizer (and of the termination model), plus the settings."""
+        data = {
             "net_arch": self.net_arch,
             "learning_rate": self.learning_rate,
             "tau": self.tau,
@@ -156,6 +210,10 @@ class DynamicsModelTrainer:
             "dynamics_target": self.dynamics_target.state_dict(),
             "optimizer": self.optimizer.state_dict(),
         }
+        if self.termination is not None and self.termination_optimizer is not None:
+            data["termination"] = self.termination.state_dict()
+            data["termination_optimizer"] = self.termination_optimizer.state_dict()
+        return data
 
     def load_state_dict(self, data: dict[str, Any]) -> None:
         """
@@ -163,6 +221,14 @@ class DynamicsModelTrainer:
         """
         if tuple(data["net_arch"]) != self.net_arch:
             raise ValueError(f"The saved model has hidden layers {tuple(data['net_arch'])}, this one {self.net_arch}.")
+        if ("termination" in data) != (self.termination is not None):
+            raise ValueError(
+                f"The saved trainer {'has' if 'termination' in data else 'has no'} termination model, this one "
+                f"{'has' if self.termination is not None else 'has none'}: build it with the same `termination`."
+            )
+        if self.termination is not None and self.termination_optimizer is not None:
+            self.termination.load_state_dict(data["termination"])
+            self.termination_optimizer.load_state_dict(data["termination_optimizer"])
         self.dynamics.load_state_dict(data["dynamics"])
         self.dynamics_target.load_state_dict(data["dynamics_target"])
         self.optimizer.load_state_dict(data["optimizer"])
@@ -279,6 +345,6 @@ class DynamicsModelLearner(BaseCallback):
         data = th.load(path, map_location=get_device(device), weights_only=False)
         self.net_arch, self.learning_rate, self.tau = tuple(data["net_arch"]), data["learning_rate"], data["tau"]
         self.trainer = DynamicsModelTrainer(
-            observation_space, action_space, self.net_arch, self.learning_rate, self.tau, device
+            observation_space, action_space, self.net_arch, self.learning_rate, self.tau, device, "termination" in data
         )
         self.trainer.load_state_dict(data)

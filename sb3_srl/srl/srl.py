@@ -39,6 +39,7 @@ _SRL_ARGS = (
     "actor_ema_tau",
     "deterministic_loss_weight",
     "backprop_through_model",
+    "termination_model",
     "dynamics_net_arch",
     "dynamics_learning_rate",
     "dynamics_tau",
@@ -67,8 +68,8 @@ def check_srl_args(**kwargs: Any) -> None:
     Check SRL's own arguments (any subset, by name), as the constructor and :meth:`SRL.load` take them.
 
     :param kwargs: ``seq_len``, ``train_seq_len``, ``policy_delay``, ``actor_micro_batch_size``, ``actor_ema_tau``,
-        ``deterministic_loss_weight``, ``backprop_through_model``, ``dynamics_net_arch``, ``dynamics_learning_rate``,
-        ``dynamics_tau``
+        ``deterministic_loss_weight``, ``backprop_through_model``, ``termination_model``, ``dynamics_net_arch``,
+        ``dynamics_learning_rate``, ``dynamics_tau``, ``precision``
     :raises ValueError: naming the argument, what it got and what it takes
     """
     for name in ("seq_len", "policy_delay"):
@@ -92,6 +93,8 @@ def check_srl_args(**kwargs: Any) -> None:
         raise ValueError(f"`deterministic_loss_weight` must be a number >= 0 (0: the paper's loss), got {weight!r}.")
     if "backprop_through_model" in kwargs and not isinstance(kwargs["backprop_through_model"], (bool, np.bool_)):
         raise ValueError(f"`backprop_through_model` must be True or False, got {kwargs['backprop_through_model']!r}.")
+    if "termination_model" in kwargs and not isinstance(kwargs["termination_model"], (bool, np.bool_)):
+        raise ValueError(f"`termination_model` must be True or False, got {kwargs['termination_model']!r}.")
     if "precision" in kwargs and kwargs["precision"] not in PRECISIONS:
         raise ValueError(f"`precision` must be one of {PRECISIONS}, got {kwargs['precision']!r}.")
     if any(name in kwargs for name in ("dynamics_net_arch", "dynamics_learning_rate", "dynamics_tau")):
@@ -205,6 +208,11 @@ class SRL(SAC):
         (s~_{j+1} = model(s~_j, a_j) keeps its graph; the model's weights stay fixed), so that each action is
         also scored by how the states it leads to are valued later in the sequence. ``False``: the paper's
         loss, whose model states carry no gradient. Measured effect: docs/srl.md
+    :param termination_model: learn P(terminated | s') beside the dynamics model (a classifier fitted to the replay
+        buffer's terminations; time-limit truncations do not count) and weight step j of the actor loss by the
+        predicted probability that the episode is still running at s~_j, so that states past a predicted
+        termination, where neither the model nor the critic was ever trained, stop steering the actor.
+        ``False``: the paper (terminations inside the rollout ignored). Measured effect: docs/results.md
     :param precision: ``"fp32"``, or ``"bf16"``: the critic's, the target critic's and the dynamics model's matrix
         products (critic update, model update, the model rollout and the J critic evaluations of the actor
         update) and the GRU's hidden-side products in training run in bfloat16, with fp32 weights, optimizer
@@ -261,6 +269,7 @@ class SRL(SAC):
         actor_ema_tau: float | None = None,
         deterministic_loss_weight: float = 0.0,
         backprop_through_model: bool = False,
+        termination_model: bool = False,
         precision: str = "fp32",
         _init_setup_model: bool = True,
     ):
@@ -273,6 +282,7 @@ class SRL(SAC):
             actor_ema_tau=actor_ema_tau,
             deterministic_loss_weight=deterministic_loss_weight,
             backprop_through_model=backprop_through_model,
+            termination_model=termination_model,
             dynamics_net_arch=dynamics_net_arch,
             dynamics_learning_rate=dynamics_learning_rate,
             dynamics_tau=dynamics_tau,
@@ -307,6 +317,7 @@ class SRL(SAC):
         self.actor_ema_tau = None if actor_ema_tau is None else float(actor_ema_tau)
         self.deterministic_loss_weight = float(deterministic_loss_weight)
         self.backprop_through_model = bool(backprop_through_model)
+        self.termination_model = bool(termination_model)
         self.precision = precision
         self._rollout_state: SequenceState | None = None
 
@@ -354,6 +365,8 @@ class SRL(SAC):
             self.dynamics_learning_rate,
             self.dynamics_tau,
             self.device,
+            # Models saved before this option have no such attribute
+            termination=getattr(self, "termination_model", False),
         )
         self.precision = resolve_precision(self.precision, self.device)
         self.dynamics_trainer.precision = self.precision
@@ -441,7 +454,8 @@ class SRL(SAC):
         actor loss.
 
         The states between the actions come from the target dynamics model, without gradient (with
-        ``backprop_through_model``, with the actions' gradient). With
+        ``backprop_through_model``, with the actions' gradient); with ``termination_model`` each step's term is
+        weighted by the predicted probability that the episode is still running there. With
         ``deterministic_loss_weight`` > 0 the deterministic sequence (mean actions fed back, the one that is
         deployed) is scored the same way and ``weight * sum_j mean_batch[-min Q(s~_j, a_j)]`` added.
 
@@ -452,22 +466,22 @@ class SRL(SAC):
         length = self.train_seq_len or self.seq_len
         actions, log_prob = self.actor.rollout(replay_data.observations, replay_data.prev_actions, length, with_log_prob=True)
         assert log_prob is not None
+        q_values, alive = self._sequence_min_q(replay_data.observations, actions)
         # Mean over the batch, sum over the sequence: no discount over j, no division by J
-        loss = (ent_coef * log_prob - self._sequence_min_q(replay_data.observations, actions)).mean(dim=0).sum()
+        loss = (alive * (ent_coef * log_prob - q_values)).mean(dim=0).sum()
         if self.deterministic_loss_weight > 0:
             mean_actions, _ = self.actor.rollout(replay_data.observations, replay_data.prev_actions, length, True)
-            loss = (
-                loss
-                - self.deterministic_loss_weight
-                * self._sequence_min_q(replay_data.observations, mean_actions).mean(dim=0).sum()
-            )
+            mean_q_values, mean_alive = self._sequence_min_q(replay_data.observations, mean_actions)
+            loss = loss - self.deterministic_loss_weight * (mean_alive * mean_q_values).mean(dim=0).sum()
         return loss, log_prob
 
-    def _sequence_min_q(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    def _sequence_min_q(self, observations: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
         :param observations: The states the sequences start from, shape (batch, *obs_shape)
         :param actions: Scaled action sequences, shape (batch, J, action_dim)
-        :return: min over the critics of Q(s~_j, a_j), shape (batch, J), with s~_j the target model's states
+        :return: min over the critics of Q(s~_j, a_j), with s~_j the target model's states, and the predicted
+            probability that the episode is still running at s~_j (ones without ``termination_model``), both
+            of shape (batch, J)
         """
         states = [observations.float()]
         target_model = self.dynamics_trainer.dynamics_target
@@ -476,9 +490,11 @@ class SRL(SAC):
             for j in range(actions.shape[1] - 1):
                 states.append(target_model(states[-1], actions[:, j]).float())
         # All J (state, action) pairs through the critic in one call
+        sequence_states = th.stack(states, dim=1)
         with self._matmul_precision():
-            q_values = self.critic(th.stack(states, dim=1).flatten(0, 1), actions.flatten(0, 1))
-        return th.min(th.cat(q_values, dim=1).float(), dim=1).values.view(actions.shape[0], actions.shape[1])
+            q_values = self.critic(sequence_states.flatten(0, 1), actions.flatten(0, 1))
+        min_q = th.min(th.cat(q_values, dim=1).float(), dim=1).values.view(actions.shape[0], actions.shape[1])
+        return min_q, self.dynamics_trainer.survival(sequence_states.detach())
 
     def _matmul_precision(self) -> contextlib.AbstractContextManager:
         """The context of the critic's and the model's products: bfloat16 with ``precision="bf16"``."""
@@ -710,7 +726,8 @@ class SRL(SAC):
         """
         SB3's ``load``, with SRL's overrides in ``kwargs`` checked as the constructor checks them. A ``seq_len``
         other than the saved one is allowed, with a warning (the GRU rolls any length; training on is a
-        different run); whether the model keeps an actor average (``actor_ema_tau`` None or not) cannot change.
+        different run); whether the model keeps an actor average (``actor_ema_tau`` None or not) or a termination
+        model (``termination_model``) cannot change.
 
         :param path: path to the file (or a file-like) where to load the agent from
         :param env: the new environment to run the loaded model on (can be None if you only need prediction)
@@ -722,7 +739,7 @@ class SRL(SAC):
         :return: new model instance with loaded parameters
         """
         check_srl_args(**{name: value for name, value in kwargs.items() if name in _SRL_ARGS})
-        if "seq_len" in kwargs or "actor_ema_tau" in kwargs or "train_seq_len" in kwargs:
+        if any(name in kwargs for name in ("seq_len", "actor_ema_tau", "train_seq_len", "termination_model")):
             saved, _, _ = load_from_zip_file(path, load_data=True, custom_objects=custom_objects, device=device)
             if hasattr(path, "seek"):
                 path.seek(0)
@@ -744,6 +761,11 @@ class SRL(SAC):
                 raise ValueError(
                     f"This model was saved with actor_ema_tau={saved.get('actor_ema_tau')!r}; a load override can change "
                     "its value but not switch the actor average on or off (the saved networks differ)."
+                )
+            if "termination_model" in kwargs and bool(kwargs["termination_model"]) != saved.get("termination_model", False):
+                raise ValueError(
+                    f"This model was saved with termination_model={saved.get('termination_model', False)}; a load "
+                    "override cannot switch the termination model on or off (the saved networks differ). Leave it out."
                 )
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 
@@ -778,4 +800,6 @@ class SRL(SAC):
             "dynamics_trainer.dynamics_target",
             "dynamics_trainer.optimizer",
         ]
+        if self.dynamics_trainer.termination is not None:
+            state_dicts += ["dynamics_trainer.termination", "dynamics_trainer.termination_optimizer"]
         return state_dicts, variables
