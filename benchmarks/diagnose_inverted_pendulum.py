@@ -8,6 +8,8 @@ a good controller needs to handle) and by the SRL model itself:
 - per sequence step j, the share of the target model's states s~_j past the env's termination bound
   (|pole angle| > 0.2: the real episode would have ended, and the critic never trained there), and the mean
   min-Q the actor loss reads at s~_j;
+- with ``termination_model``, the weight the actor loss gives step j (the predicted probability that the
+  episode still runs);
 - how the deterministic first action follows the state: its correlation with the reference policy's action and
   its spread over the states, against the reference's.
 
@@ -44,21 +46,23 @@ def visited_states(model, n_episodes: int, max_steps: int, seed: int) -> np.ndar
     return np.asarray(states, dtype=np.float32)
 
 
-def rollout_statistics(model: SRL, states: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def rollout_statistics(model: SRL, states: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
-    :return: Per sequence step j, the share of the target model's states past the termination bound and the mean
-        min-Q of (s~_j, a_j), for the actor's sampled sequences as in its loss (previous action: zeros)
+    :return: Per sequence step j, the share of the target model's states past the termination bound, the mean
+        min-Q of (s~_j, a_j) and the mean weight of step j in the actor loss (the predicted probability that the
+        episode still runs; ones without ``termination_model``), for the actor's sampled sequences as in its loss
+        (previous action: zeros)
     """
     th.manual_seed(seed)
     observations = th.as_tensor(states)
     with th.no_grad():
         actions, _ = model.actor.rollout(observations, th.zeros(len(states), model.action_space.shape[0]), model.seq_len)
-        q, _ = model._sequence_min_q(observations, actions)
+        q, alive = model._sequence_min_q(observations, actions)
         predicted = [observations]
         for j in range(model.seq_len - 1):
             predicted.append(model.dynamics_trainer.dynamics_target(predicted[-1], actions[:, j]))
     outside = th.stack([(s[:, ANGLE_INDEX].abs() > ANGLE_BOUND).float().mean() for s in predicted])
-    return outside.numpy(), q.mean(dim=0).numpy()
+    return outside.numpy(), q.mean(dim=0).numpy(), alive.mean(dim=0).numpy()
 
 
 def main() -> None:
@@ -85,10 +89,12 @@ def main() -> None:
             f"correlation with the reference's action {correlation:+.2f}"
         )
         for name, states in (("reference's states", reference_states), ("own states", own_states)):
-            outside, q = rollout_statistics(model, states, args.seed)
+            outside, q, alive = rollout_statistics(model, states, args.seed)
             print(f"  {name}: j            " + " ".join(f"{j:5d}" for j in range(model.seq_len)))
             print("    share of s~_j past the bound " + " ".join(f"{v:5.2f}" for v in outside))
             print("    mean min Q(s~_j, a_j)        " + " ".join(f"{v:5.1f}" for v in q))
+            if model.dynamics_trainer.termination is not None:
+                print("    weight of step j in the loss " + " ".join(f"{v:5.2f}" for v in alive))
 
 
 if __name__ == "__main__":
