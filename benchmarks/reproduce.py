@@ -462,9 +462,17 @@ def plot_curves(groups: dict, order: list, env_id: str, path: str) -> None:
         at_j = np.array([[p["return_at_j"] for p in r["curve"][:n]] for r in rs])
         at_1 = np.array([[p["return_at_asl1"] for p in r["curve"][:n]] for r in rs])
         curves.append(
-            LearningCurve(label(rs[0]), steps, at_j.mean(axis=0), at_j.std(axis=0), at_1.mean(axis=0), at_1.std(axis=0))
+            LearningCurve(
+                f"{label(rs[0])} ({len(rs)} seeds)",
+                steps,
+                at_j.mean(axis=0),
+                at_j.std(axis=0),
+                at_1.mean(axis=0),
+                at_1.std(axis=0),
+            )
         )
-    plot_learning_curves(curves, f"{env_id}: learning curves (mean +- std over {len(groups[order[0]])} seeds)", path)
+    # Rows may have different numbers of seeds: each legend entry says its own
+    plot_learning_curves(curves, f"{env_id}: learning curves (mean +- std over seeds)", path)
 
 
 def main() -> None:
