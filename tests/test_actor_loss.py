@@ -142,6 +142,15 @@ def test_policy_delay_and_entropy_target():
     assert model.log_ent_coef.item() != log_alpha
 
 
+def start_states(batch, action_dim):
+    """A minibatch of which the actor loss reads only the states and previous actions (fixed seed)."""
+    gen = th.Generator().manual_seed(1)
+    observations, prev_actions = th.randn(batch, 3, generator=gen), th.rand(batch, action_dim, generator=gen) * 2 - 1
+    return SequenceReplayBufferSamples(
+        observations, th.zeros(batch, action_dim), th.zeros(batch, 3), th.zeros(batch, 1), th.zeros(batch, 1), prev_actions
+    )
+
+
 def test_backprop_through_model_by_hand():
     """With backprop_through_model the model's states keep the actions' gradient (model weights fixed)."""
     seq_len, batch, action_dim = 3, 5, 2
@@ -149,11 +158,8 @@ def test_backprop_through_model_by_hand():
     for through in (False, True):
         model = tiny_model(seq_len, action_dim, backprop_through_model=through)
         model.dynamics_trainer.dynamics_target = FixedModel().requires_grad_(False)
-        gen = th.Generator().manual_seed(1)
-        observations, prev_actions = th.randn(batch, 3, generator=gen), th.rand(batch, action_dim, generator=gen) * 2 - 1
-        data = SequenceReplayBufferSamples(
-            observations, th.zeros(batch, action_dim), th.zeros(batch, 3), th.zeros(batch, 1), th.zeros(batch, 1), prev_actions
-        )
+        data = start_states(batch, action_dim)
+        observations, prev_actions = data.observations, data.prev_actions
         alpha = th.tensor(0.37)
         th.manual_seed(123)
         loss, _ = model.actor_loss(data, alpha)
@@ -187,11 +193,8 @@ def test_termination_model_weights_the_loss_by_hand():
     model = tiny_model(seq_len, action_dim, termination_model=True)
     model.dynamics_trainer.dynamics_target = FixedModel().requires_grad_(False)
     model.dynamics_trainer.termination = FixedTermination()
-    gen = th.Generator().manual_seed(1)
-    observations, prev_actions = th.randn(batch, 3, generator=gen), th.rand(batch, action_dim, generator=gen) * 2 - 1
-    data = SequenceReplayBufferSamples(
-        observations, th.zeros(batch, action_dim), th.zeros(batch, 3), th.zeros(batch, 1), th.zeros(batch, 1), prev_actions
-    )
+    data = start_states(batch, action_dim)
+    observations, prev_actions = data.observations, data.prev_actions
     alpha = th.tensor(0.37)
     th.manual_seed(123)
     loss, _ = model.actor_loss(data, alpha)

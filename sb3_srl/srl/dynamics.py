@@ -223,8 +223,8 @@ class DynamicsModelTrainer:
             raise ValueError(f"The saved model has hidden layers {tuple(data['net_arch'])}, this one {self.net_arch}.")
         if ("termination" in data) != (self.termination is not None):
             raise ValueError(
-                f"The saved trainer {'has' if 'termination' in data else 'has no'} termination model, this one "
-                f"{'has' if self.termination is not None else 'has none'}: build it with the same `termination`."
+                f"The saved trainer {'has a' if 'termination' in data else 'has no'} termination model, this one "
+                f"{'has one' if self.termination is not None else 'has none'}: build it with the same `termination`."
             )
         if self.termination is not None and self.termination_optimizer is not None:
             self.termination.load_state_dict(data["termination"])
