@@ -20,18 +20,20 @@ def _gates(
     n: th.Tensor,
     hidden_n: th.Tensor,
     weight_hh_bf16: th.Tensor | None = None,
+    h_bf16: th.Tensor | None = None,
 ) -> None:
     """
     One GRU cell's gates, written into ``rz`` (sigmoid r|z), ``n`` (candidate) and ``hidden_n`` (W_hn h + b_hn);
-    with ``weight_hh_bf16`` the hidden-side product (the large one) takes bfloat16 inputs, its result float32.
+    with ``weight_hh_bf16`` the hidden-side product (the large one) takes bfloat16 inputs, its result float32,
+    and ``h`` is first cast into ``h_bf16``, which the backward pass reuses.
     """
     hidden = h.shape[1]
     # Straight into the outputs, no temporaries: this runs once per step
-    if weight_hh_bf16 is None:
+    if weight_hh_bf16 is None or h_bf16 is None:
         th.addmm(bias_hh[: 2 * hidden], h, weight_hh[: 2 * hidden].t(), out=rz)
         th.addmm(bias_hh[2 * hidden :], h, weight_hh[2 * hidden :].t(), out=hidden_n)
     else:
-        hidden_side = th.mm(h.bfloat16(), weight_hh_bf16.t())
+        hidden_side = th.mm(h_bf16.copy_(h), weight_hh_bf16.t())
         th.add(bias_hh[: 2 * hidden], hidden_side[:, : 2 * hidden], out=rz)
         th.add(bias_hh[2 * hidden :], hidden_side[:, 2 * hidden :], out=hidden_n)
     rz.addmm_(x, weight_ih[: 2 * hidden].t()).add_(bias_ih[: 2 * hidden]).sigmoid_()
@@ -98,12 +100,26 @@ class GRURolloutFunction(th.autograd.Function):
         hidden_ns = h0.new_empty(n_steps, batch, hidden)
         actions = h0.new_empty(n_steps + 1, batch, action_dim)
         heads = h0.new_empty(n_steps, batch, 2 * action_dim)
+        # With bf16, each step's h as the product's input, kept for the W_hh gradient
+        hs_bf16 = h0.new_empty(n_steps, batch, hidden, dtype=th.bfloat16) if bf16 else h0.new_empty(0)
         hs[0] = h0
         actions[0] = prev_action
         # Only what feeds the next step runs per step; the log-probs follow for all steps at once
         for j in range(n_steps):
             h = hs[j]
-            _gates(h, actions[j], weight_ih, weight_hh, bias_ih, bias_hh, rz[j], ns[j], hidden_ns[j], weight_hh_bf16)
+            _gates(
+                h,
+                actions[j],
+                weight_ih,
+                weight_hh,
+                bias_ih,
+                bias_hh,
+                rz[j],
+                ns[j],
+                hidden_ns[j],
+                weight_hh_bf16,
+                hs_bf16[j] if bf16 else None,
+            )
             n, z = ns[j], rz[j, :, hidden:]
             h_new = th.addcmul(n, z, h - n, out=hs[j + 1])  # (1 - z) * n + z * h
             head = th.addmm(bias_heads, h_new, weight_heads.t(), out=heads[j])
@@ -117,7 +133,7 @@ class GRURolloutFunction(th.autograd.Function):
         gaussian_actions = mean + distribution.distribution.scale * noise.reshape(-1, action_dim)
         log_prob = distribution.log_prob(actions[1:].reshape(-1, action_dim), gaussian_actions).view(n_steps, batch)
         weights = (weight_ih, weight_hh, bias_ih, bias_hh, weight_heads)
-        ctx.save_for_backward(noise, *weights, hs, actions, heads, rz, ns, hidden_ns)
+        ctx.save_for_backward(noise, *weights, hs, actions, heads, rz, ns, hidden_ns, hs_bf16)
         ctx.bf16 = bf16  # type: ignore[attr-defined]
         # Batch first, as the actor returns them
         return actions[1:].transpose(0, 1).contiguous(), log_prob.t().contiguous()
@@ -126,9 +142,21 @@ class GRURolloutFunction(th.autograd.Function):
     def backward(  # type: ignore[override]
         ctx: th.autograd.function.FunctionCtx, grad_actions: th.Tensor | None, grad_log_prob: th.Tensor | None
     ) -> tuple[th.Tensor | None, ...]:
-        noise, weight_ih, weight_hh, bias_ih, bias_hh, weight_heads, hs, actions, heads, rz_all, ns_all, hidden_ns_all = (
-            ctx.saved_tensors  # type: ignore[attr-defined]
-        )
+        (
+            noise,
+            weight_ih,
+            weight_hh,
+            bias_ih,
+            bias_hh,
+            weight_heads,
+            hs,
+            actions,
+            heads,
+            rz_all,
+            ns_all,
+            hidden_ns_all,
+            hs_bf16,
+        ) = ctx.saved_tensors  # type: ignore[attr-defined]
         n_steps, batch, action_dim = noise.shape
         hidden = hs.shape[2]
         # Everything of the heads and the log-prob that does not depend on the recurrent gradient, all steps
@@ -153,12 +181,11 @@ class GRURolloutFunction(th.autograd.Function):
         grad_next_input = hs.new_zeros(batch, action_dim)  # d loss / d a_j through the GRU input of step j + 1
         bf16 = ctx.bf16  # type: ignore[attr-defined]
         weight_hh_bf16 = weight_hh.bfloat16() if bf16 else None
-        # In bf16 the hidden-side gate gradients of every step are kept for one W_hh-gradient product at the end
-        grad_gates_all = hs.new_empty(n_steps, batch, 3 * hidden) if bf16 else None
+        # In bf16 the hidden-side gate gradients of every step are kept, cast once for the W_hh^T g product of
+        # their step, for one W_hh-gradient product at the end
+        grad_gates_bf16 = hs.new_empty(n_steps, batch, 3 * hidden, dtype=th.bfloat16) if bf16 else None
         grad_gates_h = hs.new_empty(batch, 3 * hidden)  # rewritten at every step
         for j in reversed(range(n_steps)):
-            if grad_gates_all is not None:
-                grad_gates_h = grad_gates_all[j]
             grad_u = th.add(grad_next_input, grad_action_direct[j], out=grad_heads[j, :, :action_dim]).mul_(one_minus_a2[j])
             grad_raw = th.mul(grad_u, grad_raw_per_u[j], out=grad_heads[j, :, action_dim:])
             if grad_raw_direct is not None:
@@ -177,7 +204,7 @@ class GRURolloutFunction(th.autograd.Function):
             th.mul(grad_h, h - n, out=grad_rz[:, hidden:])
             grad_rz.mul_(th.addcmul(rz, rz, rz, value=-1))  # sigmoid' = s (1 - s)
             th.mul(grad_n_pre, r, out=grad_gates_h[:, 2 * hidden :])
-            if weight_hh_bf16 is None:
+            if grad_gates_bf16 is None:
                 grad_weight_hh.addmm_(grad_gates_h.t(), h)
             grad_weight_ih[: 2 * hidden].addmm_(grad_rz.t(), actions[j])
             grad_weight_ih[2 * hidden :].addmm_(grad_n_pre.t(), actions[j])
@@ -187,11 +214,9 @@ class GRURolloutFunction(th.autograd.Function):
             if weight_hh_bf16 is None:
                 grad_h = th.addmm(grad_h - grad_h_1mz, grad_gates_h, weight_hh)  # grad_h * z + ...
             else:
-                grad_h = (grad_h - grad_h_1mz).add_(th.mm(grad_gates_h.bfloat16(), weight_hh_bf16))
-        if grad_gates_all is not None:
-            grad_weight_hh = th.mm(
-                grad_gates_all.view(-1, 3 * hidden).t().bfloat16(), hs[:-1].reshape(-1, hidden).bfloat16()
-            ).float()
+                grad_h = (grad_h - grad_h_1mz).add_(th.mm(grad_gates_bf16[j].copy_(grad_gates_h), weight_hh_bf16))
+        if grad_gates_bf16 is not None:
+            grad_weight_hh = th.mm(grad_gates_bf16.view(-1, 3 * hidden).t(), hs_bf16.view(-1, hidden)).float()
         # The heads' weights, every step in one product
         grad_heads_rows = grad_heads.view(-1, 2 * action_dim)
         grad_weight_heads = grad_heads_rows.t() @ hs[1:].reshape(-1, hidden)
