@@ -10,10 +10,12 @@ action, against SAC's ``predict`` per step.
     python benchmarks/throughput.py --envs Pendulum-v1 Hopper-v5 --threads 1 default
     python benchmarks/throughput.py --resident-buffer   # peak memory once the 1e6 buffer is filled
     python benchmarks/throughput.py --envs Pendulum-v1 --threads 1 --precision fp32 bf16  # SAC and SRL at both
+    MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=40000000000 python benchmarks/throughput.py ...  # tuned malloc
 """
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -22,6 +24,12 @@ import time
 import numpy as np
 
 LEARNING_STARTS = 1000
+
+
+def malloc_setting() -> str:
+    """The glibc malloc tuning in the environment, which every subprocess inherits (docs/performance.md)."""
+    tuned = [f"{k}={v}" for k, v in sorted(os.environ.items()) if k.startswith("MALLOC_")]
+    return " ".join(tuned) or "glibc defaults"
 
 
 def touch_unused_buffer(buffer) -> None:
@@ -149,7 +157,8 @@ def main() -> None:
 
     print(
         f"\nTraining: {args.updates} updates after {LEARNING_STARTS} random steps, buffer {args.buffer_size}"
-        f"{' (made resident first)' if args.resident_buffer else ''}, mean over {args.repeats} alternating round(s)"
+        f"{' (made resident first)' if args.resident_buffer else ''}, mean over {args.repeats} alternating round(s); "
+        f"malloc: {malloc_setting()}"
     )
     print(
         f"{'env':<14}{'threads':>8}{'algo':>15}{'steps/s':>10}{'/SAC fp32':>10}{'/SAC same':>10}"
