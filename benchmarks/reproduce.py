@@ -5,7 +5,8 @@ Every run trains with the paper's settings for a budget in primitive steps, eval
 primitive steps at its training J and at ASL 1 (10 deterministic episodes: the learning curve), and both the
 final model (the one ``learn()`` returns) and the checkpoint with the best return at J are evaluated for FAS
 (16 ASLs x 10 episodes). One JSON per run under ``--out``; finished runs are skipped
-(resumable). ``--jobs`` runs that many single-threaded runs side by side.
+(resumable). ``--jobs`` runs that many single-threaded runs side by side, with glibc told to keep freed
+memory (``MALLOC_TUNING``, docs/performance.md).
 
     python benchmarks/reproduce.py run --env Pendulum-v1 --algos srl sac --js 2 4 8 16 --seeds 0 1 2 --jobs 2
     python benchmarks/reproduce.py run --env Pendulum-v1 --algos chunked --js 16 --planning-js 16 --seeds 0 1 2
@@ -35,6 +36,10 @@ from stable_baselines3.common.env_util import make_vec_env
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from paper_numbers import PAPER_FAS
+
+#: glibc keeps freed memory instead of unmapping and page-faulting it in again every update
+#: (docs/performance.md); set for every run's worker unless the caller's environment sets them already
+MALLOC_TUNING = {"MALLOC_MMAP_THRESHOLD_": "4000000000", "MALLOC_TRIM_THRESHOLD_": "40000000000"}
 
 BUDGETS = {
     "Pendulum-v1": 30_000,
@@ -118,6 +123,7 @@ def versions() -> dict[str, str]:
         "stable_baselines3": stable_baselines3.__version__,
         "gymnasium": gymnasium.__version__,
         "numpy": np.__version__,
+        "malloc": " ".join(f"{k}={v}" for k, v in sorted(os.environ.items()) if k.startswith("MALLOC_")) or "glibc defaults",
         "sb3_srl": sb3_srl.__version__,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
     }
@@ -358,6 +364,8 @@ def run(args: argparse.Namespace) -> None:
     todo.sort(key=lambda s: (s.algo != "srl", -s.j if s.algo == "srl" else s.j))
     print(f"{len(specs)} runs, {len(specs) - len(todo)} already finished, {len(todo)} to do, {args.jobs} at a time -> {out}")
     log = open(os.path.join(out, "progress.log"), "a")
+    for key, value in MALLOC_TUNING.items():
+        os.environ.setdefault(key, value)  # the spawned workers are fresh interpreters: they read it at start
     with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:
         futures = {pool.submit(train_and_evaluate, spec): spec for spec in todo}
         with tqdm(total=len(todo), desc=f"{args.env} runs", unit="run") as bar:
