@@ -1,8 +1,8 @@
 """
 Where SRL's training time goes: milliseconds per critic, model and actor update, against one SAC update;
 the GRU rollout node against the plain ``nn.GRUCell`` loop it replaces; and the floor the matrix products
-alone set: the FLOPs of one gradient step (counted by a torch dispatch mode) at the best matrix-product rate
-measured on this machine.
+alone set: the FLOPs of one gradient step (counted by a torch dispatch mode, per input dtype) at the best
+matrix-product rate measured on this machine in that dtype.
 
     python benchmarks/profile_step.py --threads 1 --seq-len 16
     python benchmarks/profile_step.py --threads 1 --seq-len 16 --precision bf16   # SRL and SAC in bf16
@@ -29,14 +29,15 @@ def timeit(call, n: int = 10, rounds: int = 5) -> float:
 
 
 class MatmulCounter(TorchDispatchMode):
-    """Counts the FLOPs of the matrix products that run under it, forward and backward (2 per multiply-add)."""
+    """Counts the FLOPs of the matrix products that run under it, forward and backward (2 per multiply-add), by input dtype."""
 
     def __init__(self) -> None:
         super().__init__()
-        self.flops = 0
+        self.flops: dict[th.dtype, int] = {}
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):  # type: ignore[no-untyped-def]
-        # Every overload (out=, in-place addmm_ of the hand-written backward passes) of the products
+        # Every overload (out=, in-place addmm_ of the hand-written backward passes) of the products; autocast has
+        # cast the inputs before they get here, so bf16 products are seen as such
         packet = func.overloadpacket
         if packet in (th.ops.aten.mm, th.ops.aten.bmm):
             a, b = args[0], args[1]
@@ -44,22 +45,23 @@ class MatmulCounter(TorchDispatchMode):
             a, b = args[1], args[2]
         else:
             return func(*args, **(kwargs or {}))
-        self.flops += 2 * a.shape[:-1].numel() * a.shape[-1] * b.shape[-1]
+        flops = 2 * a.shape[:-1].numel() * a.shape[-1] * b.shape[-1]
+        self.flops[a.dtype] = self.flops.get(a.dtype, 0) + flops
         return func(*args, **(kwargs or {}))
 
 
-def matmul_gflop(call) -> float:
-    """GFLOP of the matrix products (forward and backward) one call runs."""
+def matmul_gflop(call) -> dict[th.dtype, float]:
+    """GFLOP of the matrix products (forward and backward) one call runs, by input dtype."""
     with MatmulCounter() as counter:
         call()
-    return counter.flops / 1e9
+    return {dtype: flops / 1e9 for dtype, flops in counter.flops.items()}
 
 
-def matmul_rate() -> float:
-    """Best GFLOP/s of this machine's matrix products at the shapes of the actor update (batch 256, width 256)."""
+def matmul_rate(dtype: th.dtype) -> float:
+    """Best GFLOP/s of this machine's matrix products in ``dtype`` at the shapes of the actor update (batch 256, width 256)."""
     rates = []
     for m, k, n in [(4096, 256, 256), (256, 256, 768), (768, 256, 256)]:
-        a, b = th.randn(m, k), th.randn(k, n)
+        a, b = th.randn(m, k, dtype=dtype), th.randn(k, n, dtype=dtype)
         rates.append(2 * m * k * n / timeit(lambda a=a, b=b: a @ b, n=20) / 1e6)
     return max(rates)
 
@@ -121,13 +123,17 @@ def main() -> None:
     print(f"SRL gradient step      {srl_ms:8.2f} ms (mean over policy_delay=4 steps)")
     print(f"SAC gradient step      {sac_ms:8.2f} ms")
 
-    srl_gflop = matmul_gflop(lambda: model.train(4, 256)) / 4
-    sac_gflop = matmul_gflop(lambda: sac.train(1, 256))
-    rate = matmul_rate()
-    floor_ms = srl_gflop / rate * 1000
-    print(f"\nMatrix products per gradient step: SRL {srl_gflop:.3f} GFLOP, SAC {sac_gflop:.3f} GFLOP")
-    print(f"Best matrix-product rate here      {rate:8.1f} GFLOP/s ({th.get_num_threads()} thread(s))")
-    print(f"SRL floor (products only, at that rate) {floor_ms:6.2f} ms per gradient step")
+    srl_gflop = {dtype: gflop / 4 for dtype, gflop in matmul_gflop(lambda: model.train(4, 256)).items()}
+    sac_gflop = sum(matmul_gflop(lambda: sac.train(1, 256)).values())
+    rates = {dtype: matmul_rate(dtype) for dtype in srl_gflop}
+    floor_ms = sum(gflop / rates[dtype] for dtype, gflop in srl_gflop.items()) * 1000
+    by_dtype = ", ".join(f"{gflop:.3f} in {str(dtype).removeprefix('torch.')}" for dtype, gflop in srl_gflop.items())
+    total = sum(srl_gflop.values())
+    print(f"\nMatrix products per gradient step: SRL {total:.3f} GFLOP ({by_dtype}), SAC {sac_gflop:.3f} GFLOP")
+    for dtype, rate in rates.items():
+        name = str(dtype).removeprefix("torch.")
+        print(f"Best {name} matrix-product rate here {rate:8.1f} GFLOP/s ({th.get_num_threads()} thread(s))")
+    print(f"SRL floor (products only, at those rates) {floor_ms:6.2f} ms per gradient step")
     print(f"Best SRL/SAC step-speed ratio with SAC as measured: {sac_ms / floor_ms:.2f} (measured: {sac_ms / srl_ms:.2f})")
 
 
