@@ -302,6 +302,11 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
     return written
 
 
+def seeds(n: int) -> str:
+    """:return: ``1 seed``, ``3 seeds``: a legend's count of the runs behind a row"""
+    return f"{n} seed" if n == 1 else f"{n} seeds"
+
+
 def label(record: dict) -> str:
     """
     :param record: A run's JSON record
@@ -451,7 +456,7 @@ def plot(groups: dict, order: list, env_id: str, path: str) -> None:
     for key in order:
         rs = groups[key]
         returns = np.array([r["mean_returns_final"] for r in rs])
-        name = f"{label(rs[0])} (final FAS {np.mean([r['fas_final'] for r in rs]):.2f}, {len(rs)} seeds)"
+        name = f"{label(rs[0])} (final FAS {np.mean([r['fas_final'] for r in rs]):.2f}, {seeds(len(rs))})"
         curves.append(Curve(name, rs[0]["asls"], returns.mean(axis=0), returns.std(axis=0)))
     plot_fas_curves(curves, f"{env_id}: final models, return vs. decision interval (mean +- std over seeds)", path)
 
@@ -471,7 +476,7 @@ def plot_curves(groups: dict, order: list, env_id: str, path: str) -> None:
         at_1 = np.array([[p["return_at_asl1"] for p in r["curve"][:n]] for r in rs])
         curves.append(
             LearningCurve(
-                f"{label(rs[0])} ({len(rs)} seeds)",
+                f"{label(rs[0])} ({seeds(len(rs))})",
                 steps,
                 at_j.mean(axis=0),
                 at_j.std(axis=0),
