@@ -9,10 +9,10 @@ matrix-product rate measured on this machine in that dtype.
 """
 
 import argparse
-import os
 import time
 
 import torch as th
+from malloc_tuning import malloc_setting
 from torch.utils._python_dispatch import TorchDispatchMode
 
 
@@ -104,10 +104,9 @@ def main() -> None:
     sac = MixedPrecisionSAC("MlpPolicy", args.env, learning_starts=300, seed=0, precision=args.precision)
     sac.learn(300)
     sac.policy.set_training_mode(True)
-    malloc = " ".join(f"{k}={v}" for k, v in sorted(os.environ.items()) if k.startswith("MALLOC_")) or "glibc defaults"
     print(
         f"torch threads {th.get_num_threads()}, {args.env}, batch 256, J={args.seq_len}, precision {model.precision}, "
-        f"malloc: {malloc}"
+        f"malloc: {malloc_setting()}"
     )
     print(f"SRL critic update      {timeit(lambda: model._critic_step(data, ent_coef)):8.2f} ms")
     print(f"SRL model update       {timeit(lambda: model.dynamics_trainer.train_step(data)):8.2f} ms")

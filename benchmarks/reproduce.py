@@ -35,11 +35,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from malloc_tuning import MALLOC_TUNING, malloc_setting
 from paper_numbers import PAPER_FAS
-
-#: glibc keeps freed memory instead of unmapping and page-faulting it in again every update
-#: (docs/performance.md); set for every run's worker unless the caller's environment sets them already
-MALLOC_TUNING = {"MALLOC_MMAP_THRESHOLD_": "4000000000", "MALLOC_TRIM_THRESHOLD_": "40000000000"}
 
 BUDGETS = {
     "Pendulum-v1": 30_000,
@@ -123,7 +120,7 @@ def versions() -> dict[str, str]:
         "stable_baselines3": stable_baselines3.__version__,
         "gymnasium": gymnasium.__version__,
         "numpy": np.__version__,
-        "malloc": " ".join(f"{k}={v}" for k, v in sorted(os.environ.items()) if k.startswith("MALLOC_")) or "glibc defaults",
+        "malloc": malloc_setting(),
         "sb3_srl": sb3_srl.__version__,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
     }
@@ -370,7 +367,8 @@ def run(args: argparse.Namespace) -> None:
     print(f"{len(specs)} runs, {len(specs) - len(todo)} already finished, {len(todo)} to do, {args.jobs} at a time -> {out}")
     log = open(os.path.join(out, "progress.log"), "a")
     for key, value in MALLOC_TUNING.items():
-        os.environ.setdefault(key, value)  # the spawned workers are fresh interpreters: they read it at start
+        # Unless the caller's environment sets them; the spawned workers are fresh interpreters that read it at start
+        os.environ.setdefault(key, value)
     with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:
         futures = {pool.submit(train_and_evaluate, spec): spec for spec in todo}
         with tqdm(total=len(todo), desc=f"{args.env} runs", unit="run") as bar:

@@ -15,21 +15,15 @@ action, against SAC's ``predict`` per step.
 
 import argparse
 import json
-import os
 import resource
 import subprocess
 import sys
 import time
 
 import numpy as np
+from malloc_tuning import malloc_setting
 
 LEARNING_STARTS = 1000
-
-
-def malloc_setting() -> str:
-    """The glibc malloc tuning in the environment, which every subprocess inherits (docs/performance.md)."""
-    tuned = [f"{k}={v}" for k, v in sorted(os.environ.items()) if k.startswith("MALLOC_")]
-    return " ".join(tuned) or "glibc defaults"
 
 
 def touch_unused_buffer(buffer) -> None:

@@ -1,6 +1,7 @@
 """Baselines: chunked SAC (buffer, acting), online planning with SRL's model, the reproduction harness."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -132,7 +133,9 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
         "--srl-kwargs",
         '{"actor_ema_tau": 0.05}',
     ]
-    first = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    # Without MALLOC_* of the caller's, so that what the runs record is the harness's own setting
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert first.returncode == 0, first.stderr[-3000:]
     names = sorted(p.name for p in out.glob("*.json"))
     assert names == [
@@ -157,13 +160,14 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
     trained = json.loads((out / "srl-trained-2-s0.json").read_text())
     assert trained["train_wall_clock_s"] == record["train_wall_clock_s"]  # the same run, acting with the trained actor
     assert {"torch", "stable_baselines3", "sb3_srl"} <= set(record["versions"]) and "reproduce.py" in record["command"]
+    assert record["versions"]["malloc"] == "MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=40000000000"
     assert record["train_primitive_steps_per_s"] > 0
     summary = (out / "summary.md").read_text()
     assert "| SRL-2 | 2 | 1 |" in summary and "| online planning-2 |" in summary and "| chunked SAC-2 |" in summary
     assert "FAS, final model | FAS, best checkpoint" in summary and "| SRL-2, actor average | 2 | 1 |" in summary
     for plot in ("fas_vs_asl.png", "learning_curves.png"):
         assert (out / plot).read_bytes().startswith(b"\x89PNG")
-    second = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert "4 runs, 4 already finished, 0 to do" in second.stdout
 
 

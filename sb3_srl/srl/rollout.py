@@ -29,7 +29,7 @@ def _gates(
     """
     hidden = h.shape[1]
     # Straight into the outputs, no temporaries: this runs once per step
-    if weight_hh_bf16 is None or h_bf16 is None:
+    if weight_hh_bf16 is None or h_bf16 is None:  # both or neither: the node passes them together
         th.addmm(bias_hh[: 2 * hidden], h, weight_hh[: 2 * hidden].t(), out=rz)
         th.addmm(bias_hh[2 * hidden :], h, weight_hh[2 * hidden :].t(), out=hidden_n)
     else:
@@ -204,18 +204,18 @@ class GRURolloutFunction(th.autograd.Function):
             th.mul(grad_h, h - n, out=grad_rz[:, hidden:])
             grad_rz.mul_(th.addcmul(rz, rz, rz, value=-1))  # sigmoid' = s (1 - s)
             th.mul(grad_n_pre, r, out=grad_gates_h[:, 2 * hidden :])
-            if grad_gates_bf16 is None:
+            if not bf16:
                 grad_weight_hh.addmm_(grad_gates_h.t(), h)
             grad_weight_ih[: 2 * hidden].addmm_(grad_rz.t(), actions[j])
             grad_weight_ih[2 * hidden :].addmm_(grad_n_pre.t(), actions[j])
             grad_bias_hh += grad_gates_h.sum(dim=0)
             grad_bias_in += grad_n_pre.sum(dim=0)
             grad_next_input = th.addmm(grad_n_pre @ weight_ih[2 * hidden :], grad_rz, weight_ih[: 2 * hidden])
-            if weight_hh_bf16 is None:
+            if not bf16:
                 grad_h = th.addmm(grad_h - grad_h_1mz, grad_gates_h, weight_hh)  # grad_h * z + ...
             else:
                 grad_h = (grad_h - grad_h_1mz).add_(th.mm(grad_gates_bf16[j].copy_(grad_gates_h), weight_hh_bf16))
-        if grad_gates_bf16 is not None:
+        if bf16:
             grad_weight_hh = th.mm(grad_gates_bf16.view(-1, 3 * hidden).t(), hs_bf16.view(-1, hidden)).float()
         # The heads' weights, every step in one product
         grad_heads_rows = grad_heads.view(-1, 2 * action_dim)
