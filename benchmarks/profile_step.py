@@ -6,6 +6,7 @@ matrix-product rate measured on this machine in that dtype.
 
     python benchmarks/profile_step.py --threads 1 --seq-len 16
     python benchmarks/profile_step.py --threads 1 --seq-len 16 --precision bf16   # SRL and SAC in bf16
+    python benchmarks/profile_step.py --threads 1 --seq-len 16 --precision bf16 --compile   # + torch.compile timings
 """
 
 import argparse
@@ -72,6 +73,9 @@ def main() -> None:
     parser.add_argument("--seq-len", type=int, default=16)
     parser.add_argument("--env", default="Pendulum-v1")
     parser.add_argument("--precision", choices=["fp32", "bf16"], default="fp32", help="of SRL and SAC (MixedPrecisionSAC)")
+    parser.add_argument(
+        "--compile", action="store_true", help="also time torch.compile (inductor) of the plain loop and of the actor loss"
+    )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     from sb3_srl import SRL
@@ -86,7 +90,7 @@ def main() -> None:
         actions, log_prob = model.actor.rollout(data.observations, data.prev_actions, args.seq_len, with_log_prob=True)
         (actions.sum() + log_prob.sum()).backward()
 
-    def plain_rollout_forward_backward() -> None:
+    def plain_rollout_loss() -> th.Tensor:
         # The loop the node replaces, in autograd (fp32): nn.GRUCell, the heads, the squashed-Gaussian log-prob
         actor = model.actor
         h, action, actions, log_probs = actor.encoder(data.observations), data.prev_actions, [], []
@@ -99,7 +103,7 @@ def main() -> None:
                 th.distributions.Normal(mean, log_std.exp()).log_prob(u).sum(1) - th.log(1 - action**2 + 1e-6).sum(1)
             )
             actions.append(action)
-        (th.stack(actions).sum() + th.stack(log_probs).sum()).backward()
+        return th.stack(actions).sum() + th.stack(log_probs).sum()
 
     sac = MixedPrecisionSAC("MlpPolicy", args.env, learning_starts=300, seed=0, precision=args.precision)
     sac.learn(300)
@@ -116,7 +120,17 @@ def main() -> None:
     print(f"  backprop_through_model {through_ms:6.2f} ms (the same update, differentiated through the model)")
     model.backprop_through_model = False
     print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms (the rollout node)")
-    print(f"  plain GRUCell loop   {timeit(plain_rollout_forward_backward):8.2f} ms (the same maths in autograd)")
+    print(f"  plain GRUCell loop   {timeit(lambda: plain_rollout_loss().backward()):8.2f} ms (the same maths in autograd)")
+    if args.compile:
+        # Compiling takes a minute or two per function; timeit's first call does it
+        compiled_loop = th.compile(plain_rollout_loss, dynamic=False)
+        loop_ms = timeit(lambda: compiled_loop().backward())
+        print(f"  compiled plain loop  {loop_ms:8.2f} ms (torch.compile: inductor fuses, AOTAutograd derives the backward)")
+        eager_actor_loss = model.actor_loss
+        model.actor_loss = th.compile(eager_actor_loss, dynamic=False)  # type: ignore[method-assign]
+        compiled_ms = timeit(lambda: model._actor_step(data, ent_coef))
+        model.actor_loss = eager_actor_loss  # type: ignore[method-assign]
+        print(f"  compiled actor loss  {compiled_ms:8.2f} ms (the actor update, torch.compile of SRL.actor_loss, node inside)")
     srl_ms = timeit(lambda: model.train(4, 256)) / 4
     sac_ms = timeit(lambda: sac.train(1, 256))
     print(f"SRL gradient step      {srl_ms:8.2f} ms (mean over policy_delay=4 steps)")
