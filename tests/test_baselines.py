@@ -184,3 +184,18 @@ def test_reproduce_row_names_and_tags():
     assert reproduce.run_tag(through_model) == reproduce.method_tag(through_model) == "-h32-bptm"
     assert reproduce.label(through_model) == "SRL-16, trained on 32, through the model"
     assert reproduce.label(dict(algo="sac", j=1, precision="bf16")) == "SAC, bf16"
+
+
+def test_episode_lengths_counts_primitive_steps_open_loop():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import episode_lengths
+    import gymnasium as gym
+
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=0, seed=0)
+    env = gym.make("Pendulum-v1")
+    # Pendulum truncates at 200 steps whatever the actions, and reports no x position
+    for k in (1, 3, 16):
+        length, episode_return, x = episode_lengths.play(model, env, k, seed=0)
+        assert length == 200 and episode_return < 0 and np.isnan(x)
+    # Open loop: the same k-action sequences from the same start give the same episode
+    assert episode_lengths.play(model, env, 3, seed=5) == episode_lengths.play(model, env, 3, seed=5)

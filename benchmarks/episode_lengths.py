@@ -1,0 +1,65 @@
+"""
+How saved SRL models' episodes end: length (primitive steps), return and final x position (MuJoCo locomotion
+envs report ``x_position``), when the model observes every k steps and plays k actions open loop in between.
+A return can come from a long walk or from one lunge and a fall; this tells them apart.
+
+    python benchmarks/episode_lengths.py --env Hopper-v5 --ks 1 16 \\
+        --models benchmarks/results/Hopper-v5/models/srl-16-bf16-s0/final_model.zip \\
+                 benchmarks/results/Hopper-v5/models/srl-16-bptm-bf16-s0/final_model.zip
+"""
+
+import argparse
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from sb3_srl import SRL
+
+
+def play(model: SRL, env: gym.Env, k: int, seed: int) -> tuple[int, float, float]:
+    """
+    :param model: A trained SRL model
+    :param env: A single (not vectorised) env
+    :param k: Primitive steps per observation (the ASL)
+    :param seed: Reset seed of the episode
+    :return: Episode length in primitive steps, return, final ``x_position`` (NaN where the env reports none)
+    """
+    obs, info = env.reset(seed=seed)
+    length, episode_return = 0, 0.0
+    while True:
+        for action in model.predict_sequence(obs[None], n_actions=k)[0]:
+            obs, reward, terminated, truncated, info = env.step(action)
+            length += 1
+            episode_return += float(reward)
+            if terminated or truncated:
+                return length, episode_return, float(info.get("x_position", np.nan))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="Hopper-v5")
+    parser.add_argument("--models", nargs="+", required=True, help="saved SRL models (.zip)")
+    parser.add_argument("--ks", nargs="+", type=int, default=[1, 16], help="primitive steps per observation")
+    parser.add_argument("--episodes", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=1000, help="reset seed of the first episode (then +1 each)")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    env = gym.make(args.env)
+    print(f"{args.env}, deterministic, {args.episodes} episodes per row (reset seeds {args.seed}...)")
+    print(f"{'model':<40} {'k':>3} {'length':>15} {'return':>17} {'final x':>13}")
+    for path in args.models:
+        model = SRL.load(path, device="cpu")
+        name = str(Path(path).parent.name) + "/" + Path(path).stem
+        for k in args.ks:
+            rows = np.array([play(model, env, k, args.seed + episode) for episode in range(args.episodes)])
+            mean, std = rows.mean(axis=0), rows.std(axis=0)
+            print(
+                f"{name:<40} {k:>3} {mean[0]:>7.0f} +- {std[0]:<5.0f} {mean[1]:>8.0f} +- {std[1]:<5.0f} "
+                f"{mean[2]:>6.2f} +- {std[2]:<4.2f}"
+            )
+
+
+if __name__ == "__main__":
+    main()
