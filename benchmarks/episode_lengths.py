@@ -51,7 +51,7 @@ def main() -> None:
     print(f"{'model':<40} {'k':>3} {'length':>15} {'return':>17} {'final x':>13}")
     for path in args.models:
         model = SRL.load(path, device="cpu")
-        name = str(Path(path).parent.name) + "/" + Path(path).stem
+        name = f"{Path(path).parent.name}/{Path(path).stem}"
         for k in args.ks:
             rows = np.array([play(model, env, k, args.seed + episode) for episode in range(args.episodes)])
             mean, std = rows.mean(axis=0), rows.std(axis=0)

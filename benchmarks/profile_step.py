@@ -126,10 +126,11 @@ def main() -> None:
         compiled_loop = th.compile(plain_rollout_loss, dynamic=False)
         loop_ms = timeit(lambda: compiled_loop().backward())
         print(f"  compiled plain loop  {loop_ms:8.2f} ms (torch.compile: inductor fuses, AOTAutograd derives the backward)")
-        eager_actor_loss = model.actor_loss
-        model.actor_loss = th.compile(eager_actor_loss, dynamic=False)  # type: ignore[method-assign]
-        compiled_ms = timeit(lambda: model._actor_step(data, ent_coef))
-        model.actor_loss = eager_actor_loss  # type: ignore[method-assign]
+        model.actor_loss = th.compile(model.actor_loss, dynamic=False)  # type: ignore[method-assign]
+        try:
+            compiled_ms = timeit(lambda: model._actor_step(data, ent_coef))
+        finally:
+            del model.actor_loss  # back to the class's method
         print(f"  compiled actor loss  {compiled_ms:8.2f} ms (the actor update, torch.compile of SRL.actor_loss, node inside)")
     srl_ms = timeit(lambda: model.train(4, 256)) / 4
     sac_ms = timeit(lambda: sac.train(1, 256))

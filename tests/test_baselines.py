@@ -189,13 +189,22 @@ def test_reproduce_row_names_and_tags():
 def test_episode_lengths_counts_primitive_steps_open_loop():
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import episode_lengths
-    import gymnasium as gym
 
-    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=0, seed=0)
-    env = gym.make("Pendulum-v1")
-    # Pendulum truncates at 200 steps whatever the actions, and reports no x position
-    for k in (1, 3, 16):
+    env = CadenceEnv(env_id=1)  # episode 0: 5 steps, terminated; episode 1: 6 steps, truncated
+    model = SRL("MlpSequencePolicy", env, seq_len=4, learning_starts=0, seed=0)
+    predict_sequence, observed = model.predict_sequence, []
+
+    def spy(observation: np.ndarray, n_actions: int) -> np.ndarray:
+        observed.append((int(observation[0, 1]), n_actions))  # the env's step counter t, and k
+        return predict_sequence(observation, n_actions=n_actions)
+
+    model.predict_sequence = spy  # type: ignore[method-assign]
+    for k, expected_length, expected_observations in [(2, 5, [0, 2, 4]), (4, 6, [0, 4])]:
+        observed.clear()
+        start = len(env.log)
         length, episode_return, x = episode_lengths.play(model, env, k, seed=0)
-        assert length == 200 and episode_return < 0 and np.isnan(x)
-    # Open loop: the same k-action sequences from the same start give the same episode
-    assert episode_lengths.play(model, env, 3, seed=5) == episode_lengths.play(model, env, 3, seed=5)
+        # One observation every k steps, k actions open loop, stopping mid-sequence where the episode ends
+        assert observed == [(t, k) for t in expected_observations]
+        assert length == expected_length == len(env.log) - start
+        assert episode_return == pytest.approx(sum(-np.sum(action**2) for _, _, action in env.log[start:]))
+        assert np.isnan(x)  # the env reports no x_position
