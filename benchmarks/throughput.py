@@ -10,6 +10,7 @@ action, against SAC's ``predict`` per step.
     python benchmarks/throughput.py --envs Pendulum-v1 Hopper-v5 --threads 1 default
     python benchmarks/throughput.py --resident-buffer   # peak memory once the 1e6 buffer is filled
     python benchmarks/throughput.py --envs Pendulum-v1 --threads 1 --precision fp32 bf16  # SAC and SRL at both
+    python benchmarks/throughput.py --rollout-kernels torch fused   # SRL with each rollout implementation
     MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=40000000000 python benchmarks/throughput.py ...  # tuned malloc
 """
 
@@ -34,7 +35,15 @@ def touch_unused_buffer(buffer) -> None:
 
 
 def worker(
-    algo: str, j: int, env_id: str, threads: str, updates: int, buffer_size: int, resident_buffer: bool, precision: str
+    algo: str,
+    j: int,
+    env_id: str,
+    threads: str,
+    updates: int,
+    buffer_size: int,
+    resident_buffer: bool,
+    precision: str,
+    rollout_kernel: str,
 ) -> dict:
     import torch as th
 
@@ -47,7 +56,15 @@ def worker(
     if algo == "sac":
         model = MixedPrecisionSAC("MlpPolicy", env_id, precision=precision, **common)
     else:
-        model = SRL("MlpSequencePolicy", env_id, seq_len=j, policy_delay=4, precision=precision, **common)
+        model = SRL(
+            "MlpSequencePolicy",
+            env_id,
+            seq_len=j,
+            policy_delay=4,
+            precision=precision,
+            rollout_kernel=rollout_kernel,
+            **common,
+        )
     model.learn(LEARNING_STARTS)
     if resident_buffer:
         touch_unused_buffer(model.replay_buffer)
@@ -66,6 +83,7 @@ def worker(
         "algo": algo,
         "j": j,
         "precision": getattr(model, "precision", "fp32"),
+        "rollout_kernel": rollout_kernel if algo == "srl" else "-",
         "env": env_id,
         "threads": th.get_num_threads(),
         "steps_per_s": updates / elapsed,
@@ -101,30 +119,37 @@ def main() -> None:
     parser.add_argument(
         "--precision", nargs="+", choices=["fp32", "bf16"], default=["fp32"], help="precisions to time SAC and SRL at"
     )
+    parser.add_argument(
+        "--rollout-kernels",
+        nargs="+",
+        choices=["fused", "torch"],
+        default=["fused"],
+        help="SRL's rollout_kernel settings to time (the default, 'auto', is 'fused' on CPU)",
+    )
     parser.add_argument("--json", default=None, help="also write the raw results here")
     parser.add_argument(
         "--worker",
-        nargs=8,
-        metavar=("ALGO", "J", "ENV", "THREADS", "UPDATES", "BUFFER", "RESIDENT", "PRECISION"),
+        nargs=9,
+        metavar=("ALGO", "J", "ENV", "THREADS", "UPDATES", "BUFFER", "RESIDENT", "PRECISION", "KERNEL"),
         help=argparse.SUPPRESS,
     )
     args = parser.parse_args()
     if args.worker:
-        algo, j, env_id, threads, updates, buffer_size, resident, precision = args.worker
-        result = worker(algo, int(j), env_id, threads, int(updates), int(buffer_size), resident == "1", precision)
+        algo, j, env_id, threads, updates, buffer_size, resident, precision, kernel = args.worker
+        result = worker(algo, int(j), env_id, threads, int(updates), int(buffer_size), resident == "1", precision, kernel)
         print(json.dumps(result))
         return
 
     # SAC fp32 (SB3's SAC exactly) is the reference of the ratios; SAC and SRL at each precision asked for
     configurations = [
-        *[("sac", 1, precision) for precision in args.precision],
-        *[("srl", j, precision) for j in args.js for precision in args.precision],
+        *[("sac", 1, precision, "-") for precision in args.precision],
+        *[("srl", j, precision, kernel) for j in args.js for precision in args.precision for kernel in args.rollout_kernels],
     ]
     results = []
     for env_id in args.envs:
         for threads in args.threads:
             for _ in range(args.repeats):
-                for algo, j, precision in configurations:
+                for algo, j, precision, kernel in configurations:
                     cmd = [
                         sys.executable,
                         __file__,
@@ -137,11 +162,12 @@ def main() -> None:
                         str(args.buffer_size),
                         str(int(args.resident_buffer)),
                         precision,
+                        kernel,
                     ]
                     out = subprocess.run(cmd, capture_output=True, text=True, check=True)
                     results.append(json.loads(out.stdout.strip().splitlines()[-1]))
                     print(
-                        f"  measured {env_id} {algo}-{j} {precision} threads={threads}: "
+                        f"  measured {env_id} {algo}-{j} {precision} {kernel} threads={threads}: "
                         f"{results[-1]['steps_per_s']:.1f} steps/s",
                         file=sys.stderr,
                     )
@@ -155,15 +181,19 @@ def main() -> None:
         f"malloc: {malloc_setting()}"
     )
     print(
-        f"{'env':<14}{'threads':>8}{'algo':>15}{'steps/s':>10}{'/SAC fp32':>10}{'/SAC same':>10}"
+        f"{'env':<14}{'threads':>8}{'algo':>22}{'steps/s':>10}{'/SAC fp32':>10}{'/SAC same':>10}"
         f"{'peak RSS MB':>13}{'RSS/SAC':>9}"
     )
     for env_id in args.envs:
         for threads in {r["threads"] for r in results if r["env"] == env_id}:
             rows = [r for r in results if r["env"] == env_id and r["threads"] == threads]
 
-            def group(algo: str, j: int, precision: str, rows: list[dict] = rows) -> list[dict]:
-                return [r for r in rows if r["algo"] == algo and r["j"] == j and r.get("precision", "fp32") == precision]
+            def group(algo: str, j: int, precision: str, kernel: str = "-", rows: list[dict] = rows) -> list[dict]:
+                return [
+                    r
+                    for r in rows
+                    if r["algo"] == algo and r["j"] == j and r["precision"] == precision and r["rollout_kernel"] == kernel
+                ]
 
             def speed(runs: list[dict]) -> float:
                 return float(np.mean([r["steps_per_s"] for r in runs])) if runs else float("nan")
@@ -171,13 +201,13 @@ def main() -> None:
             # The reference is SAC fp32 when it was measured (a bf16-only run compares with SAC bf16)
             sac = group("sac", 1, "fp32") or group("sac", 1, args.precision[0])
             sac_rss = np.mean([r["peak_rss_mb"] for r in sac])
-            for algo, j, precision in configurations:
-                runs = group(algo, j, precision)
+            for algo, j, precision, kernel in configurations:
+                runs = group(algo, j, precision, kernel)
                 rss = np.mean([r["peak_rss_mb"] for r in runs])
-                name = f"{'SAC' if algo == 'sac' else f'SRL-{j}'} {precision}"
+                name = f"SAC {precision}" if algo == "sac" else f"SRL-{j} {precision} {kernel}"
                 same = speed(runs) / speed(group("sac", 1, precision))
                 ratios = f"{speed(runs) / speed(sac):>10.2f}{same:>10.2f}{rss:>13.0f}{rss / sac_rss:>9.2f}"
-                print(f"{env_id:<14}{threads:>8}{name:>15}{speed(runs):>10.1f}{ratios}")
+                print(f"{env_id:<14}{threads:>8}{name:>22}{speed(runs):>10.1f}{ratios}")
     print("\nInference at batch 1 (median microseconds)")
     print(
         f"{'env':<14}{'threads':>8}{'algo':>8}{'decision k=16':>15}{'per action':>12}{'decision k=30':>15}{'per action':>12}"
@@ -189,6 +219,7 @@ def main() -> None:
             print(
                 f"{r['env']:<14}{r['threads']:>8}{'SRL-' + str(r['j']):>8}{r['decision_16_us']:>15.0f}"
                 f"{r['per_action_16_us']:>12.0f}{r['decision_30_us']:>15.0f}{r['per_action_30_us']:>12.0f}  {r['precision']}"
+                f" {r['rollout_kernel']}"
             )
 
 

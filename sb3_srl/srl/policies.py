@@ -17,6 +17,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_srl.common.utils import check_finite_input, check_positive_int
+from sb3_srl.srl.fused_rollout import fused_gru_rollout
 from sb3_srl.srl.rollout import gru_rollout
 
 
@@ -70,6 +71,8 @@ class SequenceActor(BasePolicy):
         self.log_std = nn.Linear(gru_hidden_size, action_dim)
         #: The rollout node's hidden-side products in bfloat16; SRL sets it from its ``precision``
         self.rollout_bf16 = False
+        #: Training rollouts on float32 CPU tensors through the fused C++ kernel; SRL sets it from ``rollout_kernel``
+        self.rollout_fused = False
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -119,7 +122,9 @@ class SequenceActor(BasePolicy):
         else:
             # One draw per step, in step order: the same random stream as sampling inside a step-by-step loop
             noise = th.stack([th.randn_like(action) for _ in range(n_actions)])
-        actions, log_prob = gru_rollout(self.gru, self.mu, self.log_std, h, action, noise, self.rollout_bf16)
+        fused = self.rollout_fused and h.device.type == "cpu" and h.dtype == th.float32
+        rollout = fused_gru_rollout if fused else gru_rollout
+        actions, log_prob = rollout(self.gru, self.mu, self.log_std, h, action, noise, self.rollout_bf16)
         return actions, log_prob if with_log_prob else None
 
     def forward(self, obs: PyTorchObs, prev_action: th.Tensor, n_actions: int = 1, deterministic: bool = False) -> th.Tensor:

@@ -9,6 +9,58 @@ from torch import nn
 TANH_EPSILON = SquashedDiagGaussianDistribution(1).epsilon
 
 
+def squashed_log_prob(heads: th.Tensor, actions: th.Tensor, noise: th.Tensor) -> th.Tensor:
+    """
+    SB3's squashed-Gaussian log-probability of a rollout's actions, all steps at once.
+
+    :param heads: Mean | raw log-std of every step, shape (n_actions, batch, 2 * action_dim)
+    :param actions: The actions tanh(mean + std * noise), shape (n_actions, batch, action_dim)
+    :param noise: Their standard normal noise, same shape
+    :return: Log-probabilities, shape (n_actions, batch)
+    """
+    n_steps, batch, action_dim = noise.shape
+    mean, log_std = heads[..., :action_dim].reshape(-1, action_dim), heads[..., action_dim:].reshape(-1, action_dim)
+    distribution = SquashedDiagGaussianDistribution(action_dim)
+    distribution.proba_distribution(mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX))
+    gaussian_actions = mean + distribution.distribution.scale * noise.reshape(-1, action_dim)
+    return distribution.log_prob(actions.reshape(-1, action_dim), gaussian_actions).view(n_steps, batch)
+
+
+def head_gradient_terms(
+    noise: th.Tensor,
+    actions: th.Tensor,
+    heads: th.Tensor,
+    grad_actions: th.Tensor | None,
+    grad_log_prob: th.Tensor | None,
+) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor | None]:
+    """
+    Everything of the heads' and the log-prob's backward pass that does not depend on the recurrent gradient, all
+    steps at once: a = tanh(u), u = mean + std * noise, log_prob = sum(-0.5 noise^2 - log_std - c)
+    - sum(log(1 - a^2 + eps)) with the noise held fixed.
+
+    :param noise: The rollout's noise, shape (n_actions, batch, action_dim)
+    :param actions: Its actions, same shape
+    :param heads: Mean | raw log-std of every step, shape (n_actions, batch, 2 * action_dim)
+    :param grad_actions: Loss gradient of the actions as returned (batch first), or None
+    :param grad_log_prob: Loss gradient of the log-probs as returned (batch first), or None
+    :return: 1 - a^2; d raw log-std / d u (noise * std inside the clamp's bounds, where it passes the gradient, as
+        PyTorch's clamp); the loss gradient reaching each a_j directly (through its log-prob's tanh correction
+        too); the one reaching each raw log-std through the log-prob (None without ``grad_log_prob``). Step first.
+    """
+    action_dim = noise.shape[2]
+    one_minus_a2 = 1 - actions.pow(2)
+    raw = heads[..., action_dim:]
+    in_bounds = (raw >= LOG_STD_MIN) & (raw <= LOG_STD_MAX)
+    grad_raw_per_u = noise * raw.clamp(LOG_STD_MIN, LOG_STD_MAX).exp() * in_bounds
+    grad_action_direct = grad_actions.transpose(0, 1) if grad_actions is not None else th.zeros_like(actions)
+    grad_raw_direct = None
+    if grad_log_prob is not None:
+        grad_lp = grad_log_prob.t().unsqueeze(2)
+        grad_action_direct = grad_action_direct + grad_lp * 2 * actions / (one_minus_a2 + TANH_EPSILON)
+        grad_raw_direct = grad_lp * in_bounds
+    return one_minus_a2, grad_raw_per_u, grad_action_direct, grad_raw_direct
+
+
 def _gates(
     h: th.Tensor,
     x: th.Tensor,
@@ -125,13 +177,7 @@ class GRURolloutFunction(th.autograd.Function):
             head = th.addmm(bias_heads, h_new, weight_heads.t(), out=heads[j])
             std = head[:, action_dim:].clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
             th.tanh(th.addcmul(head[:, :action_dim], std, noise[j]), out=actions[j + 1])
-        # SB3's squashed-Gaussian log-probability, all steps at once
-        mean, log_std = heads[..., :action_dim].reshape(-1, action_dim), heads[..., action_dim:].reshape(-1, action_dim)
-        distribution = SquashedDiagGaussianDistribution(action_dim).proba_distribution(
-            mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
-        )
-        gaussian_actions = mean + distribution.distribution.scale * noise.reshape(-1, action_dim)
-        log_prob = distribution.log_prob(actions[1:].reshape(-1, action_dim), gaussian_actions).view(n_steps, batch)
+        log_prob = squashed_log_prob(heads, actions[1:], noise)
         weights = (weight_ih, weight_hh, bias_ih, bias_hh, weight_heads)
         ctx.save_for_backward(noise, *weights, hs, actions, heads, rz, ns, hidden_ns, hs_bf16)
         ctx.bf16 = bf16  # type: ignore[attr-defined]
@@ -159,20 +205,9 @@ class GRURolloutFunction(th.autograd.Function):
         ) = ctx.saved_tensors  # type: ignore[attr-defined]
         n_steps, batch, action_dim = noise.shape
         hidden = hs.shape[2]
-        # Everything of the heads and the log-prob that does not depend on the recurrent gradient, all steps
-        # at once. a = tanh(u), u = mean + std * noise, log_prob = sum(-0.5 noise^2 - log_std - c)
-        # - sum(log(1 - a^2 + eps)) with the noise held fixed
-        sampled = actions[1:]
-        one_minus_a2 = 1 - sampled.pow(2)
-        raw = heads[..., action_dim:]
-        in_bounds = (raw >= LOG_STD_MIN) & (raw <= LOG_STD_MAX)  # the clamp passes the gradient at the bounds
-        grad_raw_per_u = noise * raw.clamp(LOG_STD_MIN, LOG_STD_MAX).exp() * in_bounds
-        grad_action_direct = grad_actions.transpose(0, 1) if grad_actions is not None else th.zeros_like(sampled)
-        grad_raw_direct = None
-        if grad_log_prob is not None:
-            grad_lp = grad_log_prob.t().unsqueeze(2)
-            grad_action_direct = grad_action_direct + grad_lp * 2 * sampled / (one_minus_a2 + TANH_EPSILON)
-            grad_raw_direct = grad_lp * in_bounds
+        one_minus_a2, grad_raw_per_u, grad_action_direct, grad_raw_direct = head_gradient_terms(
+            noise, actions[1:], heads, grad_actions, grad_log_prob
+        )
         grad_weight_ih, grad_weight_hh = th.zeros_like(weight_ih), th.zeros_like(weight_hh)
         grad_bias_hh = hs.new_zeros(3 * hidden)
         grad_bias_in = hs.new_zeros(hidden)  # the input side's candidate part (its r|z part is the hidden side's)

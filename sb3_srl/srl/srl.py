@@ -26,6 +26,7 @@ from sb3_srl.common.precision import PRECISIONS, matmul_precision, resolve_preci
 from sb3_srl.common.utils import check_finite_input, check_positive_int
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
 from sb3_srl.srl.dynamics import DynamicsModelTrainer, check_dynamics_args
+from sb3_srl.srl.fused_rollout import ROLLOUT_KERNELS, resolve_rollout_kernel
 from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
 
 SelfSRL = TypeVar("SelfSRL", bound="SRL")
@@ -44,6 +45,7 @@ _SRL_ARGS = (
     "dynamics_learning_rate",
     "dynamics_tau",
     "precision",
+    "rollout_kernel",
 )
 
 
@@ -69,7 +71,7 @@ def check_srl_args(**kwargs: Any) -> None:
 
     :param kwargs: ``seq_len``, ``train_seq_len``, ``policy_delay``, ``actor_micro_batch_size``, ``actor_ema_tau``,
         ``deterministic_loss_weight``, ``backprop_through_model``, ``termination_model``, ``dynamics_net_arch``,
-        ``dynamics_learning_rate``, ``dynamics_tau``, ``precision``
+        ``dynamics_learning_rate``, ``dynamics_tau``, ``precision``, ``rollout_kernel``
     :raises ValueError: naming the argument, what it got and what it takes
     """
     for name in ("seq_len", "policy_delay"):
@@ -97,6 +99,8 @@ def check_srl_args(**kwargs: Any) -> None:
         raise ValueError(f"`termination_model` must be True or False, got {kwargs['termination_model']!r}.")
     if "precision" in kwargs and kwargs["precision"] not in PRECISIONS:
         raise ValueError(f"`precision` must be one of {PRECISIONS}, got {kwargs['precision']!r}.")
+    if "rollout_kernel" in kwargs and kwargs["rollout_kernel"] not in ROLLOUT_KERNELS:
+        raise ValueError(f"`rollout_kernel` must be one of {ROLLOUT_KERNELS}, got {kwargs['rollout_kernel']!r}.")
     if any(name in kwargs for name in ("dynamics_net_arch", "dynamics_learning_rate", "dynamics_tau")):
         check_dynamics_args(
             kwargs.get("dynamics_net_arch", (400, 300)),
@@ -219,6 +223,12 @@ class SRL(SAC):
         states, losses, log-probs, TD targets, Q outputs and entropy coefficient; acting stays fp32. Where the
         device has no native bf16 (CPU without AVX512-BF16/AMX, GPU before Ampere) it warns and trains in fp32.
         Measured effect: docs/performance.md
+    :param rollout_kernel: how training runs the actor's GRU rollout: ``"fused"``, a C++ kernel per step for CPU
+        training (compiled with the machine's C++ compiler on first use, about a minute, then cached; needs a
+        compiler with OpenMP and ninja, ``pip install sb3-srl[fused]``); ``"torch"``, the PyTorch implementation;
+        ``"auto"``, the fused kernel when training on CPU where it builds, else (with a warning if it does not
+        build) the PyTorch one. The same maths either way (to float32 rounding); acting is unaffected.
+        Measured effect: docs/performance.md
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -271,6 +281,7 @@ class SRL(SAC):
         backprop_through_model: bool = False,
         termination_model: bool = False,
         precision: str = "fp32",
+        rollout_kernel: str = "auto",
         _init_setup_model: bool = True,
     ):
         # Checked before the env is built, so that bad settings fail at once
@@ -287,6 +298,7 @@ class SRL(SAC):
             dynamics_learning_rate=dynamics_learning_rate,
             dynamics_tau=dynamics_tau,
             precision=precision,
+            rollout_kernel=rollout_kernel,
         )
         policy_kwargs = dict(policy_kwargs or {})
         if "actor_ema" in policy_kwargs and policy_kwargs["actor_ema"] != (actor_ema_tau is not None):
@@ -319,6 +331,7 @@ class SRL(SAC):
         self.backprop_through_model = bool(backprop_through_model)
         self.termination_model = bool(termination_model)
         self.precision = precision
+        self.rollout_kernel = rollout_kernel
         self._rollout_state: SequenceState | None = None
 
         super().__init__(
@@ -371,6 +384,8 @@ class SRL(SAC):
         self.precision = resolve_precision(self.precision, self.device)
         self.dynamics_trainer.precision = self.precision
         self.actor.rollout_bf16 = self.precision == "bf16"
+        # Models saved before this option have no such attribute
+        self.actor.rollout_fused = resolve_rollout_kernel(getattr(self, "rollout_kernel", "auto"), self.device, self.verbose)
 
     @property
     def dynamics(self) -> th.nn.Module:
