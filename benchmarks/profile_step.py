@@ -7,6 +7,10 @@ matrix-product rate measured on this machine in that dtype.
     python benchmarks/profile_step.py --threads 1 --seq-len 16
     python benchmarks/profile_step.py --threads 1 --seq-len 16 --precision bf16   # SRL and SAC in bf16
     python benchmarks/profile_step.py --threads 1 --seq-len 16 --precision bf16 --compile   # + torch.compile timings
+    python benchmarks/profile_step.py --threads 1 --seq-len 16 --rollout-kernel torch      # SRL's steps with the PyTorch node
+
+The rollout is timed with both implementations (the fused C++ kernel and the PyTorch node) whichever the
+steps use (``--rollout-kernel``, SRL's ``rollout_kernel``; the default, ``auto``, is the fused kernel on CPU).
 """
 
 import argparse
@@ -73,6 +77,7 @@ def main() -> None:
     parser.add_argument("--seq-len", type=int, default=16)
     parser.add_argument("--env", default="Pendulum-v1")
     parser.add_argument("--precision", choices=["fp32", "bf16"], default="fp32", help="of SRL and SAC (MixedPrecisionSAC)")
+    parser.add_argument("--rollout-kernel", choices=["auto", "fused", "torch"], default="auto", help="SRL's rollout_kernel")
     parser.add_argument(
         "--compile", action="store_true", help="also time torch.compile (inductor) of the plain loop and of the actor loss"
     )
@@ -80,8 +85,17 @@ def main() -> None:
     th.set_num_threads(args.threads)
     from sb3_srl import SRL
     from sb3_srl.baselines import MixedPrecisionSAC
+    from sb3_srl.srl.fused_rollout import load_kernels
 
-    model = SRL("MlpSequencePolicy", args.env, seq_len=args.seq_len, learning_starts=300, seed=0, precision=args.precision)
+    model = SRL(
+        "MlpSequencePolicy",
+        args.env,
+        seq_len=args.seq_len,
+        learning_starts=300,
+        seed=0,
+        precision=args.precision,
+        rollout_kernel=args.rollout_kernel,
+    )
     model.learn(300)
     data = model.replay_buffer.sample(256)
     ent_coef = model._current_ent_coef()
@@ -110,7 +124,7 @@ def main() -> None:
     sac.policy.set_training_mode(True)
     print(
         f"torch threads {th.get_num_threads()}, {args.env}, batch 256, J={args.seq_len}, precision {model.precision}, "
-        f"malloc: {malloc_setting()}"
+        f"rollout kernel {'fused' if model.actor.rollout_fused else 'torch'}, malloc: {malloc_setting()}"
     )
     print(f"SRL critic update      {timeit(lambda: model._critic_step(data, ent_coef)):8.2f} ms")
     print(f"SRL model update       {timeit(lambda: model.dynamics_trainer.train_step(data)):8.2f} ms")
@@ -119,7 +133,16 @@ def main() -> None:
     through_ms = timeit(lambda: model._actor_step(data, ent_coef))
     print(f"  backprop_through_model {through_ms:6.2f} ms (the same update, differentiated through the model)")
     model.backprop_through_model = False
-    print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms (the rollout node)")
+    fused = model.actor.rollout_fused
+    model.actor.rollout_fused = False
+    print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms (the PyTorch rollout node)")
+    try:
+        load_kernels()
+        model.actor.rollout_fused = True
+        print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms (the fused C++ kernel)")
+    except RuntimeError as error:
+        print(f"  fused kernel not timed: {error}")
+    model.actor.rollout_fused = fused
     print(f"  plain GRUCell loop   {timeit(lambda: plain_rollout_loss().backward()):8.2f} ms (the same maths in autograd)")
     if args.compile:
         # Compiling takes a minute or two per function; timeit's first call does it

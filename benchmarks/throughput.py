@@ -11,6 +11,7 @@ action, against SAC's ``predict`` per step.
     python benchmarks/throughput.py --resident-buffer   # peak memory once the 1e6 buffer is filled
     python benchmarks/throughput.py --envs Pendulum-v1 --threads 1 --precision fp32 bf16  # SAC and SRL at both
     python benchmarks/throughput.py --rollout-kernels torch fused   # SRL with each rollout implementation
+    python benchmarks/throughput.py ... --from-json a.json b.json   # the tables of earlier runs (their --json files)
     MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=40000000000 python benchmarks/throughput.py ...  # tuned malloc
 """
 
@@ -20,6 +21,8 @@ import resource
 import subprocess
 import sys
 import time
+from collections import Counter
+from typing import Any
 
 import numpy as np
 from malloc_tuning import malloc_setting
@@ -32,6 +35,33 @@ def touch_unused_buffer(buffer) -> None:
     for value in vars(buffer).values():
         if isinstance(value, np.ndarray) and value.ndim >= 1 and len(value) == buffer.buffer_size:
             value[buffer.pos :] = 0
+
+
+def make_model(algo: str, j: int, env_id: str, precision: str, rollout_kernel: str, buffer_size: int = 1_000_000) -> Any:
+    """
+    :param algo: ``"sac"`` (SB3 SAC with the precision option) or ``"srl"``
+    :param j: SRL's seq_len (ignored for SAC)
+    :param env_id: Gymnasium env id
+    :param precision: ``"fp32"`` or ``"bf16"``
+    :param rollout_kernel: SRL's ``rollout_kernel`` (ignored for SAC)
+    :param buffer_size: Replay buffer size
+    :return: The model, on CPU, seed 0, ``LEARNING_STARTS`` random steps before training, one update per env step
+    """
+    from sb3_srl import SRL
+    from sb3_srl.baselines import MixedPrecisionSAC
+
+    common = dict(learning_starts=LEARNING_STARTS, buffer_size=buffer_size, seed=0, device="cpu")
+    if algo == "sac":
+        return MixedPrecisionSAC("MlpPolicy", env_id, precision=precision, **common)
+    return SRL(
+        "MlpSequencePolicy",
+        env_id,
+        seq_len=j,
+        policy_delay=4,
+        precision=precision,
+        rollout_kernel=rollout_kernel,
+        **common,
+    )
 
 
 def worker(
@@ -49,22 +79,7 @@ def worker(
 
     if threads != "default":
         th.set_num_threads(int(threads))
-    from sb3_srl import SRL
-    from sb3_srl.baselines import MixedPrecisionSAC
-
-    common = dict(learning_starts=LEARNING_STARTS, buffer_size=buffer_size, seed=0, device="cpu")
-    if algo == "sac":
-        model = MixedPrecisionSAC("MlpPolicy", env_id, precision=precision, **common)
-    else:
-        model = SRL(
-            "MlpSequencePolicy",
-            env_id,
-            seq_len=j,
-            policy_delay=4,
-            precision=precision,
-            rollout_kernel=rollout_kernel,
-            **common,
-        )
+    model = make_model(algo, j, env_id, precision, rollout_kernel, buffer_size)
     model.learn(LEARNING_STARTS)
     if resident_buffer:
         touch_unused_buffer(model.replay_buffer)
@@ -88,6 +103,7 @@ def worker(
         "threads": th.get_num_threads(),
         "steps_per_s": updates / elapsed,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "malloc": malloc_setting(),
         **latencies,
     }
 
@@ -128,6 +144,9 @@ def main() -> None:
     )
     parser.add_argument("--json", default=None, help="also write the raw results here")
     parser.add_argument(
+        "--from-json", nargs="+", default=None, help="print the tables of earlier --json files instead of measuring"
+    )
+    parser.add_argument(
         "--worker",
         nargs=9,
         metavar=("ALGO", "J", "ENV", "THREADS", "UPDATES", "BUFFER", "RESIDENT", "PRECISION", "KERNEL"),
@@ -145,43 +164,52 @@ def main() -> None:
         *[("sac", 1, precision, "-") for precision in args.precision],
         *[("srl", j, precision, kernel) for j in args.js for precision in args.precision for kernel in args.rollout_kernels],
     ]
-    results = []
-    for env_id in args.envs:
-        for threads in args.threads:
-            for _ in range(args.repeats):
-                for algo, j, precision, kernel in configurations:
-                    cmd = [
-                        sys.executable,
-                        __file__,
-                        "--worker",
-                        algo,
-                        str(j),
-                        env_id,
-                        threads,
-                        str(args.updates),
-                        str(args.buffer_size),
-                        str(int(args.resident_buffer)),
-                        precision,
-                        kernel,
-                    ]
-                    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
-                    results.append(json.loads(out.stdout.strip().splitlines()[-1]))
-                    print(
-                        f"  measured {env_id} {algo}-{j} {precision} {kernel} threads={threads}: "
-                        f"{results[-1]['steps_per_s']:.1f} steps/s",
-                        file=sys.stderr,
-                    )
+    if args.from_json:
+        results = []
+        for path in args.from_json:
+            with open(path) as f:
+                results += json.load(f)
+    else:
+        results = []
+        for env_id in args.envs:
+            for threads in args.threads:
+                for _ in range(args.repeats):
+                    for algo, j, precision, kernel in configurations:
+                        cmd = [
+                            sys.executable,
+                            __file__,
+                            "--worker",
+                            algo,
+                            str(j),
+                            env_id,
+                            threads,
+                            str(args.updates),
+                            str(args.buffer_size),
+                            str(int(args.resident_buffer)),
+                            precision,
+                            kernel,
+                        ]
+                        out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+                        results.append(json.loads(out.stdout.strip().splitlines()[-1]))
+                        print(
+                            f"  measured {env_id} {algo}-{j} {precision} {kernel} threads={threads}: "
+                            f"{results[-1]['steps_per_s']:.1f} steps/s",
+                            file=sys.stderr,
+                        )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)
 
+    keys = ("env", "threads", "algo", "j", "precision", "rollout_kernel")
+    rounds = max(Counter(tuple(r[key] for key in keys) for r in results).values())
+    mallocs = ", ".join(sorted({r.get("malloc", malloc_setting()) for r in results}))
     print(
         f"\nTraining: {args.updates} updates after {LEARNING_STARTS} random steps, buffer {args.buffer_size}"
-        f"{' (made resident first)' if args.resident_buffer else ''}, mean over {args.repeats} alternating round(s); "
-        f"malloc: {malloc_setting()}"
+        f"{' (made resident first)' if args.resident_buffer else ''}, mean and std over {rounds} alternating round(s); "
+        f"malloc: {mallocs}"
     )
     print(
-        f"{'env':<14}{'threads':>8}{'algo':>22}{'steps/s':>10}{'/SAC fp32':>10}{'/SAC same':>10}"
+        f"{'env':<14}{'threads':>8}{'algo':>22}{'steps/s':>10}{'+- std':>8}{'/SAC fp32':>10}{'/SAC same':>10}"
         f"{'peak RSS MB':>13}{'RSS/SAC':>9}"
     )
     for env_id in args.envs:
@@ -198,6 +226,10 @@ def main() -> None:
             def speed(runs: list[dict]) -> float:
                 return float(np.mean([r["steps_per_s"] for r in runs])) if runs else float("nan")
 
+            def spread(runs: list[dict]) -> float:
+                # Population std over the rounds: how much the machine's speed moved between them
+                return float(np.std([r["steps_per_s"] for r in runs])) if runs else float("nan")
+
             # The reference is SAC fp32 when it was measured (a bf16-only run compares with SAC bf16)
             sac = group("sac", 1, "fp32") or group("sac", 1, args.precision[0])
             sac_rss = np.mean([r["peak_rss_mb"] for r in sac])
@@ -207,7 +239,7 @@ def main() -> None:
                 name = f"SAC {precision}" if algo == "sac" else f"SRL-{j} {precision} {kernel}"
                 same = speed(runs) / speed(group("sac", 1, precision))
                 ratios = f"{speed(runs) / speed(sac):>10.2f}{same:>10.2f}{rss:>13.0f}{rss / sac_rss:>9.2f}"
-                print(f"{env_id:<14}{threads:>8}{name:>22}{speed(runs):>10.1f}{ratios}")
+                print(f"{env_id:<14}{threads:>8}{name:>22}{speed(runs):>10.1f}{spread(runs):>8.1f}{ratios}")
     print("\nInference at batch 1 (median microseconds)")
     print(
         f"{'env':<14}{'threads':>8}{'algo':>8}{'decision k=16':>15}{'per action':>12}{'decision k=30':>15}{'per action':>12}"

@@ -1,6 +1,8 @@
 """SRL's ``rollout_kernel``: the fused CPU kernel trains as the PyTorch node does, and every way it can fail is clear."""
 
 import io
+import os
+import time
 
 import numpy as np
 import pytest
@@ -91,13 +93,17 @@ def test_the_build_error_names_the_fix(monkeypatch):
         raise FileNotFoundError("c++: not found")
 
     monkeypatch.setattr(cpp_extension, "load", no_compiler)
-    fused_rollout.load_kernels.cache_clear()
+    fused_rollout._build.cache_clear()
     try:
         with pytest.raises(RuntimeError, match=r"c\+\+: not found.*C\+\+17 compiler.*rollout_kernel='torch'"):
             fused_rollout.load_kernels()
+        # tried once per process: the same error again, without a second build
+        monkeypatch.setattr(cpp_extension, "load", lambda **kwargs: pytest.fail("built twice"))
+        with pytest.raises(RuntimeError, match=r"c\+\+: not found"):
+            fused_rollout.load_kernels()
     finally:
         # the next caller builds (or loads) the real one
-        fused_rollout.load_kernels.cache_clear()
+        fused_rollout._build.cache_clear()
 
 
 def test_bad_rollout_kernel(tmp_path):
@@ -110,3 +116,21 @@ def test_bad_rollout_kernel(tmp_path):
     with pytest.raises(ValueError, match=r"rollout_kernel='fused' is the CPU kernel.*cuda"):
         fused_rollout.resolve_rollout_kernel("fused", th.device("cuda"))
     assert not fused_rollout.resolve_rollout_kernel("auto", th.device("cuda"))
+
+
+def test_a_stale_build_lock_is_removed_and_a_fresh_one_kept(tmp_path, monkeypatch):
+    """An interrupted first build leaves PyTorch's lock file, which would make every later run wait forever."""
+    from torch.utils import cpp_extension
+
+    monkeypatch.setattr(cpp_extension, "_get_build_directory", lambda name, verbose: str(tmp_path))
+    lock = tmp_path / "lock"
+    lock.write_text("")
+    old = time.time() - 2 * fused_rollout.STALE_LOCK_S
+    os.utime(lock, (old, old))
+    with pytest.warns(UserWarning, match="interrupted build"):
+        fused_rollout._remove_stale_lock("sb3_srl_rollout_cpu_test")
+    assert not lock.exists()
+    # A recent lock is a build in progress in another process: left alone
+    lock.write_text("")
+    fused_rollout._remove_stale_lock("sb3_srl_rollout_cpu_test")
+    assert lock.exists()

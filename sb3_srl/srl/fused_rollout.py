@@ -7,6 +7,7 @@ import functools
 import hashlib
 import os
 import platform
+import time
 import warnings
 from pathlib import Path
 from types import ModuleType
@@ -21,6 +22,8 @@ ROLLOUT_KERNELS = ("auto", "fused", "torch")
 SOURCE = Path(__file__).parent / "csrc" / "gru_rollout_cpu.cpp"
 # Rows per chunk of the kernel's gradient sums (kGrainRows in the C++ source)
 CHUNK_ROWS = 16
+# A build takes about a minute; a lock file this old was left by one that did not finish
+STALE_LOCK_S = 600
 
 
 def _cpu_key() -> str:
@@ -34,35 +37,60 @@ def _cpu_key() -> str:
     return hashlib.sha1(f"{platform.machine()} {ident}".encode()).hexdigest()[:10]
 
 
-@functools.cache
 def load_kernels(verbose: bool = False) -> ModuleType:
     """
     Compile (first call on a machine, about a minute; then cached under ``TORCH_EXTENSIONS_DIR`` or
-    ``~/.cache/torch_extensions``) and load the fused CPU rollout kernels.
+    ``~/.cache/torch_extensions``) and load the fused CPU rollout kernels, once per process.
 
     :param verbose: Print the compiler's output
     :return: The extension module
     :raises RuntimeError: Where it cannot be built (no C++ compiler with OpenMP, no ninja), with the reason
     """
+    result = _build(verbose)
+    if isinstance(result, RuntimeError):
+        raise result
+    return result
+
+
+@functools.cache
+def _build(verbose: bool) -> ModuleType | RuntimeError:
+    # The failure is kept too: a process that cannot build tries once, not at every model it creates
     from torch.utils import cpp_extension
 
+    name = f"sb3_srl_rollout_cpu_{_cpu_key()}"
+    _remove_stale_lock(name)
     flags = ["-O3", "-march=native", "-fopenmp"]
     if platform.machine().lower() in ("x86_64", "amd64"):
         flags.append("-mprefer-vector-width=512")  # GCC's default 256 leaves half of AVX-512 unused; ignored below it
     try:
         return cpp_extension.load(
-            name=f"sb3_srl_rollout_cpu_{_cpu_key()}",
+            name=name,
             sources=[str(SOURCE)],
             extra_cflags=flags,
             extra_ldflags=["-fopenmp"],
             verbose=verbose,
         )
     except Exception as error:  # the compiler's and ninja's failures come as several exception types
-        raise RuntimeError(
+        return RuntimeError(
             f"Could not build sb3-srl's fused CPU rollout kernel ({type(error).__name__}: {error}). It needs a C++17 "
             "compiler with OpenMP (g++ or clang++; set CXX to choose) and ninja (`pip install sb3-srl[fused]`). "
             "Install them, or pass rollout_kernel='torch' to use the PyTorch implementation."
-        ) from error
+        )
+
+
+def _remove_stale_lock(name: str) -> None:
+    # PyTorch's loader waits for as long as a build's lock file exists; one left by an interrupted build (Ctrl-C
+    # during the first compile) would make every later run wait forever
+    from torch.utils.cpp_extension import _get_build_directory
+
+    lock = Path(_get_build_directory(name, verbose=False)) / "lock"
+    try:
+        age = time.time() - lock.stat().st_mtime
+    except OSError:
+        return
+    if age > STALE_LOCK_S:
+        warnings.warn(f"Removing {lock}, left {age / 60:.0f} minutes ago by an interrupted build of the rollout kernel.")
+        lock.unlink(missing_ok=True)
 
 
 def resolve_rollout_kernel(rollout_kernel: str, device: th.device, verbose: int = 0) -> bool:
@@ -82,7 +110,7 @@ def resolve_rollout_kernel(rollout_kernel: str, device: th.device, verbose: int 
             f"rollout_kernel='fused' is the CPU kernel, but the model trains on {device}: pass rollout_kernel='auto' "
             "(the PyTorch implementation off the CPU) or device='cpu'."
         )
-    if verbose >= 1:
+    if verbose >= 1 and _build.cache_info().currsize == 0:
         print(f"Loading the fused CPU rollout kernel (built once per machine, cached in {_extensions_dir()})")
     try:
         load_kernels()
