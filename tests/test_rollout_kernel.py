@@ -3,6 +3,7 @@
 import io
 import os
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -78,10 +79,14 @@ def test_a_kernel_that_does_not_build_warns_on_auto_and_fails_on_fused(monkeypat
         raise RuntimeError("Could not build sb3-srl's fused CPU rollout kernel (test: no compiler).")
 
     monkeypatch.setattr(fused_rollout, "load_kernels", broken)
+    monkeypatch.setattr(fused_rollout, "_fallback_warned", False)
     with pytest.warns(UserWarning, match=r"no compiler.*PyTorch implementation"):
         model = SRL("MlpSequencePolicy", CadenceEnv(), **SMALL)
     assert not model.actor.rollout_fused
     model.learn(40)  # and trains with the PyTorch node
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # said once per process, not at every model
+        assert not SRL("MlpSequencePolicy", CadenceEnv(), **SMALL).actor.rollout_fused
     with pytest.raises(RuntimeError, match="no compiler"):
         SRL("MlpSequencePolicy", CadenceEnv(), rollout_kernel="fused", **SMALL)
 

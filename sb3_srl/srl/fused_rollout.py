@@ -24,6 +24,8 @@ SOURCE = Path(__file__).parent / "csrc" / "gru_rollout_cpu.cpp"
 CHUNK_ROWS = 16
 # A build takes about a minute; a lock file this old was left by one that did not finish
 STALE_LOCK_S = 600
+# "auto" says once per process that it falls back, not at every model it creates
+_fallback_warned = False
 
 
 def _cpu_key() -> str:
@@ -117,7 +119,10 @@ def resolve_rollout_kernel(rollout_kernel: str, device: th.device, verbose: int 
     except RuntimeError as error:
         if rollout_kernel == "fused":
             raise
-        warnings.warn(f"{error} Training with the PyTorch implementation, which is slower.", stacklevel=3)
+        global _fallback_warned
+        if not _fallback_warned:
+            warnings.warn(f"{error} Training with the PyTorch implementation, which is slower.", stacklevel=3)
+            _fallback_warned = True
         return False
     return True
 
