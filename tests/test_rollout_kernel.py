@@ -75,20 +75,36 @@ def test_auto_uses_the_kernel_on_cpu_and_the_setting_round_trips(tmp_path):
 
 
 def test_a_kernel_that_does_not_build_warns_on_auto_and_fails_on_fused(monkeypatch):
-    def broken() -> None:
-        raise RuntimeError("Could not build sb3-srl's fused CPU rollout kernel (test: no compiler).")
+    from torch.utils import cpp_extension
 
-    monkeypatch.setattr(fused_rollout, "load_kernels", broken)
+    def no_compiler(**kwargs):
+        raise FileNotFoundError("c++: not found")
+
+    monkeypatch.setattr(cpp_extension, "load", no_compiler)
     monkeypatch.setattr(fused_rollout, "_fallback_warned", False)
-    with pytest.warns(UserWarning, match=r"no compiler.*PyTorch implementation"):
-        model = SRL("MlpSequencePolicy", CadenceEnv(), **SMALL)
-    assert not model.actor.rollout_fused
-    model.learn(40)  # and trains with the PyTorch node
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # said once per process, not at every model
-        assert not SRL("MlpSequencePolicy", CadenceEnv(), **SMALL).actor.rollout_fused
-    with pytest.raises(RuntimeError, match="no compiler"):
-        SRL("MlpSequencePolicy", CadenceEnv(), rollout_kernel="fused", **SMALL)
+    fused_rollout._build.cache_clear()
+    try:
+        with pytest.warns(UserWarning, match=r"c\+\+: not found.*PyTorch implementation"):
+            model = SRL("MlpSequencePolicy", CadenceEnv(), **SMALL)
+        assert not model.actor.rollout_fused
+        model.learn(40)  # and trains with the PyTorch node
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # said once per process, not at every model
+            assert not SRL("MlpSequencePolicy", CadenceEnv(), **SMALL).actor.rollout_fused
+        with pytest.raises(RuntimeError, match=r"c\+\+: not found"):
+            SRL("MlpSequencePolicy", CadenceEnv(), rollout_kernel="fused", **SMALL)
+        # A model saved with "fused", loaded where the kernel does not build: the error, then the fix it names
+        model.rollout_kernel = "fused"
+        buffer = io.BytesIO()
+        model.save(buffer)
+        buffer.seek(0)
+        with pytest.raises(RuntimeError, match=r"rollout_kernel='torch' \(to SRL\(\.\.\.\) or SRL\.load"):
+            SRL.load(buffer)
+        buffer.seek(0)
+        assert not SRL.load(buffer, rollout_kernel="torch").actor.rollout_fused
+    finally:
+        # the next caller builds (or loads) the real one
+        fused_rollout._build.cache_clear()
 
 
 def test_the_build_error_names_the_fix(monkeypatch):

@@ -76,7 +76,7 @@ def _build(verbose: bool) -> ModuleType | RuntimeError:
         return RuntimeError(
             f"Could not build sb3-srl's fused CPU rollout kernel ({type(error).__name__}: {error}). It needs a C++17 "
             "compiler with OpenMP (g++ or clang++; set CXX to choose) and ninja (`pip install sb3-srl[fused]`). "
-            "Install them, or pass rollout_kernel='torch' to use the PyTorch implementation."
+            "Install them, or pass rollout_kernel='torch' (to SRL(...) or SRL.load(...)) to use the PyTorch implementation."
         )
 
 
@@ -109,8 +109,8 @@ def resolve_rollout_kernel(rollout_kernel: str, device: th.device, verbose: int 
         return False
     if device.type != "cpu":
         raise ValueError(
-            f"rollout_kernel='fused' is the CPU kernel, but the model trains on {device}: pass rollout_kernel='auto' "
-            "(the PyTorch implementation off the CPU) or device='cpu'."
+            f"rollout_kernel='fused' is the CPU kernel, but the model is on {device}: pass rollout_kernel='auto' (the "
+            "PyTorch implementation off the CPU; to SRL(...) or SRL.load(...)) or device='cpu'."
         )
     if verbose >= 1 and _build.cache_info().currsize == 0:
         print(f"Loading the fused CPU rollout kernel (built once per machine, cached in {_extensions_dir()})")
