@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import clang_format
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -33,3 +35,13 @@ def test_ruff_lint_and_format():
     for args in (["check", "."], ["format", "--check", "."]):
         out = subprocess.run([sys.executable, "-m", "ruff", *args], capture_output=True, text=True, cwd=ROOT)
         assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_cpp_sources_are_clang_formatted():
+    """The fused kernel's C++ in its style (sb3_srl/srl/csrc/.clang-format: Google's, 127 columns, as ruff's)."""
+    sources = sorted(str(path) for path in (ROOT / "sb3_srl" / "srl" / "csrc").glob("*.cpp"))
+    assert sources
+    # The clang-format wheel of the tests extra, whichever bin directory is on PATH
+    executable = clang_format.get_executable("clang-format")
+    out = subprocess.run([executable, "--dry-run", "--Werror", *sources], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stdout + out.stderr

@@ -1,10 +1,9 @@
 // The elementwise work of one step of the sequence actor's GRU rollout, forward and backward, fused into one pass
-// over each batch row (CPU, float32, optional bfloat16 copies for the products). sb3_srl/srl/rollout.py runs the
-// loop over steps and the matrix products; the maths are those of GRURolloutFunction's docstring, and the tests
-// check this path against the PyTorch one.
-#include <torch/extension.h>
-
+// over each batch row (CPU, float32, optional bfloat16 copies for the products). sb3_srl/srl/fused_rollout.py
+// runs the loop over steps and the matrix products; the maths are those of GRURolloutFunction's docstring
+// (sb3_srl/srl/rollout.py), and the tests check this path against the plain nn.GRUCell loop.
 #include <ATen/Parallel.h>
+#include <torch/extension.h>
 
 #include <algorithm>
 #include <cmath>
@@ -28,8 +27,6 @@ inline uint16_t float_to_bf16(float value) {
   const uint32_t rounded = (bits + 0x7FFFu + ((bits >> 16) & 1u)) >> 16;
   return value != value ? static_cast<uint16_t>(0x7FC0) : static_cast<uint16_t>(rounded);
 }
-
-// Row pointers are: with more arrays than GCC versions loops for, it would not vectorise them otherwise
 
 // The row loops over hidden units carry `omp simd`: they read and write more arrays than GCC checks for overlap
 // at run time, so it would not vectorise them otherwise (none overlap)
@@ -89,11 +86,11 @@ void forward_rows(const Gate* gates_h, const float* x, const float* weight_ih_t,
     for (int64_t b = begin; b < end; ++b) {
       const Gate* g = gates_h + b * gates;
       const float* xb = x + b * action_dim;
-      #pragma omp simd
+#pragma omp simd
       for (int64_t k = 0; k < 2 * hidden; ++k) {
         s[k] = load(g, k) + bias_rz[k];
       }
-      #pragma omp simd
+#pragma omp simd
       for (int64_t k = 0; k < hidden; ++k) {
         s[2 * hidden + k] = bias_in[k];
       }
@@ -101,13 +98,13 @@ void forward_rows(const Gate* gates_h, const float* x, const float* weight_ih_t,
       for (int64_t a = 0; a < action_dim; ++a) {
         const float xa = xb[a];
         const float* w = weight_ih_t + a * gates;
-        #pragma omp simd
+#pragma omp simd
         for (int64_t k = 0; k < gates; ++k) {
           s[k] += xa * w[k];
         }
       }
       float* rzb = rz + b * 2 * hidden;
-      #pragma omp simd
+#pragma omp simd
       for (int64_t k = 0; k < 2 * hidden; ++k) {
         rzb[k] = sigmoid_f32(s[k]);
       }
@@ -115,7 +112,7 @@ void forward_rows(const Gate* gates_h, const float* x, const float* weight_ih_t,
       float* nb = n + b * hidden;
       float* hnb = hidden_n + b * hidden;
       float* hob = h_new + b * hidden;
-      #pragma omp simd
+#pragma omp simd
       for (int64_t k = 0; k < hidden; ++k) {
         const float hn = load(g, 2 * hidden + k) + bias_hn[k];
         const float cand = tanh_f32(s[2 * hidden + k] + rzb[k] * hn);
@@ -125,7 +122,7 @@ void forward_rows(const Gate* gates_h, const float* x, const float* weight_ih_t,
       }
       if (h_new_bf16 != nullptr) {
         uint16_t* out = h_new_bf16 + b * hidden;
-        #pragma omp simd
+#pragma omp simd
         for (int64_t k = 0; k < hidden; ++k) {
           out[k] = float_to_bf16(hob[k]);
         }
@@ -245,27 +242,41 @@ void forward_step(const at::Tensor& gates_h, const at::Tensor& x, const at::Tens
   const auto f32 = at::kFloat;
   TORCH_CHECK(gates_h.scalar_type() == f32 || gates_h.scalar_type() == at::kBFloat16, "gates_h must be float32 or bfloat16");
   TORCH_CHECK(gates_h.is_contiguous() && gates_h.device().is_cpu(), "gates_h must be a contiguous CPU tensor");
-  for (const auto& [tensor, name] : {std::pair{x, "x"}, {weight_ih_t, "weight_ih_t"}, {bias_rz, "bias_rz"}, {bias_hn, "bias_hn"},
-                                     {bias_in, "bias_in"}, {h, "h"}, {weight_heads, "weight_heads"}, {bias_heads, "bias_heads"},
-                                     {noise, "noise"}, {rz, "rz"}, {n, "n"}, {hidden_n, "hidden_n"}, {h_new, "h_new"},
-                                     {heads, "heads"}, {action, "action"}}) {
+  for (const auto& [tensor, name] : {std::pair{x, "x"},
+                                     {weight_ih_t, "weight_ih_t"},
+                                     {bias_rz, "bias_rz"},
+                                     {bias_hn, "bias_hn"},
+                                     {bias_in, "bias_in"},
+                                     {h, "h"},
+                                     {weight_heads, "weight_heads"},
+                                     {bias_heads, "bias_heads"},
+                                     {noise, "noise"},
+                                     {rz, "rz"},
+                                     {n, "n"},
+                                     {hidden_n, "hidden_n"},
+                                     {h_new, "h_new"},
+                                     {heads, "heads"},
+                                     {action, "action"}}) {
     check(tensor, name, f32);
   }
   const int64_t batch = h.size(0), hidden = h.size(1), action_dim = x.size(1);
   TORCH_CHECK(gates_h.size(0) == batch && gates_h.size(1) == 3 * hidden, "gates_h must be (batch, 3 * hidden)");
-  TORCH_CHECK(weight_ih_t.size(0) == action_dim && weight_ih_t.size(1) == 3 * hidden, "weight_ih_t must be (action_dim, 3 * hidden)");
-  TORCH_CHECK(weight_heads.size(0) == 2 * action_dim && weight_heads.size(1) == hidden, "weight_heads must be (2 * action_dim, hidden)");
+  TORCH_CHECK(weight_ih_t.size(0) == action_dim && weight_ih_t.size(1) == 3 * hidden,
+              "weight_ih_t must be (action_dim, 3 * hidden)");
+  TORCH_CHECK(weight_heads.size(0) == 2 * action_dim && weight_heads.size(1) == hidden,
+              "weight_heads must be (2 * action_dim, hidden)");
   uint16_t* out_bf16 = nullptr;
   if (h_new_bf16.has_value()) {
     check(*h_new_bf16, "h_new_bf16", at::kBFloat16);
     out_bf16 = reinterpret_cast<uint16_t*>(h_new_bf16->data_ptr<at::BFloat16>());
   }
   const auto common = [&](auto* gates) {
-    forward_rows(gates, x.data_ptr<float>(), weight_ih_t.data_ptr<float>(), bias_rz.data_ptr<float>(), bias_hn.data_ptr<float>(),
-                 bias_in.data_ptr<float>(), h.data_ptr<float>(), weight_heads.data_ptr<float>(), bias_heads.data_ptr<float>(),
-                 noise.data_ptr<float>(), rz.data_ptr<float>(), n.data_ptr<float>(), hidden_n.data_ptr<float>(),
-                 h_new.data_ptr<float>(), out_bf16, heads.data_ptr<float>(), action.data_ptr<float>(), batch, hidden, action_dim,
-                 static_cast<float>(log_std_min), static_cast<float>(log_std_max));
+    forward_rows(gates, x.data_ptr<float>(), weight_ih_t.data_ptr<float>(), bias_rz.data_ptr<float>(),
+                 bias_hn.data_ptr<float>(), bias_in.data_ptr<float>(), h.data_ptr<float>(), weight_heads.data_ptr<float>(),
+                 bias_heads.data_ptr<float>(), noise.data_ptr<float>(), rz.data_ptr<float>(), n.data_ptr<float>(),
+                 hidden_n.data_ptr<float>(), h_new.data_ptr<float>(), out_bf16, heads.data_ptr<float>(),
+                 action.data_ptr<float>(), batch, hidden, action_dim, static_cast<float>(log_std_min),
+                 static_cast<float>(log_std_max));
   };
   if (gates_h.scalar_type() == f32) {
     common(gates_h.data_ptr<float>());
@@ -276,34 +287,47 @@ void forward_step(const at::Tensor& gates_h, const at::Tensor& x, const at::Tens
 }
 
 void backward_step(at::Tensor& grad_h, at::Tensor& grad_next_input, const at::Tensor& grad_action_direct,
-                   const at::Tensor& one_minus_a2, const at::Tensor& grad_raw_per_u, const std::optional<at::Tensor>& grad_raw_direct,
-                   const at::Tensor& weight_heads, const at::Tensor& h, const at::Tensor& rz, const at::Tensor& n,
-                   const at::Tensor& hidden_n, const at::Tensor& x, const at::Tensor& weight_ih_t, at::Tensor& grad_heads,
-                   at::Tensor& grad_gates, at::Tensor& sums) {
+                   const at::Tensor& one_minus_a2, const at::Tensor& grad_raw_per_u,
+                   const std::optional<at::Tensor>& grad_raw_direct, const at::Tensor& weight_heads, const at::Tensor& h,
+                   const at::Tensor& rz, const at::Tensor& n, const at::Tensor& hidden_n, const at::Tensor& x,
+                   const at::Tensor& weight_ih_t, at::Tensor& grad_heads, at::Tensor& grad_gates, at::Tensor& sums) {
   const auto f32 = at::kFloat;
-  for (const auto& [tensor, name] :
-       {std::pair{grad_h, "grad_h"}, {grad_next_input, "grad_next_input"}, {grad_action_direct, "grad_action_direct"},
-        {one_minus_a2, "one_minus_a2"}, {grad_raw_per_u, "grad_raw_per_u"}, {weight_heads, "weight_heads"}, {h, "h"}, {rz, "rz"},
-        {n, "n"}, {hidden_n, "hidden_n"}, {x, "x"}, {weight_ih_t, "weight_ih_t"}, {grad_heads, "grad_heads"}, {sums, "sums"}}) {
+  for (const auto& [tensor, name] : {std::pair{grad_h, "grad_h"},
+                                     {grad_next_input, "grad_next_input"},
+                                     {grad_action_direct, "grad_action_direct"},
+                                     {one_minus_a2, "one_minus_a2"},
+                                     {grad_raw_per_u, "grad_raw_per_u"},
+                                     {weight_heads, "weight_heads"},
+                                     {h, "h"},
+                                     {rz, "rz"},
+                                     {n, "n"},
+                                     {hidden_n, "hidden_n"},
+                                     {x, "x"},
+                                     {weight_ih_t, "weight_ih_t"},
+                                     {grad_heads, "grad_heads"},
+                                     {sums, "sums"}}) {
     check(tensor, name, f32);
   }
-  TORCH_CHECK(grad_gates.scalar_type() == f32 || grad_gates.scalar_type() == at::kBFloat16, "grad_gates must be float32 or bfloat16");
+  TORCH_CHECK(grad_gates.scalar_type() == f32 || grad_gates.scalar_type() == at::kBFloat16,
+              "grad_gates must be float32 or bfloat16");
   TORCH_CHECK(grad_gates.is_contiguous() && grad_gates.device().is_cpu(), "grad_gates must be a contiguous CPU tensor");
   const int64_t batch = h.size(0), hidden = h.size(1), action_dim = grad_next_input.size(1);
   const int64_t chunks = (batch + kGrainRows - 1) / kGrainRows;
   TORCH_CHECK(grad_gates.size(0) == batch && grad_gates.size(1) == 3 * hidden, "grad_gates must be (batch, 3 * hidden)");
-  TORCH_CHECK(weight_ih_t.size(0) == action_dim && weight_ih_t.size(1) == 3 * hidden, "weight_ih_t must be (action_dim, 3 * hidden)");
-  TORCH_CHECK(sums.numel() == chunks * (action_dim + 1) * 4 * hidden, "sums must hold (", chunks, ", action_dim + 1, 4 * hidden)");
+  TORCH_CHECK(weight_ih_t.size(0) == action_dim && weight_ih_t.size(1) == 3 * hidden,
+              "weight_ih_t must be (action_dim, 3 * hidden)");
+  TORCH_CHECK(sums.numel() == chunks * (action_dim + 1) * 4 * hidden, "sums must hold (", chunks,
+              ", action_dim + 1, 4 * hidden)");
   const float* raw_direct = nullptr;
   if (grad_raw_direct.has_value()) {
     check(*grad_raw_direct, "grad_raw_direct", f32);
     raw_direct = grad_raw_direct->data_ptr<float>();
   }
   const auto common = [&](auto* gates) {
-    backward_rows(grad_h.data_ptr<float>(), grad_next_input.data_ptr<float>(),
-                  grad_action_direct.data_ptr<float>(), one_minus_a2.data_ptr<float>(), grad_raw_per_u.data_ptr<float>(), raw_direct,
-                  weight_heads.data_ptr<float>(), h.data_ptr<float>(), rz.data_ptr<float>(), n.data_ptr<float>(),
-                  hidden_n.data_ptr<float>(), x.data_ptr<float>(), weight_ih_t.data_ptr<float>(), grad_heads.data_ptr<float>(), gates,
+    backward_rows(grad_h.data_ptr<float>(), grad_next_input.data_ptr<float>(), grad_action_direct.data_ptr<float>(),
+                  one_minus_a2.data_ptr<float>(), grad_raw_per_u.data_ptr<float>(), raw_direct, weight_heads.data_ptr<float>(),
+                  h.data_ptr<float>(), rz.data_ptr<float>(), n.data_ptr<float>(), hidden_n.data_ptr<float>(),
+                  x.data_ptr<float>(), weight_ih_t.data_ptr<float>(), grad_heads.data_ptr<float>(), gates,
                   sums.data_ptr<float>(), batch, hidden, action_dim);
   };
   if (grad_gates.scalar_type() == f32) {
