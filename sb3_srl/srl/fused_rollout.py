@@ -14,9 +14,8 @@ from types import ModuleType
 
 import torch as th
 from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
-from torch import nn
 
-from sb3_srl.srl.rollout import head_gradient_terms, squashed_log_prob
+from sb3_srl.srl.rollout import gru_rollout, head_gradient_terms, squashed_log_prob
 
 ROLLOUT_KERNELS = ("auto", "fused", "torch")
 SOURCE = Path(__file__).parent / "csrc" / "gru_rollout_cpu.cpp"
@@ -309,38 +308,5 @@ class FusedGRURolloutFunction(th.autograd.Function):
         return tuple(grad if need else None for grad, need in zip(grads, ctx.needs_input_grad))  # type: ignore[attr-defined]
 
 
-def fused_gru_rollout(
-    gru: nn.GRUCell,
-    mu: nn.Linear,
-    log_std: nn.Linear,
-    h0: th.Tensor,
-    prev_action: th.Tensor,
-    noise: th.Tensor,
-    bf16: bool = False,
-) -> tuple[th.Tensor, th.Tensor]:
-    """
-    :func:`~sb3_srl.srl.rollout.gru_rollout` through the fused CPU kernel (float32 CPU tensors).
-
-    :param gru: The actor's GRU cell
-    :param mu: Mean head
-    :param log_std: Log-std head (clamped to SB3's bounds)
-    :param h0: Initial hidden state, shape (batch, hidden)
-    :param prev_action: Scaled action before the decision, shape (batch, action_dim)
-    :param noise: Standard normal noise, shape (n_actions, batch, action_dim); zeros for the deterministic rollout
-    :param bf16: The hidden-side products in bfloat16 (fp32 accumulation), for ``precision="bf16"``
-    :return: Scaled actions (batch, n_actions, action_dim) and their log-probs (batch, n_actions)
-    """
-    return FusedGRURolloutFunction.apply(  # type: ignore[no-any-return]
-        h0,
-        prev_action,
-        noise,
-        gru.weight_ih,
-        gru.weight_hh,
-        gru.bias_ih,
-        gru.bias_hh,
-        mu.weight,
-        mu.bias,
-        log_std.weight,
-        log_std.bias,
-        bf16,
-    )
+#: :func:`~sb3_srl.srl.rollout.gru_rollout` through the fused CPU kernel (float32 CPU tensors)
+fused_gru_rollout = functools.partial(gru_rollout, function=FusedGRURolloutFunction)
