@@ -2,7 +2,8 @@
 Where SRL's training time goes: milliseconds per critic, model and actor update, against one SAC update;
 the GRU rollout node against the plain ``nn.GRUCell`` loop it replaces; and the floor the matrix products
 alone set: the FLOPs of one gradient step (counted by a torch dispatch mode, per input dtype) at the best
-matrix-product rate measured on this machine in that dtype.
+matrix-product rate measured on this machine in that dtype; last, the actor update's time by kind of work
+(matrix products, the fused kernel, ReLU passes, copies and casts, the rest) and its products' GFLOP/s.
 
     python benchmarks/profile_step.py --threads 1 --seq-len 16
     python benchmarks/profile_step.py --threads 1 --seq-len 16 --precision bf16   # SRL and SAC in bf16
@@ -18,7 +19,16 @@ import time
 
 import torch as th
 from malloc_tuning import malloc_setting
+from torch.profiler import ProfilerActivity, profile
 from torch.utils._python_dispatch import TorchDispatchMode
+
+#: The kinds of work a profiled call's self time is split into, by operator name (the rest is "other")
+KINDS = {
+    "matrix products": ("aten::mm", "aten::addmm", "aten::addmm_", "aten::bmm", "aten::baddbmm"),
+    "fused rollout kernel (C++ steps, their loop)": ("FusedGRURolloutFunction", "FusedGRURolloutFunctionBackward"),
+    "ReLU forward and backward": ("aten::clamp_min", "aten::relu", "aten::relu_", "aten::threshold_backward"),
+    "copies and casts": ("aten::copy_", "aten::_to_copy", "aten::cat", "aten::clone"),
+}
 
 
 def timeit(call, n: int = 10, rounds: int = 5) -> float:
@@ -60,6 +70,22 @@ def matmul_gflop(call) -> dict[th.dtype, float]:
     with MatmulCounter() as counter:
         call()
     return {dtype: flops / 1e9 for dtype, flops in counter.flops.items()}
+
+
+def time_by_kind(call, n: int = 10) -> tuple[dict[str, float], float]:
+    """
+    :return: Milliseconds of self time per call by kind of work (:data:`KINDS`, then "other"), under torch.profiler,
+        and the milliseconds per call without it
+    """
+    plain_ms = timeit(call, n=n)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(n):
+            call()
+    kind_of = {name: kind for kind, names in KINDS.items() for name in names}
+    times = dict.fromkeys([*KINDS, "other"], 0.0)
+    for event in prof.key_averages():
+        times[kind_of.get(event.key, "other")] += event.self_cpu_time_total / n / 1000
+    return times, plain_ms
 
 
 def matmul_rate(dtype: th.dtype) -> float:
@@ -172,6 +198,15 @@ def main() -> None:
         print(f"Best {name} matrix-product rate here {rate:8.1f} GFLOP/s ({th.get_num_threads()} thread(s))")
     print(f"SRL floor (products only, at those rates) {floor_ms:6.2f} ms per gradient step")
     print(f"Best SRL/SAC step-speed ratio with SAC as measured: {sac_ms / floor_ms:.2f} (measured: {sac_ms / srl_ms:.2f})")
+
+    # What the actor update spends its time on, and how fast its products run against the best rate above
+    times, plain_ms = time_by_kind(lambda: model._actor_step(data, ent_coef))
+    actor_gflop = sum(matmul_gflop(lambda: model._actor_step(data, ent_coef)).values())
+    profiled_ms = sum(times.values())
+    print(f"\nSRL actor update by kind of work (torch.profiler self time; {profiled_ms:.2f} ms profiled, {plain_ms:.2f} not)")
+    for kind, ms in times.items():
+        print(f"  {kind:44s} {ms:7.2f} ms {100 * ms / profiled_ms:5.1f}%")
+    print(f"  its products: {actor_gflop:.3f} GFLOP at {actor_gflop / times['matrix products'] * 1000:.0f} GFLOP/s")
 
 
 if __name__ == "__main__":

@@ -410,6 +410,7 @@ def summary(args: argparse.Namespace) -> None:
         "paper FAS",
         "final: return at ASL 1",
         "final: return at ASL 30",
+        "return at J from budget/3 on",
         "train s/run",
     ]
     lines = [f"| {env_id} | " + " | ".join(columns) + " |", "|" + " --- |" * (len(columns) + 1)]
@@ -417,6 +418,9 @@ def summary(args: argparse.Namespace) -> None:
         rs = groups[(algo, j, tag)]
         final, best = np.array([r["fas_final"] for r in rs]), np.array([r["fas_best"] for r in rs])
         returns = np.array([r["mean_returns_final"] for r in rs])
+        # The learning curve's level and swing, every seed's evaluations pooled: it separates training effects
+        # from the draw of where the last evaluation lands
+        late = np.array([c["return_at_j"] for r in rs for c in r["curve"] if c["step"] >= r["budget"] / 3])
         # bf16 is the paper's method at another precision (docs/results.md), so it keeps the paper's column
         paper_value = None if method_tag(rs[0]) else paper.get((algo.removesuffix("-trained"), j))
         cells = [
@@ -428,6 +432,7 @@ def summary(args: argparse.Namespace) -> None:
             "" if paper_value is None else f"{paper_value:.2f}",
             f"{returns[:, 0].mean():.0f}",
             f"{returns[:, -1].mean():.0f}",
+            f"{late.mean():.0f} +- {late.std(ddof=0):.0f}",
             f"{np.mean([r['train_wall_clock_s'] for r in rs]):.0f}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
@@ -439,7 +444,8 @@ def summary(args: argparse.Namespace) -> None:
         f"\nBudget {first['budget']} primitive steps, learning_starts {first['learning_starts']}, evaluation every "
         f"{first['eval_freq']} steps ({first['eval_episodes']} episodes, at the training J and at ASL 1); FAS of the "
         f"model learn() returned and of the checkpoint with the best evaluation return at J ({first['fas_episodes']} "
-        f"episodes per ASL); mean +- population std over seeds. torch threads per run: {first['torch_threads']}. "
+        f"episodes per ASL); mean +- population std over seeds; the return at J of every evaluation from a third of "
+        f"the budget, all seeds pooled, mean +- std. torch threads per run: {first['torch_threads']}. "
         f"Machine: {machine['machine']}; torch {machine['torch']}, SB3 {machine['stable_baselines3']}.\n"
     )
     with open(os.path.join(args.out, "summary.md"), "w") as f:

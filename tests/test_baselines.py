@@ -165,6 +165,10 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
     summary = (out / "summary.md").read_text()
     assert "| SRL-2 | 2 | 1 |" in summary and "| online planning-2 |" in summary and "| chunked SAC-2 |" in summary
     assert "FAS, final model | FAS, best checkpoint" in summary and "| SRL-2, actor average | 2 | 1 |" in summary
+    # the learning curve's level: the return at J of the evaluations from a third of the budget on (both here)
+    late = np.array([point["return_at_j"] for point in record["curve"]])
+    average_row = next(line for line in summary.splitlines() if line.startswith("| SRL-2, actor average |"))
+    assert f"| {late.mean():.0f} +- {late.std():.0f} |" in average_row
     for plot in ("fas_vs_asl.png", "learning_curves.png"):
         assert (out / plot).read_bytes().startswith(b"\x89PNG")
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
