@@ -74,6 +74,8 @@ def matmul_gflop(call) -> dict[th.dtype, float]:
 
 def time_by_kind(call, n: int = 10) -> tuple[dict[str, float], float]:
     """
+    :param call: What to time, called with no arguments
+    :param n: Calls per measurement, profiled and not
     :return: Milliseconds of self time per call by kind of work (:data:`KINDS`, then "other"), under torch.profiler,
         and the milliseconds per call without it
     """
