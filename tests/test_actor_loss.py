@@ -21,6 +21,13 @@ class FixedModel(nn.Module):
     def forward(self, obs, actions):
         return self.scale * obs + 0.5 * actions.sum(dim=1, keepdim=True)
 
+    def rollout(self, obs, actions, dtype=th.float32):
+        # DynamicsModel's interface: the states along a sequence, each from the one before
+        states = [obs]
+        for j in range(actions.shape[1]):
+            states.append(self(states[-1], actions[:, j]))
+        return states[1:]
+
 
 def by_hand_gru(x, h, cell: nn.GRUCell):
     # The GRU equations, written out (PyTorch's gate order: reset, update, new)

@@ -148,3 +148,20 @@ def test_fp32_mixed_precision_sac_is_sb3_sac():
         weights.append(model.policy.state_dict())
     for name, value in weights[0].items():
         assert th.equal(weights[1][name], value), name
+
+
+@pytest.mark.parametrize("dtype", [th.float32, th.bfloat16])
+def test_model_rollout_is_the_autocast_loop(dtype):
+    """The weights cast once per sequence: bit for bit what autocast gives step by step, states and their gradients."""
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seed=0).dynamics_trainer.dynamics_target
+    gen = th.Generator().manual_seed(0)
+    observations = th.randn(64, 3, generator=gen)
+    actions = (th.rand(64, 7, 1, generator=gen) * 2 - 1).requires_grad_(True)
+    states = [observations]
+    with th.autocast("cpu", dtype=th.bfloat16, enabled=dtype == th.bfloat16):
+        for j in range(actions.shape[1]):
+            states.append(model(states[-1], actions[:, j]).float())
+    rolled = model.rollout(observations, actions, dtype)
+    assert all(th.equal(a, b) for a, b in zip(rolled, states[1:]))
+    grad_loop, grad_rolled = (th.autograd.grad(th.stack(s).sum(), actions)[0] for s in (states[1:], rolled))
+    assert th.equal(grad_rolled, grad_loop)

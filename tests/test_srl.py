@@ -378,3 +378,14 @@ def test_srl_termination_model_save_load(tmp_path):
         SRL.load(tmp_path / "m.zip", termination_model=False)
     with pytest.raises(ValueError, match="`termination_model` must be True or False"):
         SRL("MlpSequencePolicy", "Pendulum-v1", termination_model="yes")
+
+
+def test_adam_is_fused_unless_the_optimizer_is_chosen():
+    """PyTorch's fused Adam by default (the same update, fewer passes); a user's optimizer_kwargs are kept as given."""
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seed=0)
+    optimizers = [model.actor.optimizer, model.critic.optimizer, model.dynamics_trainer.optimizer]
+    assert all(optimizer.defaults["fused"] for optimizer in optimizers)
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", policy_kwargs=dict(optimizer_kwargs=dict(eps=1e-5)), seed=0)
+    assert not model.critic.optimizer.defaults["fused"] and model.critic.optimizer.defaults["eps"] == 1e-5
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", policy_kwargs=dict(optimizer_class=th.optim.RMSprop), seed=0)
+    assert isinstance(model.actor.optimizer, th.optim.RMSprop)

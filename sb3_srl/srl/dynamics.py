@@ -1,5 +1,6 @@
 """The learned dynamics model, its trainer (owned by SRL) and a model-learning callback to fit one next to SAC."""
 
+import functools
 import io
 import pathlib
 from collections.abc import Sequence
@@ -75,6 +76,38 @@ class DynamicsModel(nn.Module):
         out = self.net(th.cat([obs.flatten(1).float(), actions.flatten(1).float()], dim=1))
         return out.view(-1, *self.obs_shape)
 
+    def rollout(self, obs: th.Tensor, actions: th.Tensor, dtype: th.dtype = th.float32) -> list[th.Tensor]:
+        """
+        The states an open-loop action sequence leads to, each predicted from the one before.
+
+        The linear layers run in ``dtype`` with their weights cast once for the whole sequence: what autocast
+        computes at each step, without recasting the weights (autocast caches casts only of weights that require
+        gradients, and a target model's do not).
+
+        :param obs: the first states, shape (batch, *obs_shape)
+        :param actions: scaled actions, shape (batch, n, action_dim)
+        :param dtype: the dtype of the products (``th.bfloat16`` for SRL's ``precision="bf16"``)
+        :return: the n predicted states s~_1 .. s~_n, float32, each of shape (batch, *obs_shape)
+        """
+        if dtype == th.float32:
+            layers = list(self.net)
+        else:
+            # Casts that keep the graph: with backprop_through_model the states carry the actions' gradient
+            layers = [
+                functools.partial(F.linear, weight=layer.weight.to(dtype), bias=layer.bias.to(dtype))
+                if isinstance(layer, nn.Linear)
+                else layer
+                for layer in self.net
+            ]
+        states, state = [], obs.flatten(1).float()
+        for j in range(actions.shape[1]):
+            x = th.cat([state, actions[:, j].flatten(1).float()], dim=1).to(dtype)
+            for layer in layers:
+                x = layer(x)
+            state = x.float()
+            states.append(state.view(-1, *self.obs_shape))
+        return states
+
 
 class TerminationModel(nn.Module):
     """
@@ -113,6 +146,8 @@ class DynamicsModelTrainer:
     :param tau: Soft-update coefficient of the target model
     :param device: Torch device
     :param termination: Also learn a :class:`TerminationModel` (same hidden layers and learning rate)
+
+    Both are fitted with PyTorch's fused Adam (``fused=True``: the same update in one pass over each tensor).
     """
 
     def __init__(
@@ -138,12 +173,12 @@ class DynamicsModelTrainer:
         self.dynamics_target = DynamicsModel(observation_space, action_space, self.net_arch).to(device)
         self.dynamics_target.load_state_dict(self.dynamics.state_dict())
         self.dynamics_target.requires_grad_(False)
-        self.optimizer = th.optim.Adam(self.dynamics.parameters(), lr=learning_rate)
+        self.optimizer = th.optim.Adam(self.dynamics.parameters(), lr=learning_rate, fused=True)
         self.termination: TerminationModel | None = None
         self.termination_optimizer: th.optim.Optimizer | None = None
         if termination:
             self.termination = TerminationModel(observation_space, self.net_arch).to(device)
-            self.termination_optimizer = th.optim.Adam(self.termination.parameters(), lr=learning_rate)
+            self.termination_optimizer = th.optim.Adam(self.termination.parameters(), lr=learning_rate, fused=True)
         self.device = device
         # "bf16": the model's products in bfloat16 (SRL sets it from its own ``precision``)
         self.precision = "fp32"

@@ -18,7 +18,8 @@ from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
 from sb3_srl.srl.rollout import gru_rollout, head_gradient_terms, squashed_log_prob
 
 ROLLOUT_KERNELS = ("auto", "fused", "torch")
-SOURCE = Path(__file__).parent / "csrc" / "gru_rollout_cpu.cpp"
+# The extension: the rollout steps, the frozen critic's passes and the module binding them (kernels.h declares them)
+SOURCES = [Path(__file__).parent / "csrc" / name for name in ("gru_rollout_cpu.cpp", "frozen_mlp_cpu.cpp", "module.cpp")]
 # Rows per chunk of the kernel's gradient sums (kGrainRows in the C++ source)
 CHUNK_ROWS = 16
 # A build takes about a minute; a lock file this old was left by one that did not finish
@@ -66,7 +67,7 @@ def _build(verbose: bool) -> ModuleType | RuntimeError:
     try:
         return cpp_extension.load(
             name=name,
-            sources=[str(SOURCE)],
+            sources=[str(source) for source in SOURCES],
             extra_cflags=flags,
             extra_ldflags=["-fopenmp"],
             verbose=verbose,

@@ -155,7 +155,9 @@ class SequencePolicy(BasePolicy):
     :param features_extractor_kwargs: Keyword arguments to pass to the features extractor
     :param normalize_images: Whether to normalize images or not, dividing by 255.0
     :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
-    :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
+    :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer;
+        ``None`` with Adam: ``dict(fused=True)``, PyTorch's fused Adam (the same update in one pass over each
+        tensor instead of a dozen operations, on CPU and GPU; measured effect: docs/performance.md)
     :param n_critics: Number of critic networks to create
     :param share_features_extractor: Whether to share the features extractor between actor and critic
     :param actor_ema: Also keep ``actor_ema``, an exponential moving average of the actor's weights (SRL's
@@ -184,6 +186,8 @@ class SequencePolicy(BasePolicy):
         share_features_extractor: bool = False,
         actor_ema: bool = False,
     ):
+        if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
+            optimizer_kwargs = dict(fused=True)
         super().__init__(
             observation_space,
             action_space,

@@ -26,6 +26,7 @@ from sb3_srl.common.precision import PRECISIONS, matmul_precision, resolve_preci
 from sb3_srl.common.utils import check_finite_input, check_positive_int
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
 from sb3_srl.srl.dynamics import DynamicsModelTrainer, check_dynamics_args
+from sb3_srl.srl.frozen_critic import frozen_critic_q, fusable_critic
 from sb3_srl.srl.fused_rollout import ROLLOUT_KERNELS, resolve_rollout_kernel
 from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
 
@@ -223,12 +224,14 @@ class SRL(SAC):
         states, losses, log-probs, TD targets, Q outputs and entropy coefficient; acting stays fp32. Where the
         device has no native bf16 (CPU without AVX512-BF16/AMX, GPU before Ampere) it warns and trains in fp32.
         Measured effect: docs/performance.md
-    :param rollout_kernel: how training runs the actor's GRU rollout: ``"fused"``, a C++ kernel per step for CPU
-        training (compiled with the machine's C++ compiler on first use, about a minute, then cached; needs a
-        compiler with OpenMP and ninja, ``pip install sb3-srl[fused]``); ``"torch"``, the PyTorch implementation;
-        ``"auto"``, the fused kernel when training on CPU where it builds, else (with a warning if it does not
-        build) the PyTorch one. The same maths either way (to float32 rounding); acting is unaffected.
-        Measured effect: docs/performance.md
+    :param rollout_kernel: how training runs the actor's GRU rollout and the actor update's critic evaluations:
+        ``"fused"``, C++ kernels for CPU training: one pass per GRU step, and the frozen critic's input gradient
+        only, with each layer's bias and ReLU in one pass (for a ReLU MLP critic; others go through autograd).
+        They are compiled with the machine's C++ compiler on first use (about a minute, then cached) and need a
+        compiler with OpenMP and ninja (``pip install sb3-srl[fused]``); ``"torch"``, the PyTorch implementation;
+        ``"auto"``, the fused kernels when training on CPU where they build, else (with a warning if they do not
+        build) the PyTorch one. The same maths either way (to float32 rounding; in bf16, to its resolution);
+        acting is unaffected. Measured effect: docs/performance.md
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -498,17 +501,20 @@ class SRL(SAC):
             probability that the episode is still running at s~_j (ones without ``termination_model``), both
             of shape (batch, J)
         """
-        states = [observations.float()]
         target_model = self.dynamics_trainer.dynamics_target
+        dtype = th.bfloat16 if self.precision == "bf16" else th.float32
         # The paper's states carry no gradient; with backprop_through_model they keep the actions' graph
-        with th.set_grad_enabled(self.backprop_through_model and th.is_grad_enabled()), self._matmul_precision():
-            for j in range(actions.shape[1] - 1):
-                states.append(target_model(states[-1], actions[:, j]).float())
+        with th.set_grad_enabled(self.backprop_through_model and th.is_grad_enabled()):
+            states = [observations.float(), *target_model.rollout(observations, actions[:, :-1], dtype)]
         # All J (state, action) pairs through the critic in one call
         sequence_states = th.stack(states, dim=1)
-        with self._matmul_precision():
-            q_values = self.critic(sequence_states.flatten(0, 1), actions.flatten(0, 1))
-        min_q = th.min(th.cat(q_values, dim=1).float(), dim=1).values.view(actions.shape[0], actions.shape[1])
+        if self.actor.rollout_fused and fusable_critic(self.critic):
+            # The actor update's frozen critic: its input gradient only, through the fused CPU passes
+            q_values = frozen_critic_q(self.critic, sequence_states.flatten(0, 1), actions.flatten(0, 1), dtype)
+        else:
+            with self._matmul_precision():
+                q_values = th.cat(self.critic(sequence_states.flatten(0, 1), actions.flatten(0, 1)), dim=1)
+        min_q = th.min(q_values.float(), dim=1).values.view(actions.shape[0], actions.shape[1])
         return min_q, self.dynamics_trainer.survival(sequence_states.detach())
 
     def _matmul_precision(self) -> contextlib.AbstractContextManager:

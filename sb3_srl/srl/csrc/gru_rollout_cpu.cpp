@@ -2,37 +2,21 @@
 // over each batch row (CPU, float32, optional bfloat16 copies for the products). sb3_srl/srl/fused_rollout.py
 // runs the loop over steps and the matrix products; the maths are those of GRURolloutFunction's docstring
 // (sb3_srl/srl/rollout.py), and the tests check this path against the plain nn.GRUCell loop.
+#include "kernels.h"
+
 #include <ATen/Parallel.h>
-#include <torch/extension.h>
 
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <vector>
 
+using namespace sb3_srl;
+
 namespace {
 
 // Rows per task: a row is a few thousand flops, so small chunks already amortise the thread pool
 constexpr int64_t kGrainRows = 16;
-
-// __builtin_bit_cast (GCC >= 11, clang >= 9) rather than memcpy, which keeps the loops from vectorising
-inline float bf16_to_float(uint16_t value) { return __builtin_bit_cast(float, static_cast<uint32_t>(value) << 16); }
-
-inline float load(const float* values, int64_t i) { return values[i]; }
-inline float load(const uint16_t* values, int64_t i) { return bf16_to_float(values[i]); }
-
-// Round to nearest even, as PyTorch's float -> bfloat16 conversion (NaN stays NaN)
-inline uint16_t float_to_bf16(float value) {
-  const uint32_t bits = __builtin_bit_cast(uint32_t, value);
-  const uint32_t rounded = (bits + 0x7FFFu + ((bits >> 16) & 1u)) >> 16;
-  return value != value ? static_cast<uint16_t>(0x7FC0) : static_cast<uint16_t>(rounded);
-}
-
-// The row loops over hidden units carry `omp simd`: they read and write more arrays than GCC checks for overlap
-// at run time, so it would not vectorise them otherwise (none overlap)
-
-inline void store(float* values, int64_t i, float value) { values[i] = value; }
-inline void store(uint16_t* values, int64_t i, float value) { values[i] = float_to_bf16(value); }
 
 // exp, tanh and sigmoid written without calls or branches so that the compiler vectorises the row loops
 // (Cephes' single-precision polynomials, within a few float32 ulp of libm)
@@ -68,11 +52,6 @@ inline float tanh_f32(float x) {
   return a < 0.625f ? small : large;
 }
 
-void check(const at::Tensor& tensor, const char* name, at::ScalarType dtype) {
-  TORCH_CHECK(tensor.device().is_cpu(), name, " must be on the CPU");
-  TORCH_CHECK(tensor.scalar_type() == dtype, name, " must be ", c10::toString(dtype), ", got ", tensor.scalar_type());
-  TORCH_CHECK(tensor.is_contiguous(), name, " must be contiguous");
-}
 
 template <typename Gate>
 void forward_rows(const Gate* gates_h, const float* x, const float* weight_ih_t, const float* bias_rz, const float* bias_hn,
@@ -335,9 +314,4 @@ void backward_step(at::Tensor& grad_h, at::Tensor& grad_next_input, const at::Te
   } else {
     common(reinterpret_cast<uint16_t*>(grad_gates.data_ptr<at::BFloat16>()));
   }
-}
-
-PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
-  m.def("forward_step", &forward_step, "One rollout step's gates, new hidden state, heads and action, fused");
-  m.def("backward_step", &backward_step, "One rollout step's head and gate gradients, fused");
 }
