@@ -3,7 +3,8 @@ Where SRL's training time goes: milliseconds per critic, model and actor update,
 the GRU rollout node against the plain ``nn.GRUCell`` loop it replaces; and the floor the matrix products
 alone set: the FLOPs of one gradient step (counted by a torch dispatch mode, per input dtype) at the best
 matrix-product rate measured on this machine in that dtype; last, the actor update's time by kind of work
-(matrix products, the fused kernel, ReLU passes, copies and casts, the rest) and its products' GFLOP/s.
+(matrix products, the fused rollout kernel, the fused critic passes, ReLU passes, copies and casts, the rest)
+and its products' GFLOP/s.
 
     python benchmarks/profile_step.py --threads 1 --seq-len 16
     python benchmarks/profile_step.py --threads 1 --seq-len 16 --precision bf16   # SRL and SAC in bf16
@@ -26,6 +27,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 KINDS = {
     "matrix products": ("aten::mm", "aten::addmm", "aten::addmm_", "aten::bmm", "aten::baddbmm"),
     "fused rollout kernel (C++ steps, their loop)": ("FusedGRURolloutFunction", "FusedGRURolloutFunctionBackward"),
+    "fused critic passes (C++, and their Python)": ("FrozenCriticFunction", "FrozenCriticFunctionBackward"),
     "ReLU forward and backward": ("aten::clamp_min", "aten::relu", "aten::relu_", "aten::threshold_backward"),
     "copies and casts": ("aten::copy_", "aten::_to_copy", "aten::cat", "aten::clone"),
 }

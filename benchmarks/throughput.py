@@ -37,7 +37,15 @@ def touch_unused_buffer(buffer) -> None:
             value[buffer.pos :] = 0
 
 
-def make_model(algo: str, j: int, env_id: str, precision: str, rollout_kernel: str, buffer_size: int = 1_000_000) -> Any:
+def make_model(
+    algo: str,
+    j: int,
+    env_id: str,
+    precision: str,
+    rollout_kernel: str,
+    buffer_size: int = 1_000_000,
+    sac_fused_adam: bool = False,
+) -> Any:
     """
     :param algo: ``"sac"`` (SB3 SAC with the precision option) or ``"srl"``
     :param j: SRL's seq_len (ignored for SAC)
@@ -45,6 +53,7 @@ def make_model(algo: str, j: int, env_id: str, precision: str, rollout_kernel: s
     :param precision: ``"fp32"`` or ``"bf16"``
     :param rollout_kernel: SRL's ``rollout_kernel`` (ignored for SAC)
     :param buffer_size: Replay buffer size
+    :param sac_fused_adam: SAC with PyTorch's fused Adam (SRL's default), not SB3's default Adam
     :return: The model, on CPU, seed 0, ``LEARNING_STARTS`` random steps before training, one update per env step
     """
     from sb3_srl import SRL
@@ -52,7 +61,8 @@ def make_model(algo: str, j: int, env_id: str, precision: str, rollout_kernel: s
 
     common = dict(learning_starts=LEARNING_STARTS, buffer_size=buffer_size, seed=0, device="cpu")
     if algo == "sac":
-        return MixedPrecisionSAC("MlpPolicy", env_id, precision=precision, **common)
+        policy_kwargs = dict(optimizer_kwargs=dict(fused=True)) if sac_fused_adam else None
+        return MixedPrecisionSAC("MlpPolicy", env_id, precision=precision, policy_kwargs=policy_kwargs, **common)
     return SRL(
         "MlpSequencePolicy",
         env_id,

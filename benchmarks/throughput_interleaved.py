@@ -6,6 +6,7 @@ rotated each round), so that each round's ratio to SAC fp32 compares runs a few 
 
     python benchmarks/throughput_interleaved.py --envs Pendulum-v1 Hopper-v5 --threads 1
     python benchmarks/throughput_interleaved.py --configs sac:fp32 srl16:bf16:fused srl16:bf16:torch
+    python benchmarks/throughput_interleaved.py --configs sac:fp32 sac:fp32:fusedadam srl16:bf16:fused
 """
 
 import argparse
@@ -17,20 +18,23 @@ import numpy as np
 from malloc_tuning import malloc_setting
 from throughput import LEARNING_STARTS, make_model
 
-DEFAULT_CONFIGS = ["sac:fp32", "sac:bf16", "srl16:fp32:fused", "srl16:bf16:torch", "srl16:bf16:fused"]
+DEFAULT_CONFIGS = ["sac:fp32", "sac:fp32:fusedadam", "sac:bf16", "srl16:bf16:fused", "srl16:fp32:fused"]
 
 
 def parse_config(config: str) -> tuple[str, int, str, str]:
     """
-    :param config: ``sac:PRECISION`` or ``srlJ:PRECISION:KERNEL``, e.g. ``srl16:bf16:fused``
-    :return: algo, J, precision, rollout kernel
+    :param config: ``sac:PRECISION``, ``sac:PRECISION:fusedadam`` (SAC with SRL's fused Adam) or
+        ``srlJ:PRECISION:KERNEL``, e.g. ``srl16:bf16:fused``
+    :return: algo, J, precision, rollout kernel (for SAC ``"-"`` or ``"fusedadam"``)
     """
     parts = config.split(":")
-    if parts[0] == "sac" and len(parts) == 2:
-        return "sac", 1, parts[1], "-"
+    if parts[0] == "sac" and (len(parts) == 2 or (len(parts) == 3 and parts[2] == "fusedadam")):
+        return "sac", 1, parts[1], parts[2] if len(parts) == 3 else "-"
     if parts[0].startswith("srl") and len(parts) == 3:
         return "srl", int(parts[0][3:]), parts[1], parts[2]
-    raise ValueError(f"bad configuration {config!r}: use sac:PRECISION or srlJ:PRECISION:KERNEL (e.g. srl16:bf16:fused)")
+    raise ValueError(
+        f"bad configuration {config!r}: use sac:PRECISION[:fusedadam] or srlJ:PRECISION:KERNEL (e.g. srl16:bf16:fused)"
+    )
 
 
 def worker(env_id: str, threads: str, configs: list[str], chunk: int, rounds: int) -> None:
@@ -41,7 +45,7 @@ def worker(env_id: str, threads: str, configs: list[str], chunk: int, rounds: in
     models = []
     for config in configs:
         algo, j, precision, kernel = parse_config(config)
-        model = make_model(algo, j, env_id, precision, kernel)
+        model = make_model(algo, j, env_id, precision, kernel, sac_fused_adam=kernel == "fusedadam")
         model.learn(LEARNING_STARTS + chunk)  # random steps, then a first chunk of updates as warm-up
         models.append(model)
     speeds = np.zeros((rounds, len(models)))
