@@ -112,6 +112,8 @@ def worker(
         "env": env_id,
         "threads": th.get_num_threads(),
         "steps_per_s": updates / elapsed,
+        "updates": updates,
+        "buffer_size": buffer_size,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "malloc": malloc_setting(),
         **latencies,
@@ -211,6 +213,13 @@ def main() -> None:
             json.dump(results, f, indent=1)
 
     keys = ("env", "threads", "algo", "j", "precision", "rollout_kernel")
+    if args.from_json:
+        # What the files hold, not what this command line would have measured
+        measured = {(r["algo"], r["j"], r["precision"], r["rollout_kernel"]) for r in results}
+        configurations = sorted(measured, key=lambda c: (c[0] != "sac", c[1], c[2] != "fp32", c[3]))
+        args.envs = list(dict.fromkeys(r["env"] for r in results))
+        args.updates = results[0].get("updates", "?")
+        args.buffer_size = results[0].get("buffer_size", "?")
     rounds = max(Counter(tuple(r[key] for key in keys) for r in results).values())
     mallocs = ", ".join(sorted({r.get("malloc", malloc_setting()) for r in results}))
     print(
