@@ -39,7 +39,8 @@ def test_ruff_lint_and_format():
 
 def test_cpp_sources_are_clang_formatted():
     """The fused kernel's C++ in its style (sb3_srl/srl/csrc/.clang-format: Google's, 127 columns, as ruff's)."""
-    sources = sorted(str(path) for path in (ROOT / "sb3_srl" / "srl" / "csrc").glob("*.cpp"))
+    csrc = ROOT / "sb3_srl" / "srl" / "csrc"
+    sources = sorted(str(path) for path in [*csrc.glob("*.cpp"), *csrc.glob("*.h")])
     assert sources
     # The clang-format wheel of the tests extra, whichever bin directory is on PATH
     executable = clang_format.get_executable("clang-format")

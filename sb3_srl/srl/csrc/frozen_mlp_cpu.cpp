@@ -139,7 +139,8 @@ at::Tensor relu_grad_outer(const at::Tensor& grad_q, const at::Tensor& weight_ou
 void relu_grad_mask(at::Tensor& grad, const at::Tensor& h) {
   check_rows(grad, "grad");
   check_rows(h, "h");
-  TORCH_CHECK(grad.sizes() == h.sizes() && grad.scalar_type() == h.scalar_type(), "grad and h must have the same shape and dtype");
+  TORCH_CHECK(grad.sizes() == h.sizes() && grad.scalar_type() == h.scalar_type(),
+              "grad and h must have the same shape and dtype");
   with_rows(grad, [&](auto* data) {
     using T = std::remove_pointer_t<decltype(data)>;
     relu_grad_mask_rows(data, reinterpret_cast<const T*>(h.data_ptr()), grad.size(0), grad.size(1));

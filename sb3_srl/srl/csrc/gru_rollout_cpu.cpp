@@ -2,14 +2,14 @@
 // over each batch row (CPU, float32, optional bfloat16 copies for the products). sb3_srl/srl/fused_rollout.py
 // runs the loop over steps and the matrix products; the maths are those of GRURolloutFunction's docstring
 // (sb3_srl/srl/rollout.py), and the tests check this path against the plain nn.GRUCell loop.
-#include "kernels.h"
-
 #include <ATen/Parallel.h>
 
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <vector>
+
+#include "kernels.h"
 
 using namespace sb3_srl;
 
@@ -51,7 +51,6 @@ inline float tanh_f32(float x) {
   const float large = std::copysign(1.0f - 2.0f / (exp_f32(2.0f * a) + 1.0f), x);
   return a < 0.625f ? small : large;
 }
-
 
 template <typename Gate>
 void forward_rows(const Gate* gates_h, const float* x, const float* weight_ih_t, const float* bias_rz, const float* bias_hn,
