@@ -1,7 +1,5 @@
 """The actor update's frozen critic through the fused CPU passes: the same Q-values and input gradients as autograd."""
 
-import io
-
 import pytest
 import torch as th
 from torch import nn
@@ -10,7 +8,7 @@ from sb3_srl import SRL
 from sb3_srl.common import precision as precision_module
 from sb3_srl.srl import frozen_critic, srl
 from sb3_srl.srl.frozen_critic import frozen_critic_q, fusable_critic
-from tests.envs import CadenceEnv
+from tests.test_equivalence import clone, make_model
 from tests.test_rollout_kernel import kernels_or_skip
 
 
@@ -70,26 +68,16 @@ def test_which_critics_the_passes_take():
     assert not fusable_critic(critic_of([32, 32], nn.Tanh))
     assert not fusable_critic(critic_of([]))  # a linear critic: no ReLU layer to fuse
     assert not fusable_critic(critic_of([32, 32]).requires_grad_(True))  # its weights' gradients would be lost
+    observations, actions = th.zeros(4, 3), th.zeros(4, 1)
+    with pytest.raises(ValueError, match="ReLU MLPs on flat observations with every weight frozen"):
+        frozen_critic_q(critic_of([32, 32], nn.Tanh), observations, actions, th.float32)
 
 
 @pytest.mark.parametrize("backprop_through_model", [False, True])
 def test_the_actor_update_takes_the_fused_critic_with_the_same_gradient(monkeypatch, backprop_through_model):
     kernels_or_skip()
-    model = SRL(
-        "MlpSequencePolicy",
-        CadenceEnv(),
-        seq_len=5,
-        learning_starts=0,
-        batch_size=32,
-        seed=2,
-        backprop_through_model=backprop_through_model,
-        policy_kwargs=dict(net_arch=dict(pi=[32], qf=[32, 32]), gru_hidden_size=24),
-        dynamics_net_arch=(32,),
-        rollout_kernel="fused",
-    )
-    model.learn(60)
-    buffer = io.BytesIO()
-    model.save(buffer)
+    model = make_model()  # rollout_kernel "auto": the fused kernels on this CPU
+    assert model.actor.rollout_fused
     data = model.replay_buffer.sample(32)
     ent_coef = model._current_ent_coef()
     calls = []
@@ -97,8 +85,8 @@ def test_the_actor_update_takes_the_fused_critic_with_the_same_gradient(monkeypa
     monkeypatch.setattr(frozen_critic.FrozenCriticFunction, "apply", lambda *args: calls.append(1) or apply(*args))
     gradients = []
     for fused in (True, False):
-        buffer.seek(0)
-        copy = SRL.load(buffer, device="cpu")
+        copy = clone(model)
+        copy.backprop_through_model = backprop_through_model
         monkeypatch.setattr(srl, "fusable_critic", fusable_critic if fused else lambda critic: False)
         # The actor's gradients as the optimizer would get them
         params = list(copy.actor.parameters())

@@ -56,9 +56,10 @@ class FrozenCriticFunction(th.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx: th.autograd.function.FunctionCtx, inputs: th.Tensor, nets: list[CriticLayers]) -> th.Tensor:  # type: ignore[override]
+    def forward(  # type: ignore[override]
+        ctx: th.autograd.function.FunctionCtx, inputs: th.Tensor, nets: list[CriticLayers], dtype: th.dtype
+    ) -> th.Tensor:
         kernels = load_kernels()
-        dtype = nets[0][0][0][0].dtype
         x = inputs.to(dtype).contiguous()
         q_values, activations = [], []
         for hidden, (weight_out, bias_out) in nets:
@@ -78,7 +79,7 @@ class FrozenCriticFunction(th.autograd.Function):
         return th.stack(q_values, dim=1)
 
     @staticmethod
-    def backward(ctx: th.autograd.function.FunctionCtx, grad_q: th.Tensor) -> tuple[th.Tensor, None]:  # type: ignore[override]
+    def backward(ctx: th.autograd.function.FunctionCtx, grad_q: th.Tensor) -> tuple[th.Tensor, None, None]:  # type: ignore[override]
         kernels = load_kernels()
         nets = ctx.nets  # type: ignore[attr-defined]
         saved = list(ctx.saved_tensors)  # type: ignore[attr-defined]
@@ -92,7 +93,7 @@ class FrozenCriticFunction(th.autograd.Function):
             grad_k = th.mm(grad, hidden[0][0]).float()
             grad_inputs = grad_k if grad_inputs is None else grad_inputs.add_(grad_k)
         assert grad_inputs is not None
-        return grad_inputs.to(ctx.input_dtype), None  # type: ignore[attr-defined]
+        return grad_inputs.to(ctx.input_dtype), None, None  # type: ignore[attr-defined]
 
 
 def frozen_critic_q(critic: ContinuousCritic, observations: th.Tensor, actions: th.Tensor, dtype: th.dtype) -> th.Tensor:
@@ -103,6 +104,12 @@ def frozen_critic_q(critic: ContinuousCritic, observations: th.Tensor, actions: 
     :param dtype: the products' dtype (``th.bfloat16`` for SRL's ``precision="bf16"``)
     :return: Q-values of every critic, shape (n, n_critics), float32, differentiable with respect to the observations
         and the actions
+    :raises ValueError: for a critic the passes would compute wrongly (see :func:`fusable_critic`)
     """
+    if not fusable_critic(critic):
+        raise ValueError(
+            "frozen_critic_q takes a CPU critic of ReLU MLPs on flat observations with every weight frozen "
+            "(requires_grad False); evaluate any other critic with critic(observations, actions)."
+        )
     inputs = th.cat([observations.flatten(1).float(), actions.float()], dim=1)
-    return FrozenCriticFunction.apply(inputs, _layers(critic, dtype))  # type: ignore[no-untyped-call]
+    return FrozenCriticFunction.apply(inputs, _layers(critic, dtype), dtype)  # type: ignore[no-untyped-call]
