@@ -13,6 +13,10 @@ action, against SAC's ``predict`` per step.
     python benchmarks/throughput.py --rollout-kernels torch fused   # SRL with each rollout implementation
     python benchmarks/throughput.py ... --from-json a.json b.json   # the tables of earlier runs (their --json files)
     MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=40000000000 python benchmarks/throughput.py ...  # tuned malloc
+    python benchmarks/throughput.py --device cuda --precision fp32 bf16   # on a GPU (benchmarks/cuda_throughput.sh)
+
+On CUDA the timed phase ends with a device synchronisation, peak GPU memory (``torch.cuda.max_memory_allocated``)
+is reported beside the process's peak RSS, and SRL runs its PyTorch rollout (the fused kernels are CPU code).
 """
 
 import argparse
@@ -45,6 +49,7 @@ def make_model(
     rollout_kernel: str,
     buffer_size: int = 1_000_000,
     sac_fused_adam: bool = False,
+    device: str = "cpu",
 ) -> Any:
     """
     :param algo: ``"sac"`` (SB3 SAC with the precision option) or ``"srl"``
@@ -54,12 +59,13 @@ def make_model(
     :param rollout_kernel: SRL's ``rollout_kernel`` (ignored for SAC)
     :param buffer_size: Replay buffer size
     :param sac_fused_adam: SAC with PyTorch's fused Adam (SRL's default), not SB3's default Adam
-    :return: The model, on CPU, seed 0, ``LEARNING_STARTS`` random steps before training, one update per env step
+    :param device: ``"cpu"`` or ``"cuda"``
+    :return: The model, on ``device``, seed 0, ``LEARNING_STARTS`` random steps before training, one update per env step
     """
     from sb3_srl import SRL
     from sb3_srl.baselines import MixedPrecisionSAC
 
-    common = dict(learning_starts=LEARNING_STARTS, buffer_size=buffer_size, seed=0, device="cpu")
+    common = dict(learning_starts=LEARNING_STARTS, buffer_size=buffer_size, seed=0, device=device)
     if algo == "sac":
         policy_kwargs = dict(optimizer_kwargs=dict(fused=True)) if sac_fused_adam else None
         return MixedPrecisionSAC("MlpPolicy", env_id, precision=precision, policy_kwargs=policy_kwargs, **common)
@@ -84,17 +90,24 @@ def worker(
     resident_buffer: bool,
     precision: str,
     rollout_kernel: str,
+    device: str = "cpu",
 ) -> dict:
     import torch as th
 
     if threads != "default":
         th.set_num_threads(int(threads))
-    model = make_model(algo, j, env_id, precision, rollout_kernel, buffer_size)
+    model = make_model(algo, j, env_id, precision, rollout_kernel, buffer_size, device=device)
     model.learn(LEARNING_STARTS)
     if resident_buffer:
         touch_unused_buffer(model.replay_buffer)
+    cuda = model.device.type == "cuda"
+    if cuda:
+        th.cuda.synchronize()
+        th.cuda.reset_peak_memory_stats()
     start = time.perf_counter()
     model.learn(updates, reset_num_timesteps=False)
+    if cuda:
+        th.cuda.synchronize()  # the timed phase ends when the GPU's queued work does
     elapsed = time.perf_counter() - start
     obs = model.get_env().reset()
     latencies: dict[str, float] = {}
@@ -115,6 +128,8 @@ def worker(
         "updates": updates,
         "buffer_size": buffer_size,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "device": str(model.device),
+        **({"peak_gpu_mb": th.cuda.max_memory_allocated() / 2**20, "gpu": th.cuda.get_device_name()} if cuda else {}),
         "malloc": malloc_setting(),
         **latencies,
     }
@@ -147,12 +162,13 @@ def main() -> None:
     parser.add_argument(
         "--precision", nargs="+", choices=["fp32", "bf16"], default=["fp32"], help="precisions to time SAC and SRL at"
     )
+    parser.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="where the models train")
     parser.add_argument(
         "--rollout-kernels",
         nargs="+",
         choices=["fused", "torch"],
-        default=["fused"],
-        help="SRL's rollout_kernel settings to time (the default, 'auto', is 'fused' on CPU)",
+        default=None,
+        help="SRL's rollout_kernel settings to time (default: what SRL's 'auto' picks, 'fused' on CPU, 'torch' on CUDA)",
     )
     parser.add_argument("--json", default=None, help="also write the raw results here")
     parser.add_argument(
@@ -160,16 +176,27 @@ def main() -> None:
     )
     parser.add_argument(
         "--worker",
-        nargs=9,
-        metavar=("ALGO", "J", "ENV", "THREADS", "UPDATES", "BUFFER", "RESIDENT", "PRECISION", "KERNEL"),
+        nargs=10,
+        metavar=("ALGO", "J", "ENV", "THREADS", "UPDATES", "BUFFER", "RESIDENT", "PRECISION", "KERNEL", "DEVICE"),
         help=argparse.SUPPRESS,
     )
     args = parser.parse_args()
     if args.worker:
-        algo, j, env_id, threads, updates, buffer_size, resident, precision, kernel = args.worker
-        result = worker(algo, int(j), env_id, threads, int(updates), int(buffer_size), resident == "1", precision, kernel)
+        algo, j, env_id, threads, updates, buffer_size, resident, precision, kernel, device = args.worker
+        result = worker(
+            algo, int(j), env_id, threads, int(updates), int(buffer_size), resident == "1", precision, kernel, device
+        )
         print(json.dumps(result))
         return
+    if args.rollout_kernels is None:
+        args.rollout_kernels = ["fused" if args.device == "cpu" else "torch"]
+    if args.device == "cuda" and "fused" in args.rollout_kernels:
+        parser.error("--rollout-kernels fused is SRL's CPU kernel: on --device cuda time 'torch' (what 'auto' picks there)")
+    if args.device == "cuda" and not args.from_json:
+        import torch as th
+
+        if not th.cuda.is_available():
+            parser.error("--device cuda, but torch sees no CUDA device (torch.cuda.is_available() is False)")
 
     # SAC fp32 (SB3's SAC exactly) is the reference of the ratios; SAC and SRL at each precision asked for
     configurations = [
@@ -200,6 +227,7 @@ def main() -> None:
                             str(int(args.resident_buffer)),
                             precision,
                             kernel,
+                            args.device,
                         ]
                         out = subprocess.run(cmd, capture_output=True, text=True, check=True)
                         results.append(json.loads(out.stdout.strip().splitlines()[-1]))
@@ -222,14 +250,16 @@ def main() -> None:
         args.buffer_size = results[0].get("buffer_size", "?")
     rounds = max(Counter(tuple(r[key] for key in keys) for r in results).values())
     mallocs = ", ".join(sorted({r.get("malloc", malloc_setting()) for r in results}))
+    devices = ", ".join(sorted({r.get("gpu", r.get("device", "cpu")) for r in results}))
+    gpu = any("peak_gpu_mb" in r for r in results)
     print(
         f"\nTraining: {args.updates} updates after {LEARNING_STARTS} random steps, buffer {args.buffer_size}"
         f"{' (made resident first)' if args.resident_buffer else ''}, mean and std over {rounds} alternating round(s); "
-        f"malloc: {mallocs}"
+        f"device: {devices}; malloc: {mallocs}"
     )
     print(
         f"{'env':<14}{'threads':>8}{'algo':>22}{'steps/s':>10}{'+- std':>8}{'/SAC fp32':>10}{'/SAC same':>10}"
-        f"{'peak RSS MB':>13}{'RSS/SAC':>9}"
+        f"{'peak RSS MB':>13}{'RSS/SAC':>9}" + (f"{'peak GPU MB':>13}{'GPU/SAC':>9}" if gpu else "")
     )
     for env_id in args.envs:
         for threads in {r["threads"] for r in results if r["env"] == env_id}:
@@ -252,12 +282,16 @@ def main() -> None:
             # The reference is SAC fp32 when it was measured (a bf16-only run compares with SAC bf16)
             sac = group("sac", 1, "fp32") or group("sac", 1, args.precision[0])
             sac_rss = np.mean([r["peak_rss_mb"] for r in sac])
+            sac_gpu = np.mean([r.get("peak_gpu_mb", np.nan) for r in sac])
             for algo, j, precision, kernel in configurations:
                 runs = group(algo, j, precision, kernel)
                 rss = np.mean([r["peak_rss_mb"] for r in runs])
                 name = f"SAC {precision}" if algo == "sac" else f"SRL-{j} {precision} {kernel}"
                 same = speed(runs) / speed(group("sac", 1, precision))
                 ratios = f"{speed(runs) / speed(sac):>10.2f}{same:>10.2f}{rss:>13.0f}{rss / sac_rss:>9.2f}"
+                if gpu:
+                    gpu_mb = np.mean([r.get("peak_gpu_mb", np.nan) for r in runs])
+                    ratios += f"{gpu_mb:>13.0f}{gpu_mb / sac_gpu:>9.2f}"
                 print(f"{env_id:<14}{threads:>8}{name:>22}{speed(runs):>10.1f}{spread(runs):>8.1f}{ratios}")
     print("\nInference at batch 1 (median microseconds)")
     print(

@@ -212,3 +212,45 @@ def test_episode_lengths_counts_primitive_steps_open_loop():
         assert length == expected_length == len(env.log) - start
         assert episode_return == pytest.approx(sum(-np.sum(action**2) for _, _, action in env.log[start:]))
         assert np.isnan(x)  # the env reports no x_position
+
+
+def test_throughput_tables_of_cuda_results(tmp_path):
+    # The CUDA script's JSON printed here: the GPU named, its peak memory beside the RSS, ratios against SAC fp32
+    def row(algo: str, j: int, precision: str, steps_per_s: float, gpu_mb: float) -> dict:
+        latencies = dict(predict_per_step_us=100.0) if algo == "sac" else dict(decision_16_us=800.0, per_action_16_us=50.0)
+        latencies.update({} if algo == "sac" else dict(decision_30_us=900.0, per_action_30_us=30.0))
+        return dict(
+            algo=algo,
+            j=j,
+            precision=precision,
+            rollout_kernel="-" if algo == "sac" else "torch",
+            env="Pendulum-v1",
+            threads=1,
+            steps_per_s=steps_per_s,
+            updates=1000,
+            buffer_size=1_000_000,
+            peak_rss_mb=2000.0,
+            device="cuda:0",
+            peak_gpu_mb=gpu_mb,
+            gpu="NVIDIA H100 80GB HBM3",
+            malloc="glibc defaults",
+            **latencies,
+        )
+
+    path = tmp_path / "throughput_cuda.json"
+    path.write_text(
+        json.dumps(
+            [row("sac", 1, "fp32", 200.0, 40.0), row("sac", 1, "bf16", 250.0, 30.0), row("srl", 16, "bf16", 50.0, 60.0)]
+        )
+    )
+    script = str(ROOT / "benchmarks" / "throughput.py")
+    out = subprocess.run([sys.executable, script, "--from-json", str(path)], capture_output=True, text=True, check=True)
+    assert "device: NVIDIA H100 80GB HBM3" in out.stdout
+    srl_row = next(line for line in out.stdout.splitlines() if "SRL-16 bf16 torch" in line)
+    assert srl_row.split()[-6:] == ["0.25", "0.20", "2000", "1.00", "60", "1.50"]
+    # On this CPU-only machine: a clear refusal, before any measurement
+    for extra, message in [([], "torch sees no CUDA device"), (["--rollout-kernels", "fused"], "SRL's CPU kernel")]:
+        refused = subprocess.run([sys.executable, script, "--device", "cuda", *extra], capture_output=True, text=True)
+        if message == "torch sees no CUDA device" and th.cuda.is_available():
+            continue
+        assert refused.returncode == 2 and message in refused.stderr
