@@ -1,7 +1,8 @@
 """
 Training throughput of SRL against SB3 SAC with the models interleaved in one process, for a machine whose
 speed drifts between runs: every model trains ``--chunk`` env steps in turn, for ``--rounds`` rounds (the order
-rotated each round), so that each round's ratio to SAC fp32 compares runs a few seconds apart.
+rotated each round), so that each round's ratio to SAC fp32 compares runs a few seconds apart. Per configuration:
+the mean ratio, the std of the rounds' ratios (the drift), the standard error of the mean ratio and the median.
 ``throughput.py`` runs each configuration in its own process instead (with its peak memory, not measured here).
 
     python benchmarks/throughput_interleaved.py --envs Pendulum-v1 Hopper-v5 --threads 1
@@ -57,12 +58,15 @@ def worker(env_id: str, threads: str, configs: list[str], chunk: int, rounds: in
             speeds[r, i] = chunk / (time.perf_counter() - start)
     print(f"\n{env_id}, torch threads {th.get_num_threads()}, {rounds} rounds of {chunk} env steps")
     print(f"malloc: {malloc_setting()}")
-    print(f"{'configuration':<20}{'steps/s':>10}{'+- std':>8}{'/SAC fp32':>11}{'+- std':>8}")
+    print(f"{'configuration':<20}{'steps/s':>10}{'+- std':>8}{'/SAC fp32':>11}{'+- std':>8}{'+- s.e.':>9}{'median':>8}")
     reference = configs.index("sac:fp32") if "sac:fp32" in configs else 0
     for i, config in enumerate(configs):
         ratios = speeds[:, i] / speeds[:, reference]
+        # The spread of single rounds (std) is the machine's drift; the mean's own uncertainty is its standard error
+        sem = ratios.std(ddof=1) / np.sqrt(rounds) if rounds > 1 else float("nan")
         print(
-            f"{config:<20}{speeds[:, i].mean():>10.1f}{speeds[:, i].std():>8.1f}{ratios.mean():>11.2f}{ratios.std():>8.2f}",
+            f"{config:<20}{speeds[:, i].mean():>10.1f}{speeds[:, i].std():>8.1f}{ratios.mean():>11.2f}{ratios.std():>8.2f}"
+            f"{sem:>9.2f}{np.median(ratios):>8.2f}",
             flush=True,
         )
 
