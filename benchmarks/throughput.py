@@ -190,11 +190,11 @@ def main() -> None:
         return
     if args.rollout_kernels is None:
         args.rollout_kernels = ["fused" if args.device == "cpu" else "torch"]
-    if args.device == "cuda" and "fused" in args.rollout_kernels:
-        parser.error("--rollout-kernels fused is SRL's CPU kernel: on --device cuda time 'torch' (what 'auto' picks there)")
     if args.device == "cuda" and not args.from_json:
         import torch as th
 
+        if "fused" in args.rollout_kernels:
+            parser.error("--rollout-kernels fused is SRL's CPU kernel: on --device cuda time 'torch' (what 'auto' picks)")
         if not th.cuda.is_available():
             parser.error("--device cuda, but torch sees no CUDA device (torch.cuda.is_available() is False)")
 

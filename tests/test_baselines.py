@@ -217,8 +217,10 @@ def test_episode_lengths_counts_primitive_steps_open_loop():
 def test_throughput_tables_of_cuda_results(tmp_path):
     # The CUDA script's JSON printed here: the GPU named, its peak memory beside the RSS, ratios against SAC fp32
     def row(algo: str, j: int, precision: str, steps_per_s: float, gpu_mb: float) -> dict:
-        latencies = dict(predict_per_step_us=100.0) if algo == "sac" else dict(decision_16_us=800.0, per_action_16_us=50.0)
-        latencies.update({} if algo == "sac" else dict(decision_30_us=900.0, per_action_30_us=30.0))
+        if algo == "sac":
+            latencies = dict(predict_per_step_us=100.0)
+        else:
+            latencies = dict(decision_16_us=800.0, per_action_16_us=50.0, decision_30_us=900.0, per_action_30_us=30.0)
         return dict(
             algo=algo,
             j=j,
@@ -249,8 +251,9 @@ def test_throughput_tables_of_cuda_results(tmp_path):
     srl_row = next(line for line in out.stdout.splitlines() if "SRL-16 bf16 torch" in line)
     assert srl_row.split()[-6:] == ["0.25", "0.20", "2000", "1.00", "60", "1.50"]
     # On this CPU-only machine: a clear refusal, before any measurement
-    for extra, message in [([], "torch sees no CUDA device"), (["--rollout-kernels", "fused"], "SRL's CPU kernel")]:
+    refusals = [(["--rollout-kernels", "fused"], "SRL's CPU kernel")]
+    if not th.cuda.is_available():
+        refusals.append(([], "torch sees no CUDA device"))
+    for extra, message in refusals:
         refused = subprocess.run([sys.executable, script, "--device", "cuda", *extra], capture_output=True, text=True)
-        if message == "torch sees no CUDA device" and th.cuda.is_available():
-            continue
         assert refused.returncode == 2 and message in refused.stderr
