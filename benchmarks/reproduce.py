@@ -73,6 +73,7 @@ class RunSpec:
     out: str
     srl_kwargs: dict = field(default_factory=dict)
     precision: str = "fp32"
+    candidate: str | None = None
 
     @property
     def name(self) -> str:
@@ -100,8 +101,10 @@ def method_tag(record: dict) -> str:
     """
     srl_kwargs = record.get("srl_kwargs") or {}
     horizon = srl_kwargs.get("train_seq_len")
+    candidate = record.get("candidate")
     return (
-        ("" if horizon is None else f"-h{horizon}")
+        ("" if candidate is None else f"-{candidate}")
+        + ("" if horizon is None else f"-h{horizon}")
         + ("-bptm" if srl_kwargs.get("backprop_through_model") else "")
         + ("-term" if srl_kwargs.get("termination_model") else "")
     )
@@ -219,13 +222,17 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
     # SAC-J and chunked SAC take one VecEnv step per decision: their counters run in decisions
     per_decision = spec.j if spec.algo in ("sac", "chunked") else 1
     if spec.algo == "srl":
-        model = SRL(
+        from candidates import CANDIDATES
+
+        srl_class, candidate_kwargs = CANDIDATES[spec.candidate] if spec.candidate else (SRL, {})
+        model = srl_class(
             "MlpSequencePolicy",
             env,
             seq_len=spec.j,
             learning_starts=spec.learning_starts,
             seed=spec.seed,
             precision=spec.precision,
+            **candidate_kwargs,
             **spec.srl_kwargs,
         )
     else:
@@ -320,6 +327,7 @@ def label(record: dict) -> str:
     name = "SAC" if (algo, j) == ("sac", 1) else f"{LABELS[algo.removesuffix('-trained')]}-{j}"
     return (
         name
+        + ("" if record.get("candidate") is None else f", candidate {record['candidate']}")
         + ("" if horizon is None else f", trained on {horizon}")
         + (", through the model" if srl_kwargs.get("backprop_through_model") else "")
         + (", termination model" if srl_kwargs.get("termination_model") else "")
@@ -361,6 +369,7 @@ def run(args: argparse.Namespace) -> None:
                         out,
                         args.srl_kwargs if algo == "srl" else {},
                         args.precision,
+                        args.candidate if algo == "srl" else None,
                     )
                 )
     todo = [s for s in specs if not (os.path.isfile(s.path()) and (not s.planning or os.path.isfile(s.path("planning"))))]
@@ -514,6 +523,9 @@ def main() -> None:
     p.add_argument("--jobs", type=int, default=2, help="runs side by side, one torch thread each")
     p.add_argument(
         "--srl-kwargs", type=json.loads, default={}, help="extra SRL arguments as JSON, e.g. '{\"actor_ema_tau\": null}'"
+    )
+    p.add_argument(
+        "--candidate", default=None, help="an actor-loss candidate of benchmarks/candidates (SRL runs only)"
     )
     p.add_argument("--out", default=None, help="results folder (default: benchmarks/results/ENV)")
     s = sub.add_parser("summary", help="table and plot of the finished runs")
