@@ -115,7 +115,7 @@ def main() -> None:
     th.set_num_threads(args.threads)
     from sb3_srl import SRL
     from sb3_srl.baselines import MixedPrecisionSAC
-    from sb3_srl.srl.fused_rollout import load_kernels
+    from sb3_srl.srl.kernels import TrainingKernels
 
     model = SRL(
         "MlpSequencePolicy",
@@ -131,7 +131,7 @@ def main() -> None:
     ent_coef = model._current_ent_coef()
 
     def rollout_forward_backward() -> None:
-        actions, log_prob = model.actor.rollout(data.observations, data.prev_actions, args.seq_len, with_log_prob=True)
+        actions, log_prob = model.kernels.rollout(model.actor, data.observations, data.prev_actions, args.seq_len, True)
         (actions.sum() + log_prob.sum()).backward()
 
     def plain_rollout_loss() -> th.Tensor:
@@ -154,7 +154,7 @@ def main() -> None:
     sac.policy.set_training_mode(True)
     print(
         f"torch threads {th.get_num_threads()}, {args.env}, batch 256, J={args.seq_len}, precision {model.precision}, "
-        f"rollout kernel {'fused' if model.actor.rollout_fused else 'torch'}, malloc: {malloc_setting()}"
+        f"rollout kernel {'fused' if model.kernels.fused else 'torch'}, malloc: {malloc_setting()}"
     )
     print(f"SRL critic update      {timeit(lambda: model._critic_step(data, ent_coef)):8.2f} ms")
     print(f"SRL model update       {timeit(lambda: model.dynamics_trainer.train_step(data)):8.2f} ms")
@@ -163,16 +163,17 @@ def main() -> None:
     through_ms = timeit(lambda: model._actor_step(data, ent_coef))
     print(f"  backprop_through_model {through_ms:6.2f} ms (the same update, differentiated through the model)")
     model.backprop_through_model = False
-    fused = model.actor.rollout_fused
-    model.actor.rollout_fused = False
-    print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms (the PyTorch rollout node)")
-    try:
-        load_kernels()
-        model.actor.rollout_fused = True
-        print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms (the fused C++ kernel)")
-    except RuntimeError as error:
-        print(f"  fused kernel not timed: {error}")
-    model.actor.rollout_fused = fused
+    kernels = model.kernels
+    for kind in ("torch", "fused"):
+        model.kernels = TrainingKernels(kind, model.device, model.precision)
+        try:
+            model.kernels.prepare()
+        except RuntimeError as error:
+            print(f"  fused kernel not timed: {error}")
+            continue
+        name = "the fused C++ kernel" if kind == "fused" else "the PyTorch rollout node"
+        print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms ({name})")
+    model.kernels = kernels
     print(f"  plain GRUCell loop   {timeit(lambda: plain_rollout_loss().backward()):8.2f} ms (the same maths in autograd)")
     if args.compile:
         # Compiling takes a minute or two per function; timeit's first call does it

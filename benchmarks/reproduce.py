@@ -129,33 +129,16 @@ def versions() -> dict[str, str]:
     }
 
 
-def variants_of(model: Any, algo: str) -> dict[str, Callable[[], None]]:
-    """
-    :return: The deployed policies one run yields, each as the switch that makes ``model`` act so: an SRL
-        model with an actor average (``actor_ema_tau``) also yields its trained actor, the paper's policy
-    """
-
-    def act_with_average(on: bool) -> Callable[[], None]:
-        def switch() -> None:
-            model.policy.use_actor_ema = on
-
-        return switch
-
-    if algo == "srl" and getattr(model.policy, "actor_ema", None) is not None:
-        return {"srl": act_with_average(True), "srl-trained": act_with_average(False)}
-    return {algo: lambda: None}
-
-
 class CurveCallback(BaseCallback):
     """
-    Every ``eval_freq`` primitive steps, the mean return at the training J and at ASL 1 of every variant (the
-    learning curve), and the checkpoint with the best return at J per variant (the paper's selection).
+    Every ``eval_freq`` primitive steps, the mean return at the training J and at ASL 1 (the learning curve), and
+    the checkpoint with the best return at J (the paper's selection).
 
     :param env_id: Gymnasium id of the evaluation env
     :param spec: The run
     :param per_decision: Primitive steps per model timestep (J for SAC-J and chunked SAC, else 1)
     :param as_policy: Turns the model into what FAS evaluates (chunked SAC: a ChunkedPolicy)
-    :param run_dir: Folder of the best checkpoints (``best_{variant}.zip``)
+    :param run_dir: Folder of the best checkpoint (``best_model.zip``)
     """
 
     def __init__(self, spec: "RunSpec", per_decision: int, as_policy: Callable[[Any], Any], run_dir: str):
@@ -164,8 +147,8 @@ class CurveCallback(BaseCallback):
         self.per_decision = per_decision
         self.as_policy = as_policy
         self.run_dir = run_dir
-        self.curves: dict[str, list[dict[str, float]]] = {}
-        self.best: dict[str, tuple[float, int]] = {}
+        self.curve: list[dict[str, float]] = []
+        self.best: tuple[float, int] | None = None
         self.eval_env: Any = None
 
     def _on_training_start(self) -> None:
@@ -174,7 +157,7 @@ class CurveCallback(BaseCallback):
     def _on_step(self) -> bool:
         step = self.num_timesteps * self.per_decision
         # Once per eval_freq primitive steps, also when a decision spans several of them
-        if step // self.spec.eval_freq > len(next(iter(self.curves.values()), [])):
+        if step // self.spec.eval_freq > len(self.curve):
             self.evaluate(step)
         return True
 
@@ -182,21 +165,14 @@ class CurveCallback(BaseCallback):
         from sb3_srl.fas import run_episodes
 
         policy = self.as_policy(self.model)
-        for variant, switch in variants_of(self.model, self.spec.algo).items():
-            switch()
-            returns = {
-                k: float(
-                    np.mean(run_episodes(policy, self.eval_env, k, self.spec.eval_episodes, seed=self.spec.seed + 10_000)[0])
-                )
-                for k in sorted({self.spec.j, 1})
-            }
-            self.curves.setdefault(variant, []).append(
-                {"step": step, "return_at_j": returns[self.spec.j], "return_at_asl1": returns[1]}
-            )
-            if variant not in self.best or returns[self.spec.j] > self.best[variant][0]:
-                self.best[variant] = (returns[self.spec.j], step)
-                self.model.save(os.path.join(self.run_dir, f"best_{variant}"))
-        variants_of(self.model, self.spec.algo)[self.spec.algo]()
+        returns = {
+            k: float(np.mean(run_episodes(policy, self.eval_env, k, self.spec.eval_episodes, seed=self.spec.seed + 10_000)[0]))
+            for k in sorted({self.spec.j, 1})
+        }
+        self.curve.append({"step": step, "return_at_j": returns[self.spec.j], "return_at_asl1": returns[1]})
+        if self.best is None or returns[self.spec.j] > self.best[0]:
+            self.best = (returns[self.spec.j], step)
+            self.model.save(os.path.join(self.run_dir, "best_model"))
 
     def _on_training_end(self) -> None:
         self.eval_env.close()
@@ -258,8 +234,7 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
     train_time = time.perf_counter() - start
     model.save(os.path.join(run_dir, "final_model"))
 
-    def fas_of(m: Any, switch: Callable[[], None], planning: bool) -> dict[str, Any]:
-        switch()
+    def fas_of(m: Any, planning: bool) -> dict[str, Any]:
         result = evaluate_fas(
             OnlinePlanningPolicy(m) if planning else as_policy(m),
             spec.env_id,
@@ -268,42 +243,41 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
         )
         return {"fas": result.fas, "mean_returns": result.mean_returns, "std_returns": result.std_returns, "asls": result.asls}
 
+    assert curve.best is not None
+    best = type(model).load(os.path.join(run_dir, "best_model.zip"), device="cpu")
     written = []
-    for variant in variants_of(model, spec.algo):
-        best = type(model).load(os.path.join(run_dir, f"best_{variant}.zip"), device="cpu")
-        for algo, planning in [(variant, False)] + (
-            [("planning" if variant == "srl" else "planning-trained", True)] if spec.planning else []
-        ):
-            start = time.perf_counter()
-            final = fas_of(model, variants_of(model, spec.algo)[variant], planning)
-            best_result = fas_of(best, variants_of(best, spec.algo)[variant], planning)
-            record = {
-                **{k: v for k, v in asdict(spec).items() if k not in ("out", "planning")},
-                "algo": algo,
-                "fas_final": final["fas"],
-                "fas_best": best_result["fas"],
-                "asls": final["asls"],
-                "mean_returns_final": final["mean_returns"],
-                "std_returns_final": final["std_returns"],
-                "mean_returns_best": best_result["mean_returns"],
-                "std_returns_best": best_result["std_returns"],
-                "best_step": curve.best[variant][1],
-                "best_eval_return_at_j": curve.best[variant][0],
-                "curve": curve.curves[variant],
-                "train_wall_clock_s": train_time,
-                "train_primitive_steps_per_s": spec.budget / train_time,
-                "fas_eval_wall_clock_s": time.perf_counter() - start,
-                "torch_threads": th.get_num_threads(),
-                # SRL's rollout implementation (the same maths to float32 rounding, tests/test_equivalence.py)
-                "rollout_kernel": ("fused" if model.actor.rollout_fused else "torch") if spec.algo == "srl" else None,
-                "versions": versions(),
-                "command": " ".join([sys.executable, *sys.argv]),
-            }
-            path = spec.path(algo)
-            with open(path + ".tmp", "w") as f:
-                json.dump(record, f, indent=1)
-            os.replace(path + ".tmp", path)  # a run is finished only once its JSON is complete
-            written.append(path)
+    for algo, planning in [(spec.algo, False)] + ([("planning", True)] if spec.planning else []):
+        start = time.perf_counter()
+        final, best_result = fas_of(model, planning), fas_of(best, planning)
+        record = {
+            **{k: v for k, v in asdict(spec).items() if k not in ("out", "planning")},
+            "algo": algo,
+            # What trained: "bf16" asked for falls back to fp32 where the CPU has no native bf16
+            "trained_precision": getattr(model, "precision", "fp32"),
+            "fas_final": final["fas"],
+            "fas_best": best_result["fas"],
+            "asls": final["asls"],
+            "mean_returns_final": final["mean_returns"],
+            "std_returns_final": final["std_returns"],
+            "mean_returns_best": best_result["mean_returns"],
+            "std_returns_best": best_result["std_returns"],
+            "best_step": curve.best[1],
+            "best_eval_return_at_j": curve.best[0],
+            "curve": curve.curve,
+            "train_wall_clock_s": train_time,
+            "train_primitive_steps_per_s": spec.budget / train_time,
+            "fas_eval_wall_clock_s": time.perf_counter() - start,
+            "torch_threads": th.get_num_threads(),
+            # SRL's training kernels (the same maths to float32 rounding, tests/test_equivalence.py)
+            "rollout_kernel": ("fused" if model.kernels.fused else "torch") if spec.algo == "srl" else None,
+            "versions": versions(),
+            "command": " ".join([sys.executable, *sys.argv]),
+        }
+        path = spec.path(algo)
+        with open(path + ".tmp", "w") as f:
+            json.dump(record, f, indent=1)
+        os.replace(path + ".tmp", path)  # a run is finished only once its JSON is complete
+        written.append(path)
     env.close()
     return written
 
@@ -524,9 +498,7 @@ def main() -> None:
     p.add_argument(
         "--srl-kwargs", type=json.loads, default={}, help="extra SRL arguments as JSON, e.g. '{\"actor_ema_tau\": null}'"
     )
-    p.add_argument(
-        "--candidate", default=None, help="an actor-loss candidate of benchmarks/candidates (SRL runs only)"
-    )
+    p.add_argument("--candidate", default=None, help="an actor-loss candidate of benchmarks/candidates (SRL runs only)")
     p.add_argument("--out", default=None, help="results folder (default: benchmarks/results/ENV)")
     s = sub.add_parser("summary", help="table and plot of the finished runs")
     s.add_argument("--out", required=True)

@@ -1,6 +1,8 @@
 """``python -m sb3_srl``: train SRL on an env (default Pendulum-v1), evaluate it and print the result."""
 
 import argparse
+import os
+import sys
 import time
 
 import torch as th
@@ -8,48 +10,87 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_srl import SRL
+from sb3_srl.common.utils import non_negative_int_arg, positive_int_arg
+
+
+def check_save_path(path: str) -> str | None:
+    """:return: Why ``path`` cannot be written (checked before training, so that no training is lost), or None"""
+    path = path if path.endswith(".zip") else path + ".zip"  # SB3's save adds the suffix
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        return f"{path} is a folder"
+    existing = folder
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    if not os.path.isdir(existing):
+        return f"{existing} is a file, not a folder"
+    if not os.access(existing, os.W_OK) or (os.path.exists(path) and not os.access(path, os.W_OK)):
+        return f"{existing if not os.path.exists(path) else path} is not writable"
+    return None
+
+
+def save(model: SRL, path: str) -> str:
+    """:return: Where the model was saved: ``path``, or a fallback file in the working directory if that fails"""
+    try:
+        model.save(path)
+        return path
+    except OSError as error:
+        fallback = os.path.abspath(f"srl_model_{time.strftime('%Y%m%d_%H%M%S')}.zip")
+        model.save(fallback)
+        print(f"error: could not save to {path} ({error}); saved the model to {fallback} instead.", file=sys.stderr)
+        return fallback
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--env", default="Pendulum-v1", help="Gymnasium env id (default: Pendulum-v1)")
-    parser.add_argument("--seq-len", type=int, default=4, help="J, actions per decision (default: 4)")
-    parser.add_argument("--timesteps", type=int, default=10_000, help="training budget in primitive steps (default: 10000)")
-    parser.add_argument("--learning-starts", type=int, default=1000, help="random steps before learning (default: 1000)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
-    parser.add_argument("--eval-episodes", type=int, default=10, help="evaluation episodes (default: 10)")
+    parser.add_argument("--seq-len", type=positive_int_arg, default=4, help="J, actions per decision (default: 4)")
     parser.add_argument(
-        "--threads", type=int, default=1, help="torch threads; 1 is fastest for small nets on CPU (default: 1)"
+        "--timesteps", type=positive_int_arg, default=10_000, help="training budget in primitive steps (default: 10000)"
+    )
+    parser.add_argument(
+        "--learning-starts", type=non_negative_int_arg, default=1000, help="random steps before learning (default: 1000)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    parser.add_argument("--eval-episodes", type=positive_int_arg, default=10, help="evaluation episodes (default: 10)")
+    parser.add_argument(
+        "--threads", type=positive_int_arg, default=1, help="torch threads; 1 is fastest for small nets on CPU (default: 1)"
     )
     parser.add_argument("--device", default="auto", help="torch device (default: auto)")
     parser.add_argument("--save", default=None, help="where to save the trained model (.zip), optional")
     args = parser.parse_args(argv)
+    if args.save and (problem := check_save_path(args.save)):
+        parser.error(f"--save {args.save}: {problem}; give a path you can write")
 
     th.set_num_threads(args.threads)
-    model = SRL(
-        "MlpSequencePolicy",
-        args.env,
-        seq_len=args.seq_len,
-        learning_starts=args.learning_starts,
-        seed=args.seed,
-        device=args.device,
-    )
+    try:
+        model = SRL(
+            "MlpSequencePolicy",
+            args.env,
+            seq_len=args.seq_len,
+            learning_starts=args.learning_starts,
+            seed=args.seed,
+            device=args.device,
+        )
+    except (ValueError, TypeError) as error:
+        parser.error(str(error))
     start = time.time()
     try:
         model.learn(args.timesteps, progress_bar=True)
     except KeyboardInterrupt:
         # As RL Zoo does: keep what was trained
         if args.save:
-            model.save(args.save)
-            print(f"Interrupted after {model.num_timesteps} steps: the model trained so far is saved to {args.save}.")
+            saved = save(model, args.save)
+            print(f"Interrupted after {model.num_timesteps} steps: the model trained so far is saved to {saved}.")
         else:
             print(f"Interrupted after {model.num_timesteps} steps (nothing saved: give --save PATH to keep the model).")
         return
     elapsed = time.time() - start
     if args.save:
-        model.save(args.save)
+        save(model, args.save)
     eval_env = make_vec_env(args.env, n_envs=1, seed=args.seed + 1000)
-    mean, std = evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
+    # SRL's predict keeps its open-loop queue in a 3-tuple state, which SB3's PolicyPredictor types as any tuple
+    mean, std = evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)  # type: ignore[arg-type]
     print(
         f"SRL-{args.seq_len} on {args.env}: {args.timesteps} steps in {elapsed:.0f}s ({args.timesteps / elapsed:.0f} steps/s)"
     )

@@ -1,7 +1,6 @@
 """The temporal-recall actor loss against a value computed by hand."""
 
 import numpy as np
-import pytest
 import torch as th
 from torch import nn
 from torch.nn import functional as F
@@ -62,10 +61,9 @@ def tiny_model(seq_len, action_dim, **kwargs):
     )
 
 
-@pytest.mark.parametrize("train_seq_len", [None, 5])
-def test_actor_loss_by_hand(train_seq_len):
+def test_actor_loss_by_hand():
     seq_len, batch, action_dim = 3, 5, 2
-    model = tiny_model(seq_len, action_dim, train_seq_len=train_seq_len)
+    model = tiny_model(seq_len, action_dim)
     fixed = FixedModel()
     model.dynamics_trainer.dynamics_target = fixed
     gen = th.Generator().manual_seed(1)
@@ -93,8 +91,7 @@ def test_actor_loss_by_hand(train_seq_len):
         a = data.prev_actions
         s = data.observations
         expected, expected_log_probs = 0.0, []
-        # The loss scores train_seq_len actions (the paper: seq_len) from the same replay state
-        for _ in range(train_seq_len or seq_len):
+        for _ in range(seq_len):
             h = by_hand_gru(a, h, actor.gru)
             mean = F.linear(h, actor.mu.weight, actor.mu.bias)
             log_std = F.linear(h, actor.log_std.weight, actor.log_std.bias).clamp(-20, 2)

@@ -97,6 +97,7 @@ def test_online_planning_uses_the_model_between_actions():
         OnlinePlanningPolicy(SAC("MlpPolicy", "Pendulum-v1"))
 
 
+@pytest.mark.slow
 def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
     out = tmp_path / "results"
     cmd = [
@@ -131,7 +132,7 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
         "--out",
         str(out),
         "--srl-kwargs",
-        '{"actor_ema_tau": 0.05}',
+        '{"policy_delay": 2}',
     ]
     # Without MALLOC_* of the caller's, so that what the runs record is the harness's own setting
     env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
@@ -141,15 +142,13 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
     assert names == [
         "chunked-2-s0.json",
         "planning-2-s0.json",
-        "planning-trained-2-s0.json",
         "sac-1-s0.json",
         "sac-2-s0.json",
         "srl-2-s0.json",
-        "srl-trained-2-s0.json",
     ]
     record = json.loads((out / "srl-2-s0.json").read_text())
     assert len(record["mean_returns_final"]) == 16 and len(record["mean_returns_best"]) == 16
-    assert record["budget"] == 400 and record["torch_threads"] == 1 and record["srl_kwargs"] == {"actor_ema_tau": 0.05}
+    assert record["budget"] == 400 and record["torch_threads"] == 1 and record["srl_kwargs"] == {"policy_delay": 2}
     # the learning curve: every eval_freq primitive steps, at J and at ASL 1; the best checkpoint is one of them
     assert [point["step"] for point in record["curve"]] == [200, 400]
     assert (
@@ -157,18 +156,19 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
     )
     sac_2 = json.loads((out / "sac-2-s0.json").read_text())
     assert [point["step"] for point in sac_2["curve"]] == [200, 400]  # primitive steps, also for SAC-J
-    trained = json.loads((out / "srl-trained-2-s0.json").read_text())
-    assert trained["train_wall_clock_s"] == record["train_wall_clock_s"]  # the same run, acting with the trained actor
+    planning = json.loads((out / "planning-2-s0.json").read_text())
+    assert planning["train_wall_clock_s"] == record["train_wall_clock_s"]  # the same run, acting through its model
+    assert record["trained_precision"] == "fp32" and record["rollout_kernel"] in ("fused", "torch")
     assert {"torch", "stable_baselines3", "sb3_srl"} <= set(record["versions"]) and "reproduce.py" in record["command"]
     assert record["versions"]["malloc"] == "MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=40000000000"
     assert record["train_primitive_steps_per_s"] > 0
     summary = (out / "summary.md").read_text()
     assert "| SRL-2 | 2 | 1 |" in summary and "| online planning-2 |" in summary and "| chunked SAC-2 |" in summary
-    assert "FAS, final model | FAS, best checkpoint" in summary and "| SRL-2, actor average | 2 | 1 |" in summary
+    assert "FAS, final model | FAS, best checkpoint" in summary
     # the learning curve's level: the return at J of the evaluations from a third of the budget on (both here)
     late = np.array([point["return_at_j"] for point in record["curve"]])
-    average_row = next(line for line in summary.splitlines() if line.startswith("| SRL-2, actor average |"))
-    assert f"| {late.mean():.0f} +- {late.std():.0f} |" in average_row
+    srl_row = next(line for line in summary.splitlines() if line.startswith("| SRL-2 |"))
+    assert f"| {late.mean():.0f} +- {late.std():.0f} |" in srl_row
     for plot in ("fas_vs_asl.png", "learning_curves.png"):
         assert (out / plot).read_bytes().startswith(b"\x89PNG")
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
@@ -191,7 +191,7 @@ def test_reproduce_row_names_and_tags():
 
 
 def test_episode_lengths_counts_primitive_steps_open_loop():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
+    sys.path.insert(0, str(ROOT / "benchmarks" / "diagnostics"))
     import episode_lengths
 
     env = CadenceEnv(env_id=1)  # episode 0: 5 steps, terminated; episode 1: 6 steps, truncated

@@ -10,12 +10,13 @@ from torch.nn import functional as F
 
 from sb3_srl import SRL
 from sb3_srl.common.precision import bf16_supported
-from sb3_srl.srl.fused_rollout import fused_gru_rollout, load_kernels
+from sb3_srl.srl.kernels import load_kernels
+from sb3_srl.srl.kernels.fused_rollout import fused_gru_rollout
 from sb3_srl.srl.rollout import GRURolloutFunction, gru_rollout
 from tests.envs import CadenceEnv
 
 
-def plain_actor_loss(model, data, ent_coef, noise=None):
+def plain_actor_loss(model, data, ent_coef, noise=None, through_model=False):
     """Textbook version: one critic call per step of the sequence, critic weights not frozen, the whole batch at once."""
     actor = model.actor
     h = actor.encoder(actor.extract_features(data.observations, actor.features_extractor))
@@ -32,7 +33,7 @@ def plain_actor_loss(model, data, ent_coef, noise=None):
         q = th.min(th.cat(model.critic(state, action), dim=1), dim=1).values
         loss = loss + (ent_coef * log_prob - q).mean()
         log_probs.append(log_prob)
-        with th.no_grad():
+        with th.set_grad_enabled(through_model):
             state = model.dynamics_trainer.dynamics_target(state, action)
     return loss, th.stack(log_probs, 1)
 
@@ -83,6 +84,44 @@ def test_actor_loss_and_gradients_match_plain_version():
     th.testing.assert_close(log_prob, ref_log_prob, rtol=1e-5, atol=1e-5)
     for grad, ref in zip(grads, reference.actor.parameters()):
         th.testing.assert_close(grad, ref.grad, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("rollout_kernel", ["torch", "fused"])
+@pytest.mark.parametrize("action_dim, seq_len", [(2, 2), (2, 4), (3, 3), (3, 4)])
+@pytest.mark.parametrize("through_model", [False, True])
+def test_actor_gradient_matches_the_plain_loop_for_several_action_dims(rollout_kernel, action_dim, seq_len, through_model):
+    """
+    The actor gradient of either loss, through the real dynamics model, against the plain nn.GRUCell loop with
+    autograd through that model: the through-the-model path has no defect where actions have several dimensions.
+    """
+    if rollout_kernel == "fused":
+        fused_kernels_or_skip()
+    model = SRL(
+        "MlpSequencePolicy",
+        CadenceEnv(action_dim=action_dim),
+        seq_len=seq_len,
+        learning_starts=0,
+        batch_size=16,
+        seed=3,
+        policy_kwargs=dict(net_arch=dict(pi=[16], qf=[16, 16]), gru_hidden_size=12),
+        dynamics_net_arch=(16,),
+        backprop_through_model=through_model,
+        rollout_kernel=rollout_kernel,
+    )
+    model.learn(40)
+    data = model.replay_buffer.sample(16)
+    ent_coef = model._current_ent_coef()
+    th.manual_seed(0)
+    loss, _ = model.actor_loss(data, ent_coef)
+    grads = th.autograd.grad(loss, list(model.actor.parameters()))
+    th.manual_seed(0)
+    noise = th.randn(seq_len, 16, action_dim)
+    ref_loss, _ = plain_actor_loss(model, data, ent_coef, noise, through_model=through_model)
+    ref_grads = th.autograd.grad(ref_loss, list(model.actor.parameters()))
+    np.testing.assert_allclose(loss.item(), ref_loss.item(), rtol=1e-5, atol=1e-5)
+    for grad, ref in zip(grads, ref_grads):
+        th.testing.assert_close(grad, ref, rtol=1e-4, atol=1e-5)
+    assert all(param.grad is None for param in model.dynamics_trainer.dynamics_target.parameters())
 
 
 def test_training_step_matches_plain_sac_style_updates():
@@ -222,7 +261,7 @@ def test_rollout_node_matches_step_by_step_autograd(deterministic):
     double = copy.deepcopy(actor).double()
     h0, prev, noise = compare_rollouts(double, th.float64, rtol=1e-9, atol=1e-9, deterministic=deterministic)
     params = (*double.gru.parameters(), *double.mu.parameters(), *double.log_std.parameters())
-    assert th.autograd.gradcheck(lambda *args: GRURolloutFunction.apply(*args), (h0, prev, noise[:3], *params))
+    assert th.autograd.gradcheck(lambda *args: GRURolloutFunction.apply(False, *args), (h0, prev, noise[:3], *params))
     # log-stds past the clamp bounds get no gradient there (tanh saturates, so only in double precision)
     with th.no_grad():
         double.log_std.bias[0] = 2.5

@@ -21,7 +21,7 @@ TINY = dict(policy_kwargs=dict(net_arch=[16], gru_hidden_size=16), dynamics_net_
 
 @pytest.fixture(scope="module")
 def model():
-    srl = SRL("MlpSequencePolicy", CadenceEnv(action_shape=(2, 2)), seq_len=4, learning_starts=30, actor_ema_tau=0.05, **TINY)
+    srl = SRL("MlpSequencePolicy", CadenceEnv(action_shape=(2, 2)), seq_len=4, learning_starts=30, **TINY)
     srl.learn(120)
     return srl
 
@@ -62,26 +62,15 @@ def test_onnx_matches_predict_sequence(model, tmp_path, n_actions):
     assert runner(obs[0]).shape == (k, 2, 2)  # unbatched
 
 
-def test_the_deployed_actor_is_the_average_when_there_is_one(model, tmp_path):
-    export_actor(model, str(tmp_path / "actor.onnx"))
-    obs = np.ones((2, 3), np.float32)
-    model.policy.use_actor_ema = False
-    try:
-        trained = model.predict_sequence(obs)
-    finally:
-        model.policy.use_actor_ema = True
-    exported = OnnxSequenceActor(str(tmp_path / "actor.onnx"))(obs)
-    np.testing.assert_allclose(exported, model.predict_sequence(obs), atol=1e-5)
-    assert not np.allclose(exported, trained, atol=1e-4)
-
-
 def test_torchscript_matches_predict_sequence(model, tmp_path):
     paths = export_actor(model, str(tmp_path / "actor.pt"), n_actions=6, fmt="torchscript", steps=True)
     sequence, first, following = (th.jit.load(p) for p in paths)
     for obs, prev in cases(model):
         expected = model.predict_sequence(obs, n_actions=6, prev_action=prev)
         feed_prev = th.tensor(middle(model, len(obs)) if prev is None else prev, dtype=th.float32)
-        np.testing.assert_allclose(sequence(th.as_tensor(obs), feed_prev).numpy(), expected, atol=1e-5)
+        outputs = sequence(th.as_tensor(obs), feed_prev)
+        assert not outputs.requires_grad  # exported for inference: .numpy() works on what it returns
+        np.testing.assert_allclose(outputs.numpy(), expected, atol=1e-5)
         action, hidden = first(th.as_tensor(obs), feed_prev)
         steps = [action]
         for _ in range(5):
@@ -139,6 +128,13 @@ def test_bad_input(model, tmp_path, capsys):
     ]:
         assert export_main([*argv, "--out", str(tmp_path / "x.onnx")]) == 2
         assert message in capsys.readouterr().err
+    model.save(tmp_path / "srl.zip")
+    for argv, message in [
+        ([str(tmp_path / "srl.zip"), "--n-actions", "100000"], "`n_actions` must be at most 1024"),
+        ([str(tmp_path / "sac.zip")], "not an SRL model: its policy is SACPolicy"),
+    ]:
+        assert export_main([*argv, "--out", str(tmp_path / "x.onnx")]) == 2
+        assert message in capsys.readouterr().err
     path = str(tmp_path / "actor.onnx")
     export_actor(model, path)
     runner = OnnxSequenceActor(path)
@@ -150,6 +146,14 @@ def test_bad_input(model, tmp_path, capsys):
         runner(np.full((1, 3), np.nan, np.float32))
     with pytest.raises(ValueError, match="one action of shape"):
         runner(np.zeros((2, 3), np.float32), np.zeros((2, 3), np.float32))
+    # The checks predict_sequence makes: a previous action that is finite and within the bounds
+    for bad in (np.full((2, 2, 2), np.nan, np.float32), np.full((2, 2, 2), 50.0, np.float32)):
+        with pytest.raises(ValueError, match="`prev_action` must be finite and within the action bounds"):
+            runner(np.zeros((2, 3), np.float32), bad)
+    assert runner(np.zeros((2, 3), np.float32), np.full((2, 2, 2), 3.0, np.float32)).shape == (2, 4, 2, 2)
+    # A folder as the output: said, before anything is written
+    assert export_main([str(tmp_path / "srl.zip"), "--out", str(tmp_path)]) == 2
+    assert "is a folder: give the file to write" in capsys.readouterr().err
 
 
 def test_import_sb3_srl_does_not_import_the_exporters():

@@ -13,9 +13,10 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_srl import DEFAULT_ASLS, SRL, FASEvalCallback, evaluate_fas, fas
+from sb3_srl.fas import __main__ as fas_cli
+from sb3_srl.fas import evaluation as fas_evaluation
 from sb3_srl.fas.__main__ import main as fas_main
-
-TINY = dict(policy_kwargs=dict(net_arch=dict(pi=[16], qf=[16]), gru_hidden_size=16), dynamics_net_arch=(16,))
+from tests.conftest import SMALL
 
 
 def test_default_asls():
@@ -79,7 +80,7 @@ def test_missing_constants():
 
 @pytest.fixture(scope="module")
 def srl_model():
-    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=100, batch_size=32, seed=0, **TINY)
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=100, batch_size=32, seed=0, **SMALL)
     return model.learn(300)
 
 
@@ -125,7 +126,7 @@ def test_callback_in_training(tmp_path):
     callback = FASEvalCallback(
         "Pendulum-v1", eval_freq=100, asls=(1, 2, 4), n_eval_episodes=1, save_path=str(tmp_path), verbose=0
     )
-    model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=50, batch_size=16, **TINY)
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=50, batch_size=16, **SMALL)
     model.learn(300, callback=callback)
     history = np.load(tmp_path / "fas_evaluations.npz")
     assert history["timesteps"].tolist() == [100, 200, 300]
@@ -139,7 +140,7 @@ def test_callback_from_kwargs_only(tmp_path):
     from stable_baselines3.common.logger import configure
 
     callback = FASEvalCallback(eval_freq=150, asls=[1, 2], n_eval_episodes=1, verbose=0)
-    model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=50, batch_size=16, **TINY)
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=50, batch_size=16, **SMALL)
     model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(300, callback=callback)
     assert callback.env_id == "Pendulum-v1" and len(callback.evaluations_fas) == 2
@@ -222,7 +223,11 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
         ([str(tmp_path), "--env", "Pendulum-v1"], "No RL Zoo experiment"),
         ([f"dqn:{path}", "--env", "Pendulum-v1", "--algo", "nope"], "Unknown algorithm"),
         ([str(path), "--env", "Pendulm-v1"], "unknown env 'Pendulm-v1'"),
+        ([str(path), "--env", "Pendulum-v1", "--asls", "1", "1000"], "FAS is defined on ASLs 1..30"),
+        ([str(path), str(path), "--env", "Pendulum-v1", "--labels", "onlyone"], "Got 1 labels for 2 models"),
+        ([str(tmp_path / "sac.zip"), "--env", "Pendulum-v1"], "not an SRL model: its policy is SACPolicy"),
     ]
+    SAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8])).save(tmp_path / "sac.zip")
     for argv, message in cases:
         assert fas_main([*argv, "--out", str(tmp_path / "o")]) == 2, argv
         assert message in capsys.readouterr().err, message
@@ -269,3 +274,62 @@ def test_evaluate_fas_any_sb3_model():
     for model in (PPO("MlpPolicy", "Pendulum-v1", n_steps=64, seed=0), TD3("MlpPolicy", "Pendulum-v1", seed=0)):
         result = evaluate_fas(model, "Pendulum-v1", asls=(1, 10), n_eval_episodes=1)
         assert result.decisions_per_episode == [200, 20] and np.isfinite(result.fas)
+
+
+@pytest.mark.parametrize("out", ["afile", "afile/sub"])
+def test_cli_output_in_the_way_of_a_file_fails_before_evaluating(tmp_path, srl_model, capsys, monkeypatch, out):
+    path = tmp_path / "srl.zip"
+    srl_model.save(path)
+    (tmp_path / "afile").write_text("")
+    monkeypatch.setattr(fas_cli, "evaluate_fas", lambda *a, **k: pytest.fail("evaluated before checking --out"))
+    assert fas_main([str(path), "--env", "Pendulum-v1", "--out", str(tmp_path / out)]) == 2
+    assert "a file is in the way of that folder" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_cli_read_only_output_fails_before_evaluating(tmp_path, srl_model, capsys, monkeypatch):
+    path = tmp_path / "srl.zip"
+    srl_model.save(path)
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    monkeypatch.setattr(fas_cli, "evaluate_fas", lambda *a, **k: pytest.fail("evaluated before checking --out"))
+    assert fas_main([str(path), "--env", "Pendulum-v1", "--out", str(locked / "o")]) == 2
+    assert "cannot be created" in capsys.readouterr().err
+
+
+def test_cli_prints_the_table_when_saving_fails(tmp_path, srl_model, capsys, monkeypatch):
+    path = tmp_path / "srl.zip"
+    srl_model.save(path)
+    real_open = open
+
+    def failing_open(file, mode="r", *args, **kwargs):
+        if str(file).endswith("results.json") and "w" in mode:
+            raise PermissionError(13, "Permission denied")
+        return real_open(file, mode, *args, **kwargs)
+
+    monkeypatch.setattr("builtins.open", failing_open)
+    argv = [str(path), "--env", "Pendulum-v1", "--asls", "1", "2", "--n-eval-episodes", "1", "--no-plot"]
+    assert fas_main([*argv, "--out", str(tmp_path / "o")]) == 0
+    captured = capsys.readouterr()
+    assert "Frequency-Averaged Score" in captured.out and "could not write the results" in captured.err
+
+
+def test_cli_interrupted_keeps_the_asls_done_as_partial(tmp_path, srl_model, capsys, monkeypatch):
+    path = tmp_path / "srl.zip"
+    srl_model.save(path)
+    run_episodes, calls = fas_evaluation.run_episodes, []
+
+    def interrupted(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt  # Ctrl-C during the third ASL
+        return run_episodes(*args, **kwargs)
+
+    monkeypatch.setattr(fas_evaluation, "run_episodes", interrupted)
+    out = tmp_path / "o"
+    argv = [str(path), "--env", "Pendulum-v1", "--asls", "1", "2", "4", "--n-eval-episodes", "1", "--out", str(out)]
+    assert fas_main(argv) == 130
+    captured = capsys.readouterr()
+    assert "Interrupted" in captured.err and "partial" in captured.out
+    summary = json.loads((out / "results.json").read_text())
+    assert summary["partial"] and summary["models"][0]["asls"] == [1, 2] and summary["models"][0]["partial"]

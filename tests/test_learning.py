@@ -32,6 +32,7 @@ class RandomPolicy:
         pytest.param("bf16", marks=pytest.mark.skipif(not bf16_supported(th.device("cpu")), reason="no native bf16 here")),
     ],
 )
+@pytest.mark.slow
 def test_srl4_beats_random_on_pendulum(precision):
     threads = th.get_num_threads()
     th.set_num_threads(1)

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import clang_format
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -18,6 +19,7 @@ def test_ci_runs_the_readme_test_command():
     assert ci_lines[-1] == commands[0]
 
 
+@pytest.mark.slow
 def test_main_command_runs():
     out = subprocess.run(
         [sys.executable, "-m", "sb3_srl", "--timesteps", "300", "--learning-starts", "100", "--eval-episodes", "1"],
@@ -31,6 +33,15 @@ def test_main_command_runs():
     assert re.search(r"mean return over 1 episodes, one decision every 4 steps: -?\d+\.\d", out.stdout)
 
 
+@pytest.mark.slow
+def test_mypy_with_sb3s_settings():
+    """The type checker over the package and the zoo plugin, with SB3's settings (pyproject.toml's [tool.mypy])."""
+    out = subprocess.run(
+        [sys.executable, "-m", "mypy", "sb3_srl", "zoo_plugin"], capture_output=True, text=True, cwd=ROOT, timeout=900
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
 def test_ruff_lint_and_format():
     for args in (["check", "."], ["format", "--check", "."]):
         out = subprocess.run([sys.executable, "-m", "ruff", *args], capture_output=True, text=True, cwd=ROOT)
@@ -38,8 +49,8 @@ def test_ruff_lint_and_format():
 
 
 def test_cpp_sources_are_clang_formatted():
-    """The fused kernel's C++ in its style (sb3_srl/srl/csrc/.clang-format: Google's, 127 columns, as ruff's)."""
-    csrc = ROOT / "sb3_srl" / "srl" / "csrc"
+    """The fused kernel's C++ in its style (sb3_srl/srl/kernels/csrc/.clang-format: Google's, 127 columns, as ruff's)."""
+    csrc = ROOT / "sb3_srl" / "srl" / "kernels" / "csrc"
     sources = sorted(str(path) for path in [*csrc.glob("*.cpp"), *csrc.glob("*.h")])
     assert sources
     # The clang-format wheel of the tests extra, whichever bin directory is on PATH

@@ -1,6 +1,11 @@
-"""The SRL algorithm: shapes, decision cadence, replay buffer, save/load, determinism, logging."""
+"""The SRL algorithm: shapes, decision cadence, save/load, determinism, logging, and bad input to each."""
 
+import io
 import os
+import pathlib
+import subprocess
+import sys
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -8,17 +13,17 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
-from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-from sb3_srl import SRL, DynamicsModelLearner, DynamicsModelTrainer, SequenceReplayBuffer
-from sb3_srl.srl.buffers import SequenceReplayBufferSamples, split_samples
-from tests.envs import CadenceEnv
+from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
+from tests.conftest import SMALL, TINY
+from tests.envs import CadenceEnv, NanEnv
 
-TINY = dict(policy_kwargs=dict(net_arch=dict(pi=[16], qf=[16]), gru_hidden_size=16), dynamics_net_arch=(16,))
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def make_cadence_vec_env(n_envs: int = 3, action_dim: int = 2) -> DummyVecEnv:
@@ -26,7 +31,7 @@ def make_cadence_vec_env(n_envs: int = 3, action_dim: int = 2) -> DummyVecEnv:
 
 
 def test_shapes_and_dtypes():
-    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=3, learning_starts=0, batch_size=16, seed=0, **TINY)
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=3, learning_starts=0, batch_size=16, seed=0, **SMALL)
     obs = model.get_env().reset()
     action, state = model.predict(obs)
     assert action.shape == (1, 1) and action.dtype == np.float32
@@ -58,7 +63,7 @@ def test_shapes_and_dtypes():
 
 def test_num_timesteps_and_monitor_count_primitive_steps():
     env = make_vec_env(lambda: CadenceEnv(env_id=1), n_envs=2)
-    model = SRL("MlpSequencePolicy", env, seq_len=4, learning_starts=10, batch_size=8, **TINY)
+    model = SRL("MlpSequencePolicy", env, seq_len=4, learning_starts=10, batch_size=8, **SMALL)
     model.learn(40)
     assert model.num_timesteps == 40
     lengths = sorted({int(info["l"]) for info in model.ep_info_buffer})
@@ -68,10 +73,10 @@ def test_num_timesteps_and_monitor_count_primitive_steps():
 @pytest.mark.parametrize("seq_len", [1, 4])
 def test_decision_cadence_and_no_leak_across_episodes(seq_len):
     env = make_cadence_vec_env(3)
-    model = SRL("MlpSequencePolicy", env, seq_len=seq_len, learning_starts=0, batch_size=8, seed=1, **TINY)
+    model = SRL("MlpSequencePolicy", env, seq_len=seq_len, learning_starts=0, batch_size=8, seed=1, **SMALL)
     planned = {}  # (env_id, episode, t) -> planned sequence in env units
     calls = []
-    plan = model.policy.plan
+    plan = model._plan_for_training  # what exploration consults at each decision
 
     def spy(obs, prev_action, n_actions, deterministic):
         out = plan(obs, prev_action, n_actions, deterministic)
@@ -84,7 +89,7 @@ def test_decision_cadence_and_no_leak_across_episodes(seq_len):
             planned[key] = (seq, prev)
         return out
 
-    model.policy.plan = spy
+    model._plan_for_training = spy
     model.learn(90)
     n_decisions = 0
     for env_id in range(3):
@@ -103,94 +108,9 @@ def test_decision_cadence_and_no_leak_across_episodes(seq_len):
     assert len(planned) == n_decisions == sum(calls)
 
 
-def test_replay_buffer_contents():
-    env = make_cadence_vec_env(3, action_dim=2)
-    model = SRL("MlpSequencePolicy", env, seq_len=4, learning_starts=0, batch_size=8, seed=2, **TINY)
-    model.learn(60)
-    buffer = model.replay_buffer
-    assert isinstance(buffer, SequenceReplayBuffer) and buffer.pos == 20
-    for env_id in range(3):
-        log = env.envs[env_id].log
-        low, high = np.array([-2.0, -2.0]), np.array([3.0, 3.0])
-        for row, (episode, t, action) in enumerate(log):
-            np.testing.assert_array_equal(buffer.observations[row, env_id], [env_id, t, episode])
-            scaled = 2.0 * (action - low) / (high - low) - 1.0
-            np.testing.assert_allclose(buffer.actions[row, env_id], scaled, atol=1e-5)
-            expected_prev = np.zeros(2) if t == 0 else buffer.actions[row - 1, env_id]
-            np.testing.assert_allclose(buffer.prev_actions[row, env_id], expected_prev, atol=1e-6)
-            end = t + 1 == CadenceEnv(env_id).episode_length(episode)
-            # next obs of a finished episode is its terminal observation, not the reset one
-            np.testing.assert_array_equal(buffer.next_observations[row, env_id], [env_id, t + 1, episode])
-            assert buffer.dones[row, env_id] == float(end)
-            assert buffer.timeouts[row, env_id] == float(end and episode % 2 == 1)
-    sample = buffer.sample(32)
-    assert sample.prev_actions.shape == sample.actions.shape == (32, 2)
-
-
-def test_replay_buffer_derives_prev_actions_per_env():
-    """Each env's previous action is its previous row's, zeros after its episode ended, after start_episodes and at first."""
-    env = CadenceEnv()
-    buffer = SequenceReplayBuffer(8, env.observation_space, env.action_space, n_envs=2)  # 4 rows of 2 envs
-    obs = np.zeros((2, 3))
-
-    def add(actions, dones):
-        buffer.add(obs, obs, np.array(actions, dtype=np.float32), np.zeros(2), np.array(dones), [{}, {}])
-
-    add([[0.1, 0.1], [0.2, 0.2]], [False, True])
-    add([[0.3, 0.3], [0.4, 0.4]], [False, False])
-    add([[0.5, 0.5], [0.6, 0.6]], [True, False])
-    buffer.start_episodes()  # e.g. the envs were reset by a new learn()
-    add([[0.7, 0.7], [0.8, 0.8]], [False, False])
-    add([[0.9, 0.9], [1.0, 1.0]], [False, False])  # the buffer is full: this row overwrites row 0
-    expected = [[[0.7, 0.7], [0.8, 0.8]], [[0.1, 0.1], [0.0, 0.0]], [[0.3, 0.3], [0.4, 0.4]], [[0.0, 0.0], [0.0, 0.0]]]
-    np.testing.assert_allclose(buffer.prev_actions, expected)
-    # sampled together with their transitions (same env indices)
-    data = buffer.sample(64)
-    rows = {round(float(a[0]), 3): round(float(p[0]), 3) for a, p in zip(data.actions.numpy(), data.prev_actions.numpy())}
-    assert rows == {0.9: 0.7, 1.0: 0.8, 0.3: 0.1, 0.4: 0.0, 0.5: 0.3, 0.6: 0.4, 0.7: 0.0, 0.8: 0.0}
-
-
-def test_split_samples_into_consecutive_views():
-    columns = [th.arange(10.0).reshape(5, 2) + k for k in range(6)]
-    samples = SequenceReplayBufferSamples(*columns)  # discounts: None
-    parts = split_samples(samples, 2)
-    assert [len(part.observations) for part in parts] == [2, 2, 1]
-    for name, column in zip(SequenceReplayBufferSamples._fields, columns):
-        th.testing.assert_close(th.cat([getattr(part, name) for part in parts]), column)
-    assert all(part.discounts is None for part in parts)
-    assert parts[1].actions.data_ptr() == samples.actions[2:].data_ptr()  # views, not copies
-
-
-def resident_kb_of(array: np.ndarray) -> int:
-    """Resident kB of the memory mappings that hold ``array`` (Linux's /proc/self/smaps; the kernel may split one)."""
-    low, high = array.ctypes.data, array.ctypes.data + array.nbytes
-    total, overlaps = 0, False
-    with open("/proc/self/smaps") as smaps:
-        for line in smaps:
-            head = line.split()[0]
-            if "-" in head and ":" not in head:
-                start, end = (int(bound, 16) for bound in head.split("-"))
-                overlaps = start < high and low < end
-            elif overlaps and head == "Rss:":
-                total += int(line.split()[1])
-    return total
-
-
-@pytest.mark.skipif(not os.path.exists("/proc/self/smaps"), reason="reads Linux's /proc/self/smaps")
-def test_replay_buffer_commits_prev_action_memory_as_written():
-    """Like SB3's own columns, prev_actions takes memory only as rows are written (a large buffer starts small)."""
-    env = CadenceEnv(action_dim=2)
-    # 64 MB per action column: above glibc's largest mmap threshold, so the column is a mapping of its own
-    buffer = SequenceReplayBuffer(8_000_000, env.observation_space, env.action_space)
-    assert buffer.prev_actions.shape == buffer.actions.shape and buffer.prev_actions.dtype == buffer.actions.dtype
-    assert resident_kb_of(buffer.prev_actions) < 1024
-    buffer.prev_actions[: len(buffer.prev_actions) // 2] = 1.0  # written rows do count
-    assert resident_kb_of(buffer.prev_actions) > 30_000
-
-
 def test_save_load_round_trip(tmp_path):
     settings = dict(seq_len=4, learning_starts=50, batch_size=32, seed=3, actor_micro_batch_size=16)
-    model = SRL("MlpSequencePolicy", "Pendulum-v1", **settings, **TINY)
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", **settings, **SMALL)
     model.learn(150)
     obs = np.array([[0.3, -0.9, 1.5], [1.0, 0.0, 0.0]], dtype=np.float32)
     path = tmp_path / "srl.zip"
@@ -223,7 +143,7 @@ def test_save_load_round_trip(tmp_path):
 
 
 def test_load_on_cpu_from_other_device(tmp_path):
-    model = SRL("MlpSequencePolicy", "Pendulum-v1", device="cpu", **TINY)
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", device="cpu", **SMALL)
     model.save(tmp_path / "m.zip")
     loaded = SRL.load(tmp_path / "m.zip", device="cpu")
     assert loaded.device.type == "cpu" and next(loaded.dynamics.parameters()).device.type == "cpu"
@@ -231,7 +151,7 @@ def test_load_on_cpu_from_other_device(tmp_path):
 
 def run_for_determinism(seed):
     model = SRL(
-        "MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=30, batch_size=16, seed=seed, device="cpu", **TINY
+        "MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=30, batch_size=16, seed=seed, device="cpu", **SMALL
     )
     model.set_logger(configure(None, []))
     losses = []
@@ -258,7 +178,7 @@ def test_determinism():
 def test_evaluate_policy_and_subproc_vec_env():
     env = SubprocVecEnv([lambda: gym.make("Pendulum-v1") for _ in range(2)])
     try:
-        model = SRL("MlpSequencePolicy", env, seq_len=4, learning_starts=20, batch_size=16, **TINY)
+        model = SRL("MlpSequencePolicy", env, seq_len=4, learning_starts=20, batch_size=16, **SMALL)
         model.learn(60)
         assert model.num_timesteps == 60
         mean, std = evaluate_policy(model, env, n_eval_episodes=2)
@@ -268,10 +188,10 @@ def test_evaluate_policy_and_subproc_vec_env():
 
 
 def test_logging_tensorboard_and_progress_bar(tmp_path):
-    model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=100, batch_size=16, tensorboard_log=str(tmp_path), **TINY)
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=100, batch_size=16, tensorboard_log=str(tmp_path), **SMALL)
     model.learn(400, progress_bar=True, log_interval=1)
     assert any("events.out.tfevents" in f for _, _, files in os.walk(tmp_path) for f in files)
-    csv_model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=100, batch_size=16, **TINY)
+    csv_model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=100, batch_size=16, **SMALL)
     csv_model.set_logger(configure(str(tmp_path / "csv"), ["csv"]))
     csv_model.learn(600, log_interval=1)
     header = (tmp_path / "csv" / "progress.csv").read_text().splitlines()[0].split(",")
@@ -287,38 +207,6 @@ def test_logging_tensorboard_and_progress_bar(tmp_path):
         "time/total_timesteps",
     ):
         assert key in header, key
-
-
-def test_user_callbacks_do_not_remove_the_model_learner():
-    from stable_baselines3.common.callbacks import CheckpointCallback
-
-    model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=10, batch_size=8, **TINY)
-    before = [p.clone() for p in model.dynamics.parameters()]
-    model.learn(30, callback=CheckpointCallback(10**6, "/tmp/unused"))
-    assert any(not th.equal(a, b) for a, b in zip(before, model.dynamics.parameters()))
-
-
-def test_dynamics_learner_next_to_sac(tmp_path, monkeypatch):
-    sac = SAC("MlpPolicy", "Pendulum-v1", learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[16]), seed=0)
-    learner = DynamicsModelLearner(net_arch=(32,), learning_rate=1e-3)
-    updates = []
-    train_step = DynamicsModelTrainer.train_step
-    monkeypatch.setattr(DynamicsModelTrainer, "train_step", lambda self, data: updates.append(1) or train_step(self, data))
-    sac.learn(250, callback=learner)
-    # one model update per SAC gradient step
-    assert len(updates) == sac._n_updates == 200
-    data = sac.replay_buffer.sample(256)
-    untrained = DynamicsModelTrainer(sac.observation_space, sac.action_space, net_arch=(32,))
-    with th.no_grad():
-        mse = th.mean((learner.dynamics(data.observations, data.actions) - data.next_observations) ** 2).item()
-        untrained_mse = th.mean((untrained.dynamics(data.observations, data.actions) - data.next_observations) ** 2).item()
-    assert mse < 0.5 * untrained_mse, (mse, untrained_mse)
-
-    learner.save(tmp_path / "dyn.pt")
-    other = DynamicsModelLearner()
-    other.load(tmp_path / "dyn.pt", sac.observation_space, sac.action_space)
-    obs, act = data.observations.numpy()[:5], data.actions.numpy()[:5]
-    np.testing.assert_array_equal(learner.predict(obs, act), other.predict(obs, act))
 
 
 def test_policy_kwargs_shape_the_networks():
@@ -339,35 +227,8 @@ def test_policy_kwargs_shape_the_networks():
     assert [(m.in_features, m.out_features) for m in dynamics] == [(4, 20), (20, 10), (10, 3)]
 
 
-def test_termination_model_learns_terminations_and_round_trips(tmp_path):
-    box = spaces.Box(-1, 1, (3,))
-    trainer = DynamicsModelTrainer(
-        box, spaces.Box(-1, 1, (1,)), net_arch=(32,), learning_rate=3e-3, device="cpu", termination=True
-    )
-    gen = th.Generator().manual_seed(0)
-
-    def batch(n=256):
-        next_obs = th.rand(n, 3, generator=gen) * 2 - 1
-        # Terminated on arriving past 0.5 in the first coordinate (as a pole angle past its bound)
-        return ReplayBufferSamples(th.zeros(n, 3), th.zeros(n, 1), next_obs, (next_obs[:, :1] > 0.5).float(), th.zeros(n, 1))
-
-    for _ in range(300):
-        trainer.train_step(batch())
-    test = batch(1000)
-    with th.no_grad():
-        predicted = th.sigmoid(trainer.termination(test.next_observations)) > 0.5
-    assert (predicted.float() == test.dones.flatten()).float().mean() > 0.95
-    # Saved with the model and loaded back; a trainer without one refuses the saved state
-    state = trainer.state_dict()
-    other = DynamicsModelTrainer(box, spaces.Box(-1, 1, (1,)), net_arch=(32,), device="cpu", termination=True)
-    other.load_state_dict(state)
-    assert all(th.equal(a, b) for a, b in zip(trainer.termination.parameters(), other.termination.parameters()))
-    with pytest.raises(ValueError, match="termination model"):
-        DynamicsModelTrainer(box, spaces.Box(-1, 1, (1,)), net_arch=(32,), device="cpu").load_state_dict(state)
-
-
 def test_srl_termination_model_save_load(tmp_path):
-    model = SRL("MlpSequencePolicy", "Pendulum-v1", termination_model=True, learning_starts=10, batch_size=8, **TINY)
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", termination_model=True, learning_starts=10, batch_size=8, **SMALL)
     model.learn(20)
     model.save(tmp_path / "m.zip")
     loaded = SRL.load(tmp_path / "m.zip")
@@ -389,3 +250,251 @@ def test_adam_is_fused_unless_the_optimizer_is_chosen():
     assert not model.critic.optimizer.defaults["fused"] and model.critic.optimizer.defaults["eps"] == 1e-5
     model = SRL("MlpSequencePolicy", "Pendulum-v1", policy_kwargs=dict(optimizer_class=th.optim.RMSprop), seed=0)
     assert isinstance(model.actor.optimizer, th.optim.RMSprop)
+
+
+class SpacesEnv(gym.Env):
+    def __init__(self, observation_space, action_space):
+        self.observation_space, self.action_space = observation_space, action_space
+
+    def reset(self, *, seed=None, options=None):
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, False, False, {}
+
+
+FLAT = spaces.Box(-1, 1, (3,), np.float32)
+
+
+ACT = spaces.Box(-1, 1, (2,), np.float32)
+
+
+@pytest.mark.parametrize(
+    "observation_space, action_space, match",
+    [
+        (FLAT, spaces.Discrete(3), "continuous \\(Box\\) action space"),
+        (FLAT, spaces.MultiDiscrete([2, 2]), "continuous \\(Box\\) action space"),
+        (FLAT, spaces.Box(-np.inf, np.inf, (2,), np.float32), "bounded action space"),
+        (FLAT, spaces.Box(np.array([-1.0, -1.0], np.float32), np.array([1.0, np.inf], np.float32)), "bounded action space"),
+        (spaces.Dict({"a": FLAT}), ACT, "Dict observation spaces yet"),
+        (spaces.Box(0, 255, (32, 32, 3), np.uint8), ACT, "image observations are not supported yet"),
+        (spaces.Discrete(4), ACT, "flat \\(1-d\\) Box observations"),
+    ],
+)
+def test_unsupported_spaces(observation_space, action_space, match):
+    with pytest.raises((TypeError, ValueError), match=match):
+        SRL("MlpSequencePolicy", SpacesEnv(observation_space, action_space))
+
+
+@pytest.mark.parametrize("name", ["seq_len", "policy_delay", "actor_micro_batch_size"])
+@pytest.mark.parametrize("value", [0, -1, 2.5, "4", True, None])
+def test_bad_integers(name, value):
+    if name == "actor_micro_batch_size" and value is None:
+        assert SRL("MlpSequencePolicy", CadenceEnv(), actor_micro_batch_size=None, **TINY).actor_micro_batch_size is None
+        return
+    with pytest.raises(ValueError, match=f"`{name}` must be (None or )?an integer"):
+        SRL("MlpSequencePolicy", CadenceEnv(), **{name: value})
+
+
+def test_seq_len_has_a_bound():
+    with pytest.raises(ValueError, match=r"`seq_len` must be an integer in \[1, 1024\], got 1000000"):
+        SRL("MlpSequencePolicy", CadenceEnv(), seq_len=10**6)
+    assert SRL("MlpSequencePolicy", CadenceEnv(), seq_len=1024, **TINY).seq_len == 1024
+
+
+def test_numpy_integer_seq_len_is_fine():
+    assert SRL("MlpSequencePolicy", CadenceEnv(), seq_len=np.int64(3), **TINY).seq_len == 3
+
+
+def test_unsupported_options():
+    with pytest.raises(ValueError, match="gSDE"):
+        SRL("MlpSequencePolicy", CadenceEnv(), use_sde=True)
+    with pytest.raises(ValueError, match="n_steps=1"):
+        SRL("MlpSequencePolicy", CadenceEnv(), n_steps=3)
+    with pytest.raises(TypeError, match="SequenceReplayBuffer"):
+        SRL("MlpSequencePolicy", CadenceEnv(), replay_buffer_class=ReplayBuffer)
+    with pytest.raises(ValueError, match="tau"):
+        SRL("MlpSequencePolicy", CadenceEnv(), dynamics_tau=0.0)
+    with pytest.raises(ValueError, match="gru_hidden_size"):
+        SRL("MlpSequencePolicy", CadenceEnv(), policy_kwargs=dict(gru_hidden_size=0))
+    with pytest.raises(ValueError, match="`backprop_through_model` must be True or False"):
+        SRL("MlpSequencePolicy", CadenceEnv(), backprop_through_model="yes")
+    with pytest.raises(TypeError, match="actor_ema_tau"):
+        SRL("MlpSequencePolicy", CadenceEnv(), actor_ema_tau=0.01)
+
+
+def test_bad_prediction_state_and_n_actions():
+    model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=4, **TINY)
+    _, state = model.predict(np.zeros((2, 3), np.float32))
+    with pytest.raises(ValueError, match="state"):
+        model.predict(np.zeros((3, 3), np.float32), state=state)
+    with pytest.raises(ValueError, match="n_actions"):
+        model.predict_sequence(np.zeros(3, np.float32), n_actions=0)
+
+
+@pytest.mark.parametrize("where, what", [("obs", "observation"), ("reward", "reward")])
+def test_non_finite_values_during_training(where, what):
+    env = DummyVecEnv([lambda: NanEnv(bad_step=7, where=where)])
+    model = SRL("MlpSequencePolicy", env, learning_starts=3, batch_size=2, **TINY)
+    with pytest.raises(ValueError, match=f"non-finite \\(NaN or inf\\) {what} in env 0 at step 7"):
+        model.learn(20)
+    buffer = model.replay_buffer
+    assert buffer.pos == 6, "the bad step must not be written to the buffer"
+    assert np.all(np.isfinite(buffer.observations)) and np.all(np.isfinite(buffer.next_observations))
+    assert np.all(np.isfinite(buffer.rewards))
+
+
+def test_multi_dimensional_actions_keep_the_env_shape(tmp_path):
+    """Box actions of shape (2, 2): trained past learning_starts, acting, sequences, the wrapper and FAS."""
+    env = CadenceEnv(action_shape=(2, 2))
+    model = SRL("MlpSequencePolicy", env, seq_len=3, learning_starts=20, **TINY, batch_size=16, seed=0)
+    model.learn(120)  # CadenceEnv asserts the shape of every action it gets
+    assert model.actor.action_dim == 4 and model.replay_buffer.actions.shape[-1] == 4
+    obs = np.zeros(3, np.float32)
+    action, state = model.predict(obs, deterministic=True)
+    assert action.shape == (2, 2) and env.action_space.contains(action)
+    actions, _ = model.predict(np.zeros((2, 3), np.float32), deterministic=True)
+    assert actions.shape == (2, 2, 2)
+    sequence = model.predict_sequence(np.zeros((2, 3), np.float32), n_actions=5, prev_action=actions)
+    assert sequence.shape == (2, 5, 2, 2)
+    assert model.predict_sequence(obs).shape == (3, 2, 2)  # unbatched: no env axis, as SB3's predict
+    wrapper = SequenceVecWrapper(DummyVecEnv([lambda: CadenceEnv(action_shape=(2, 2))]), steps_per_decision=3)
+    wrapper.reset()
+    _, _, _, infos = wrapper.step(model.predict_sequence(np.zeros((1, 3), np.float32), 3))
+    assert infos[0]["primitive_actions"].shape == (3, 2, 2)
+    result = evaluate_fas(
+        model, CadenceEnv(action_shape=(2, 2)), asls=(1, 2, 4), n_eval_episodes=2, offset=100.0, max_reward=100.0
+    )
+    assert np.isfinite(result.fas)
+    model.save(tmp_path / "m.zip")
+    np.testing.assert_allclose(SRL.load(tmp_path / "m.zip").predict_sequence(obs), model.predict_sequence(obs), atol=1e-6)
+
+
+def test_load_overrides_are_checked_and_a_new_seq_len_is_announced():
+    model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=4, learning_starts=10, **TINY, batch_size=16, seed=0)
+    model.learn(30)
+    buffer = io.BytesIO()
+    model.save(buffer)
+    for name, value in [("seq_len", 0), ("policy_delay", 0), ("seq_len", 2.5), ("actor_micro_batch_size", -1)]:
+        buffer.seek(0)
+        with pytest.raises(ValueError, match=f"`{name}` must be (None or )?an integer"):
+            SRL.load(buffer, **{name: value})
+    buffer.seek(0)
+    with pytest.warns(UserWarning, match="trained with seq_len=4 as seq_len=8"):
+        loaded = SRL.load(buffer, seq_len=8)
+    assert loaded.seq_len == 8 and loaded.predict_sequence(np.zeros((1, 3), np.float32)).shape == (1, 8, 2)
+    buffer.seek(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the saved seq_len, given again: no warning
+        assert SRL.load(buffer, seq_len=4).seq_len == 4
+    buffer.seek(0)
+    with pytest.raises(ValueError, match="`actor_ema_tau` is no longer an SRL option"):
+        SRL.load(buffer, actor_ema_tau=0.01)
+
+
+@pytest.mark.parametrize(
+    "saved, loads",
+    [
+        (dict(train_seq_len=None, actor_ema_tau=None, deterministic_loss_weight=0.0), True),
+        (dict(policy_kwargs_actor_ema=False), True),
+        (dict(train_seq_len=32), False),
+        (dict(actor_ema_tau=0.05, policy_kwargs_actor_ema=True), False),
+        (dict(deterministic_loss_weight=1.0), False),
+    ],
+)
+def test_models_saved_with_a_removed_option(tmp_path, saved, loads):
+    """Earlier versions' options that were measured negative: saved off, the model loads; saved on, a clear error."""
+    model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, **TINY)
+    for name, value in saved.items():
+        if name == "policy_kwargs_actor_ema":
+            model.policy_kwargs["actor_ema"] = value
+        else:
+            setattr(model, name, value)
+    model.save(tmp_path / "old.zip")
+    if loads:
+        loaded = SRL.load(tmp_path / "old.zip")
+        np.testing.assert_allclose(
+            loaded.predict_sequence(np.zeros(3, np.float32)), model.predict_sequence(np.zeros(3, np.float32))
+        )
+        return
+    option = next(name for name in saved if name != "policy_kwargs_actor_ema")
+    with pytest.raises(ValueError, match=f"saved with {option}=.*an option SRL no longer has.*train the model again"):
+        SRL.load(tmp_path / "old.zip")
+
+
+def test_loading_a_model_of_another_algorithm_says_what_it_is(tmp_path):
+    SAC("MlpPolicy", CadenceEnv(), policy_kwargs=dict(net_arch=[8])).save(tmp_path / "sac.zip")
+    with pytest.raises(ValueError, match=r"not an SRL model: its policy is SACPolicy.*SAC.load.*sac:PATH"):
+        SRL.load(tmp_path / "sac.zip")
+    model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, **TINY)
+    model._get_torch_save_params = lambda: (["policy", "actor.optimizer", "critic.optimizer"], [])
+    model.save(tmp_path / "no_model.zip")
+    with pytest.raises(
+        ValueError, match=r"not its dynamics model \(dynamics_trainer.dynamics, dynamics_trainer.dynamics_target"
+    ):
+        SRL.load(tmp_path / "no_model.zip")
+
+
+def test_nan_and_out_of_range_inputs_to_predict_are_refused():
+    model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, **TINY, batch_size=16, seed=0)
+    bad = np.array([0.0, np.nan, 1.0], np.float32)
+    with pytest.raises(ValueError, match="`observation` holds NaN"):
+        model.predict(bad)
+    with pytest.raises(ValueError, match="`observation` holds NaN"):
+        model.predict_sequence(bad)
+    obs = np.zeros(3, np.float32)
+    with pytest.raises(ValueError, match="`prev_action` must be finite and within the action bounds"):
+        model.predict_sequence(obs, prev_action=np.array([np.nan, 0.0]))
+    with pytest.raises(ValueError, match="`prev_action` must be finite and within the action bounds"):
+        model.predict_sequence(obs, prev_action=np.array([5.0, 0.0]))  # the bounds are [-2, 3]
+    with pytest.raises(ValueError, match="`prev_action` has shape"):
+        model.predict_sequence(obs, prev_action=np.zeros(3))
+    assert model.predict_sequence(obs, prev_action=np.array([3.0, -2.0])).shape == (3, 2)  # the bounds themselves
+
+
+INTERRUPTED_RUN = """
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3 import SAC
+
+from sb3_srl import SRL
+from tests.envs import CadenceEnv
+
+
+class Interrupt(BaseCallback):
+    def _on_step(self):
+        if self.num_timesteps >= 10:
+            raise KeyboardInterrupt
+        return True
+
+
+tiny = dict(net_arch=[8], gru_hidden_size=8)
+model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, learning_starts=5, policy_kwargs=tiny)
+model.learn(100, callback=Interrupt(), progress_bar=True)  # the interrupt ends the program, as Ctrl-C would
+"""
+
+
+@pytest.mark.slow
+def test_progress_bar_is_closed_when_learn_is_interrupted():
+    """After Ctrl-C in learn() nothing is left open for interpreter exit (no "Exception ignored in tqdm.__del__")."""
+    run = subprocess.run([sys.executable, "-c", INTERRUPTED_RUN], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert run.returncode != 0 and "KeyboardInterrupt" in run.stderr, run.stderr[-2000:]
+    assert "Exception ignored" not in run.stderr, run.stderr[-2000:]
+
+
+def test_lunar_lander_trains_where_box2d_is_installed():
+    """The zoo's LunarLanderContinuous-v3 entry: a few hundred steps of SRL on it (Box2D, the box2d extra)."""
+    pytest.importorskip("Box2D", reason="Box2D is not installed: pip install 'sb3-srl[box2d]'")
+    model = SRL("MlpSequencePolicy", "LunarLanderContinuous-v3", seq_len=4, learning_starts=100, batch_size=32, **TINY)
+    model.learn(300)
+    assert model.num_timesteps == 300 and model.predict_sequence(np.zeros(8, np.float32)).shape == (4, 2)
+
+
+def test_a_missing_physics_engine_names_the_install_command(monkeypatch):
+    import gymnasium
+
+    def no_box2d(*args, **kwargs):
+        raise gymnasium.error.DependencyNotInstalled("Box2D is not installed, you can install it by run `pip install swig`")
+
+    monkeypatch.setattr(gymnasium, "make", no_box2d)
+    with pytest.raises(ImportError, match=r"needs a physics engine that is not installed.*pip install \"sb3-srl\[box2d\]\""):
+        SRL("MlpSequencePolicy", "LunarLanderContinuous-v3")

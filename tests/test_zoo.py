@@ -111,6 +111,7 @@ def test_hook_line_is_silent_where_zoo_plugin_is_gone(tmp_path):
     assert found.stdout.strip() == "zoo_plugin", found.stderr
 
 
+@pytest.mark.slow
 def test_train_enjoy_continue(tmp_path):
     fas_callback = "callback:[{'sb3_srl.FASEvalCallback': {'eval_freq': 200, 'n_eval_episodes': 1, 'asls': [1, 2]}}]"
     out = run(
@@ -145,6 +146,7 @@ def test_train_enjoy_continue(tmp_path):
     assert 0 < (continued_w - first_w).abs().max() < 0.1
 
 
+@pytest.mark.slow
 def test_continuing_keeps_the_saved_seq_len_unless_asked(tmp_path):
     """-i with the YAML's seq_len (16) keeps the model's (4); -params seq_len:8 changes it, with a warning."""
     from sb3_srl import SRL
@@ -160,6 +162,7 @@ def test_continuing_keeps_the_saved_seq_len_unless_asked(tmp_path):
     assert SRL.load(tmp_path / "logs" / "srl" / "Pendulum-v1_3" / "Pendulum-v1.zip").seq_len == 8
 
 
+@pytest.mark.slow
 def test_explicit_entry_point_and_default_entry(tmp_path):
     # MountainCarContinuous-v0 has no entry: the 'default' one is used
     out = run(
@@ -176,6 +179,7 @@ def test_explicit_entry_point_and_default_entry(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_sac_drop_in_and_sac_j(tmp_path):
     # The README's command as written, from a folder with no hyperparams/ in it (as after pip install)
     out = run(
@@ -191,6 +195,7 @@ def test_sac_drop_in_and_sac_j(tmp_path):
     assert [int(float(line.split(",")[1])) for line in monitor] == [200, 200]
 
 
+@pytest.mark.slow
 def test_optimize(tmp_path):
     out = run(
         [
@@ -215,6 +220,7 @@ def test_optimize(tmp_path):
     assert "seq_len" in out and "policy_delay" in out and "dynamics_learning_rate" in out
 
 
+@pytest.mark.slow
 def test_two_workers_share_one_study(tmp_path):
     import optuna
 
@@ -260,6 +266,7 @@ def test_two_workers_share_one_study(tmp_path):
     assert len(complete) == 2 and all("seq_len" in t.params for t in complete)
 
 
+@pytest.mark.slow
 def test_wheel_ships_the_hook_and_the_yamls(tmp_path):
     import zipfile
 

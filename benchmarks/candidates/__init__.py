@@ -9,7 +9,6 @@ from typing import Any
 import torch as th
 
 from sb3_srl import SRL
-from sb3_srl.srl.frozen_critic import frozen_critic_q, fusable_critic
 
 
 def scale_gradient(x: th.Tensor, share: float) -> th.Tensor:
@@ -41,11 +40,7 @@ class ShareSRL(SRL):
             step_actions = scale_gradient(actions[:, j : j + 1], share)
             states += target_model.rollout(scale_gradient(states[-1], share), step_actions, dtype)
         sequence_states = th.stack(states, dim=1)
-        if self.actor.rollout_fused and fusable_critic(self.critic):
-            q_values = frozen_critic_q(self.critic, sequence_states.flatten(0, 1), actions.flatten(0, 1), dtype)
-        else:
-            with self._matmul_precision():
-                q_values = th.cat(self.critic(sequence_states.flatten(0, 1), actions.flatten(0, 1)), dim=1)
+        q_values = self.kernels.critic_q(self.critic, sequence_states.flatten(0, 1), actions.flatten(0, 1))
         min_q = th.min(q_values.float(), dim=1).values.view(actions.shape[0], actions.shape[1])
         return min_q, self.dynamics_trainer.survival(sequence_states.detach())
 

@@ -75,7 +75,7 @@ class MixedPrecisionSACPolicy(SACPolicy):
         super().set_training_mode(mode)
         # The target critic too: SB3 keeps it in eval mode, but it computes the TD targets of train()
         for net in (self.actor, self.critic, self.critic_target):
-            net.active_precision = self.precision if mode else "fp32"
+            net.active_precision = self.precision if mode else "fp32"  # type: ignore[assignment]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

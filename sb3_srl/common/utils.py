@@ -1,5 +1,6 @@
-"""Argument checks shared by the algorithm, the FAS stack and the baselines."""
+"""Argument checks shared by the algorithm, the FAS stack, the baselines and the CLIs."""
 
+import argparse
 from typing import Any
 
 import numpy as np
@@ -7,7 +8,7 @@ import numpy as np
 
 def is_positive_int(value: Any) -> bool:
     """:return: Whether ``value`` is an integer >= 1 (Python or NumPy, not a bool)."""
-    return not isinstance(value, bool) and isinstance(value, (int, np.integer)) and value >= 1
+    return bool(not isinstance(value, bool) and isinstance(value, (int, np.integer)) and value >= 1)
 
 
 def check_positive_int(name: str, value: Any, hint: str = "") -> int:
@@ -35,3 +36,23 @@ def check_finite_input(name: str, value: Any) -> None:
             f"`{name}` holds NaN or inf values: {np.array2string(array, threshold=20)}. "
             "Check the env or the observation pipeline."
         )
+
+
+def _int_arg(text: str, minimum: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}") from None
+    if value < minimum:
+        raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
+    return value
+
+
+def positive_int_arg(text: str) -> int:
+    """argparse ``type`` of the CLIs: an integer >= 1 (else argparse's usage error, exit status 2)"""
+    return _int_arg(text, 1)
+
+
+def non_negative_int_arg(text: str) -> int:
+    """argparse ``type`` of the CLIs: an integer >= 0 (else argparse's usage error, exit status 2)"""
+    return _int_arg(text, 0)

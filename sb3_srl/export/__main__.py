@@ -47,8 +47,13 @@ def main(argv: list[str] | None = None) -> int:
             )
         try:
             model = SRL.load(args.model, device="cpu")
+        except ValueError:
+            raise  # SRL.load's own message names the problem and the fix
         except Exception as error:
             raise ValueError(f"{args.model} is not an SRL model ({type(error).__name__}: {error}).") from error
+        n_actions = model.seq_len if args.n_actions is None else args.n_actions
+        if n_actions >= 100:
+            print(f"Tracing the {n_actions}-action graph (one GRU step per action; this can take a while)...", flush=True)
         written = export_actor(model, args.out, args.n_actions, args.format, args.vecnormalize, args.steps)
     except (ValueError, TypeError) as error:
         print(f"error: {error}", file=sys.stderr)

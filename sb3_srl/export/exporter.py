@@ -13,6 +13,7 @@ import torch as th
 
 from sb3_srl.common.utils import check_positive_int
 from sb3_srl.export.graphs import FirstStepGraph, NextStepGraph, SequenceGraph, _ActorGraph
+from sb3_srl.srl.srl import MAX_SEQ_LEN
 
 FORMATS = ("onnx", "torchscript")
 
@@ -42,7 +43,7 @@ def _vec_normalize_stats(vec_normalize: Any) -> dict[str, Any]:
 
 
 def _check_model(model: Any) -> None:
-    if not callable(getattr(model, "predict_sequence", None)) or not hasattr(model.policy, "deterministic_actor"):
+    if not callable(getattr(model, "predict_sequence", None)) or not hasattr(model.policy, "actor"):
         raise TypeError(
             f"Only SRL models have a sequence actor to export, got {type(model).__name__}. For SB3's other "
             "algorithms, see SB3's export guide (https://stable-baselines3.readthedocs.io/en/master/guide/export.html)."
@@ -65,6 +66,9 @@ def _write(
     metadata: dict[str, Any],
 ) -> str:
     graph.eval()
+    if os.path.isdir(path):
+        example = os.path.join(path, "actor.onnx" if fmt == "onnx" else "actor.pt")
+        raise ValueError(f"{path} is a folder: give the file to write, e.g. {example}.")
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     if fmt == "torchscript":
         module = th.jit.trace(graph, inputs)
@@ -98,8 +102,8 @@ def export_actor(
     steps: bool = False,
 ) -> list[str]:
     """
-    Export the actor that acts deterministically (``policy.deterministic_actor()``: the actor average when the
-    model keeps one), with the tanh squashing, the rescaling to the action bounds and, if given, VecNormalize's
+    Export the model's actor acting deterministically (mean actions fed back), with the tanh squashing, the
+    rescaling to the action bounds and, if given, VecNormalize's
     observation normalisation inside the graph. The batch size is dynamic.
 
     :param model: A trained SRL model
@@ -115,7 +119,12 @@ def export_actor(
     if fmt not in FORMATS:
         raise ValueError(f"Unknown format {fmt!r}: use one of {FORMATS}.")
     n_actions = model.seq_len if n_actions is None else check_positive_int("n_actions", n_actions)
-    actor = copy.deepcopy(model.policy.deterministic_actor()).cpu().float()
+    if n_actions > MAX_SEQ_LEN:
+        raise ValueError(
+            f"`n_actions` must be at most {MAX_SEQ_LEN} (the graph holds one GRU step per action), got {n_actions}."
+        )
+    # For inference: outputs that carry no autograd graph (TorchScript's would otherwise require grad)
+    actor = copy.deepcopy(model.policy.actor).cpu().float().requires_grad_(False)
     stats = _vec_normalize_stats(vec_normalize)
     obs_dim = int(np.prod(model.observation_space.shape))
     action_space = model.action_space

@@ -13,13 +13,19 @@ class _ActorGraph(nn.Module):
     What the three exported graphs share: the actor's networks (a copy), the action bounds and, when given,
     VecNormalize's observation statistics, baked in as constants.
 
-    :param actor: The actor that acts deterministically (``policy.deterministic_actor()``)
+    :param actor: The actor that acts deterministically (``policy.actor``)
     :param action_space: The env's action space (a bounded Box)
     :param obs_mean: VecNormalize's observation mean (None: observations go in as they are)
     :param obs_var: VecNormalize's observation variance
     :param clip_obs: VecNormalize's clipping of normalised observations
     :param epsilon: VecNormalize's epsilon
     """
+
+    # Buffers (registered in __init__), declared for the type checker
+    low: th.Tensor
+    half_range: th.Tensor
+    obs_mean: th.Tensor
+    obs_std: th.Tensor
 
     def __init__(
         self,

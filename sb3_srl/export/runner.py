@@ -63,6 +63,13 @@ class OnnxSequenceActor:
                     f"`prev_action` must hold one action of shape {self.action_shape} per observation, got {prev.shape}."
                 )
             prev = prev.reshape(batch, *self.action_shape)
+            # As predict_sequence: the action executed before, within the bounds (a hair of float32 slack)
+            slack = 1e-4 * (self.high - self.low)
+            if not np.all(np.isfinite(prev)) or np.any(prev < self.low - slack) or np.any(prev > self.high + slack):
+                raise ValueError(
+                    f"`prev_action` must be finite and within the action bounds [{self.low.min()}, {self.high.max()}] (env "
+                    f"units: the action executed just before this decision, or None at an episode start); got {prev.tolist()}."
+                )
         feeds = {"observation": obs.astype(np.float32), "prev_action": np.ascontiguousarray(prev, dtype=np.float32)}
         actions = self.session.run(["actions"], feeds)[0]
         return actions[0] if unbatched else actions

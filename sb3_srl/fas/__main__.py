@@ -19,14 +19,16 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
 
+from sb3_srl.common.utils import positive_int_arg
 from sb3_srl.fas.evaluation import evaluate_fas, make_eval_env, run_episodes
 from sb3_srl.fas.plotting import Curve, plot_fas_curves
 from sb3_srl.fas.score import DEFAULT_ASLS, FAS_CONSTANTS, check_asls, fas_constants
 from sb3_srl.fas.sequence_wrapper import uniform_steps
 
 
-def algorithm_classes() -> dict[str, type]:
+def algorithm_classes() -> dict[str, type[BaseAlgorithm]]:
     """:return: The algorithms the CLI can load, by RL Zoo name."""
     from sb3_contrib import ARS, TQC, TRPO, CrossQ, RecurrentPPO
     from stable_baselines3 import A2C, DDPG, PPO, SAC, TD3
@@ -87,6 +89,8 @@ def latest_zoo_model(folder: str, algo: str, env_id: str, which: str = "last") -
 def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
     """Turn the positional ``[ALGO:]PATH`` arguments into model specs."""
     known = set(algorithm_classes()) | set(WRAPPED)
+    if args.labels and len(args.labels) != len(args.models):
+        raise ValueError(f"Got {len(args.labels)} labels for {len(args.models)} models: give one label per model.")
     specs = []
     for i, item in enumerate(args.models):
         algo, path = args.algo, item
@@ -101,8 +105,6 @@ def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
             raise FileNotFoundError(f"Model file {path!r} does not exist.")
         label = args.labels[i] if args.labels else f"{algo}:{os.path.splitext(os.path.basename(path))[0]}"
         specs.append(ModelSpec(label, algo, path))
-    if args.labels and len(args.labels) != len(specs):
-        raise ValueError(f"Got {len(args.labels)} labels for {len(specs)} models.")
     if not args.labels:
         unique_labels(specs)
     return specs
@@ -154,6 +156,7 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> Any:
         env = gym.make(env_id)
         action_space = env.action_space
         env.close()
+        assert isinstance(action_space, gym.spaces.Box), "chunked SAC acts in a Box action space"
         return ChunkedPolicy(model, action_space)
     return model
 
@@ -171,14 +174,15 @@ def print_table(results: list[dict[str, Any]], stochastic: bool) -> None:
     table = Table(title="Frequency-Averaged Score")
     table.add_column("model")
     table.add_column("FAS", justify="right")
-    shown = sorted({1, 2, 4, 8, 16, 30} & set(results[0]["asls"])) or results[0]["asls"][:6]
+    asls = sorted({k for res in results for k in res["asls"]})
+    shown = sorted({1, 2, 4, 8, 16, 30} & set(asls)) or asls[:6]
     for k in shown:
         table.add_column(f"ASL {k}", justify="right")
     if stochastic:
         table.add_column("stochastic 1..16", justify="right")
     for res in results:
-        row = [res["label"], f"{res['fas']:.3f}"]
-        row += [f"{res['mean_returns'][res['asls'].index(k)]:.1f}" for k in shown]
+        row = [res["label"], "partial" if res.get("partial") else f"{res['fas']:.3f}"]
+        row += [f"{res['mean_returns'][res['asls'].index(k)]:.1f}" if k in res["asls"] else "-" for k in shown]
         if stochastic:
             row.append(f"{res['stochastic']['mean']:.1f} +- {res['stochastic']['std']:.1f}")
         table.add_row(*row)
@@ -199,6 +203,26 @@ def check_env_id(env_id: str) -> None:
             f'unknown env {env_id!r} ({error}). Check the id (python -c "import gymnasium; gymnasium.pprint_registry()" '
             "lists them) or register your env, e.g. --env my_package.envs:MyEnv-v0."
         ) from None
+
+
+def check_output_folder(folder: str) -> None:
+    """
+    :param folder: The ``--out`` argument
+    :raises ValueError: in one line, before anything is evaluated, where the folder cannot be created or written
+    """
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise ValueError(f"--out {folder!r}: a file is in the way of that folder; give a folder path.") from None
+    except OSError as error:
+        raise ValueError(f"--out {folder!r} cannot be created ({error.strerror}); give a folder you can write.") from None
+    probe = os.path.join(folder, ".sb3_srl_write_test")
+    try:
+        with open(probe, "w"):
+            pass
+        os.remove(probe)
+    except OSError as error:
+        raise ValueError(f"--out {folder!r} cannot be written ({error.strerror}); give a folder you can write.") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -225,10 +249,10 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         nargs="+",
         default=list(DEFAULT_ASLS),
-        help="action-sequence lengths, increasing (default: 1 2 4 6 ... 30)",
+        help="action-sequence lengths, increasing, at most 30 (default: 1 2 4 6 ... 30)",
     )
-    parser.add_argument("--n-eval-episodes", type=int, default=10, help="episodes per ASL (default: 10)")
-    parser.add_argument("--n-envs", type=int, default=1, help="parallel eval envs (default: 1)")
+    parser.add_argument("--n-eval-episodes", type=positive_int_arg, default=10, help="episodes per ASL (default: 10)")
+    parser.add_argument("--n-envs", type=positive_int_arg, default=1, help="parallel eval envs (default: 1)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the eval envs (default: 0)")
     parser.add_argument(
         "--stochastic",
@@ -252,70 +276,120 @@ def main(argv: list[str] | None = None) -> int:
         check_env_id(args.env)
         asls = check_asls(args.asls)
         fas_constants(args.env, args.offset, args.max_reward)
+        check_output_folder(args.out)
         specs = parse_models(args)
         models = [load_model(spec, args.device, args.env) for spec in specs]
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
 
-    os.makedirs(args.out, exist_ok=True)
-    results = []
+    results: list[dict[str, Any]] = []
     total = len(specs) * (len(asls) + int(args.stochastic))
-    with tqdm(total=total, desc="FAS evaluation", unit="ASL") as bar:
-        for spec, model in zip(specs, models):
-            bar.set_postfix_str(spec.label)
-            try:
-                res = evaluate_fas(
-                    model,
-                    args.env,
-                    asls,
-                    args.n_eval_episodes,
-                    env_id=args.env,
-                    offset=args.offset,
-                    max_reward=args.max_reward,
-                    n_envs=args.n_envs,
-                    seed=args.seed,
-                    progress=bar.update,
-                )
-            except ValueError as error:
-                print(f"error: {spec.path}: {error}", file=sys.stderr)
-                return 2
-            entry = {"label": spec.label, "algo": spec.algo, "path": spec.path, "env": args.env, **res.to_dict()}
-            if args.stochastic:
-                env, _ = make_eval_env(args.env, args.n_envs, args.seed)
-                returns, decisions = run_episodes(
-                    model, env, None, args.n_eval_episodes, step_sampler=uniform_steps(1, 16), seed=args.seed
-                )
-                env.close()
-                entry["stochastic"] = {
-                    "mean": float(np.mean(returns)),
-                    "std": float(np.std(returns)),
-                    "decisions_per_episode": float(np.mean(decisions)),
-                    "returns": returns.tolist(),
-                }
-                bar.update(1)
-            results.append(entry)
+    try:
+        with tqdm(total=total, desc="FAS evaluation", unit="ASL") as bar:
+            for spec, model in zip(specs, models):
+                bar.set_postfix_str(spec.label)
+                done: list[dict[str, Any]] = []
+                try:
+                    res = evaluate_fas(
+                        model,
+                        args.env,
+                        asls,
+                        args.n_eval_episodes,
+                        env_id=args.env,
+                        offset=args.offset,
+                        max_reward=args.max_reward,
+                        n_envs=args.n_envs,
+                        seed=args.seed,
+                        progress=bar.update,
+                        on_asl=done.append,
+                    )
+                except ValueError as error:
+                    print(f"error: {spec.path}: {error}", file=sys.stderr)
+                    return 2
+                except KeyboardInterrupt:
+                    if done:
+                        results.append(partial_entry(spec, args.env, done))
+                    raise
+                entry = {"label": spec.label, "algo": spec.algo, "path": spec.path, "env": args.env, **res.to_dict()}
+                if args.stochastic:
+                    entry["stochastic"] = stochastic_test(model, args)
+                    bar.update(1)
+                results.append(entry)
+    except KeyboardInterrupt:
+        print("\nInterrupted: the ASLs evaluated so far are kept, marked as partial.", file=sys.stderr)
+        if results:
+            write_outputs(results, args, asls, partial=True)
+        return 130
+    write_outputs(results, args, asls, partial=False)
+    return 0
 
-    summary: dict[str, Any] = {"env": args.env, "asls": list(asls), "n_eval_episodes": args.n_eval_episodes, "models": results}
-    if args.stochastic and len(results) >= 3:
+
+def stochastic_test(model: Any, args: argparse.Namespace) -> dict[str, Any]:
+    """The stochastic-timestep test: decision intervals drawn uniformly from 1..16, its returns' statistics."""
+    env, _ = make_eval_env(args.env, args.n_envs, args.seed)
+    returns, decisions = run_episodes(
+        model, env, None, args.n_eval_episodes, step_sampler=uniform_steps(1, 16), seed=args.seed
+    )
+    env.close()
+    return {
+        "mean": float(np.mean(returns)),
+        "std": float(np.std(returns)),
+        "decisions_per_episode": float(np.mean(decisions)),
+        "returns": returns.tolist(),
+    }
+
+
+def partial_entry(spec: ModelSpec, env_id: str, done: list[dict[str, Any]]) -> dict[str, Any]:
+    """A model's row from the ASLs it finished before an interruption: no FAS (it needs every ASL)."""
+    return {
+        "label": f"{spec.label} (partial)",
+        "algo": spec.algo,
+        "path": spec.path,
+        "env": env_id,
+        "partial": True,
+        "fas": float("nan"),
+        "asls": [d["asl"] for d in done],
+        "mean_returns": [d["mean_return"] for d in done],
+        "std_returns": [d["std_return"] for d in done],
+        "decisions_per_episode": [d["decisions_per_episode"] for d in done],
+    }
+
+
+def write_outputs(results: list[dict[str, Any]], args: argparse.Namespace, asls: tuple[int, ...], partial: bool) -> None:
+    """The table first (always shown), then results.json, results.csv and the plot; a failed write is said, not raised."""
+    print_table(results, args.stochastic and not partial)
+    summary: dict[str, Any] = {
+        "env": args.env,
+        "asls": list(asls),
+        "n_eval_episodes": args.n_eval_episodes,
+        "partial": partial,
+        "models": results,
+    }
+    if args.stochastic and not partial and len(results) >= 3:
         fas_values = [r["fas"] for r in results]
         stochastic_means = [r["stochastic"]["mean"] for r in results]
         summary["pearson_fas_stochastic"] = float(np.corrcoef(fas_values, stochastic_means)[0, 1])
-    with open(os.path.join(args.out, "results.json"), "w") as f:
-        json.dump(summary, f, indent=2)
-    with open(os.path.join(args.out, "results.csv"), "w", newline="") as f:
-        writer = csv.writer(f)  # quotes labels and paths that hold commas
-        writer.writerow(["label", "algo", "path", "asl", "mean_return", "std_return", "decisions_per_episode", "fas"])
-        for r in results:
-            for k, m, s, d in zip(r["asls"], r["mean_returns"], r["std_returns"], r["decisions_per_episode"]):
-                writer.writerow([r["label"], r["algo"], r["path"], k, f"{m:.4f}", f"{s:.4f}", f"{d:.2f}", f"{r['fas']:.6f}"])
-    print_table(results, args.stochastic)
-    if "pearson_fas_stochastic" in summary:
         print(f"Pearson correlation of FAS with the stochastic-timestep return: {summary['pearson_fas_stochastic']:.2f}")
-    if not args.no_plot:
-        plot(results, args.env, os.path.join(args.out, "fas.png"))
-    print(f"Wrote {os.path.join(args.out, 'results.json')}, results.csv" + ("" if args.no_plot else " and fas.png"))
-    return 0
+    try:
+        with open(os.path.join(args.out, "results.json"), "w") as f:
+            json.dump(summary, f, indent=2)
+        with open(os.path.join(args.out, "results.csv"), "w", newline="") as f:
+            writer = csv.writer(f)  # quotes labels and paths that hold commas
+            writer.writerow(["label", "algo", "path", "asl", "mean_return", "std_return", "decisions_per_episode", "fas"])
+            for r in results:
+                rows = zip(r["asls"], r["mean_returns"], r["std_returns"], r["decisions_per_episode"])
+                for k, m, s, d in rows:
+                    writer.writerow(
+                        [r["label"], r["algo"], r["path"], k, f"{m:.4f}", f"{s:.4f}", f"{d:.2f}", f"{r['fas']:.6f}"]
+                    )
+        if not args.no_plot and not partial:
+            plot(results, args.env, os.path.join(args.out, "fas.png"))
+    except OSError as error:
+        print(f"error: could not write the results to {args.out!r} ({error}); the table above has them.", file=sys.stderr)
+        return
+    written = "results.json, results.csv" + ("" if args.no_plot or partial else " and fas.png")
+    print(f"Wrote {written} to {args.out}" + (" (partial: interrupted)" if partial else ""))
 
 
 if __name__ == "__main__":

@@ -93,9 +93,9 @@ class FASEvalCallback(EventCallback):
             self.env_id = _spec_id(self.training_env)
         if self.eval_env is None and self.env_id is None:
             raise ValueError("FASEvalCallback could not tell the training env's id: give `env_id` or `eval_env`.")
-        self.eval_env, _ = make_eval_env(
-            self.env_id if self.eval_env is None else self.eval_env, self.n_envs, self.seed, self.env_kwargs
-        )
+        source = self.env_id if self.eval_env is None else self.eval_env
+        assert source is not None
+        self.eval_env, _ = make_eval_env(source, self.n_envs, self.seed, self.env_kwargs)
         # Missing constants are an error now, not after the first evaluation
         fas_constants(self.env_id, self.offset, self.max_reward)
         if self.save_path is None:

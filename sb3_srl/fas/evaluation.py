@@ -98,7 +98,7 @@ def run_episodes(
             actions = model.predict_sequence(obs, n_actions=n_actions, deterministic=deterministic, prev_action=prev_action)
         else:
             actions, state = model.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
-        obs, rewards, dones, infos = wrapper.step(actions)
+        obs, rewards, dones, infos = wrapper.step(actions)  # type: ignore[assignment]
         current_return += rewards
         current_decisions += 1
         if sequential:
@@ -130,6 +130,7 @@ def evaluate_fas(
     seed: int | None = 0,
     delay: int = 0,
     progress: Callable[[int], None] | None = None,
+    on_asl: Callable[[dict[str, Any]], None] | None = None,
 ) -> FASResult:
     """
     Evaluate a model at every ASL and compute its FAS.
@@ -150,6 +151,8 @@ def evaluate_fas(
     :param seed: Seed of the evaluation envs (when built here)
     :param delay: Actuation delay in primitive steps (0 <= delay < min(asls))
     :param progress: Called with 1 after each ASL (e.g. a progress bar's ``update``)
+    :param on_asl: Called after each ASL with its results (``asl``, ``mean_return``, ``std_return``,
+        ``decisions_per_episode``, ``returns``), e.g. to keep them should the evaluation be interrupted
     :return: Mean and std of the returns per ASL, decisions per episode, and the FAS
     """
     asls = check_asls(asls)
@@ -172,6 +175,16 @@ def evaluate_fas(
             stds.append(float(np.std(returns)))
             decisions.append(float(np.mean(n_decisions)))
             all_returns.append([float(r) for r in returns])
+            if on_asl is not None:
+                on_asl(
+                    dict(
+                        asl=k,
+                        mean_return=means[-1],
+                        std_return=stds[-1],
+                        decisions_per_episode=decisions[-1],
+                        returns=all_returns[-1],
+                    )
+                )
             if progress is not None:
                 progress(1)
     finally:

@@ -34,6 +34,7 @@ def check_asls(asls: Sequence[int]) -> tuple[int, ...]:
     """
     :param asls: Action-sequence lengths
     :return: The ASLs as a tuple of ints, after checking they are non-empty, positive integers, strictly increasing
+        and at most ``FAS_SPAN`` (the score is defined on ASLs 1..30: beyond, it would exceed its scale)
     """
     values = tuple(asls)
     if len(values) == 0:
@@ -43,6 +44,11 @@ def check_asls(asls: Sequence[int]) -> tuple[int, ...]:
             raise ValueError(f"ASLs must be positive integers, got {k!r} in {list(values)}.")
     if any(b <= a for a, b in itertools.pairwise(values)):
         raise ValueError(f"ASLs must be strictly increasing (sorted, no repeats), got {list(values)}.")
+    if values[-1] > FAS_SPAN:
+        raise ValueError(
+            f"FAS is defined on ASLs 1..{FAS_SPAN} (its divisor is {FAS_SPAN}), got {list(values)}: drop the ASLs above "
+            f"{FAS_SPAN}. To see a policy at longer intervals, evaluate them with sb3_srl.fas.run_episodes."
+        )
     return tuple(int(k) for k in values)
 
 

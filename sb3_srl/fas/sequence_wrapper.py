@@ -6,7 +6,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecEnvWrapper
-from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from sb3_srl.common.utils import check_positive_int
 
@@ -129,7 +129,7 @@ class SequenceVecWrapper(VecEnvWrapper):
             )
         return steps
 
-    def reset(self) -> np.ndarray:
+    def reset(self) -> VecEnvObs:
         self._carry = [None] * self.num_envs
         self.next_steps = self._draw_steps()
         return self.venv.reset()
@@ -171,7 +171,7 @@ class SequenceVecWrapper(VecEnvWrapper):
         if isinstance(self.venv, SubprocVecEnv):
             # SB3's public API steps all workers with auto-reset (step_async) or one at a time with the same
             # arguments (env_method); sending to every worker first, then receiving, steps a subset in parallel
-            # (faster, see benchmarks/wrapper_step.py and docs/performance.md)
+            # (faster, see benchmarks/diagnostics/wrapper_step.py and docs/performance.md)
             for i, action in zip(indices, actions):
                 self.venv.remotes[i].send(("env_method", ("step", (action,), {})))
             return [self.venv.remotes[i].recv() for i in indices]

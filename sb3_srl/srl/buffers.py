@@ -31,7 +31,10 @@ def split_samples(samples: SequenceReplayBufferSamples, rows: int) -> list[Seque
     """
     parts = [None if column is None else column.split(rows) for column in samples]
     n_parts = len(parts[0])  # type: ignore[arg-type]
-    return [SequenceReplayBufferSamples(*(None if column is None else column[k] for column in parts)) for k in range(n_parts)]
+    return [
+        SequenceReplayBufferSamples(*(None if column is None else column[k] for column in parts))  # type: ignore[arg-type]
+        for k in range(n_parts)
+    ]
 
 
 class SequenceReplayBuffer(ReplayBuffer):

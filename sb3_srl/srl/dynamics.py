@@ -3,13 +3,14 @@
 import functools
 import io
 import pathlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.preprocessing import get_action_dim, get_flattened_obs_dim
 from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
@@ -89,6 +90,7 @@ class DynamicsModel(nn.Module):
         :param dtype: the dtype of the products (``th.bfloat16`` for SRL's ``precision="bf16"``)
         :return: the n predicted states s~_1 .. s~_n, float32, each of shape (batch, *obs_shape)
         """
+        layers: list[Callable[[th.Tensor], th.Tensor]]
         if dtype == th.float32:
             layers = list(self.net)
         else:
@@ -146,6 +148,7 @@ class DynamicsModelTrainer:
     :param tau: Soft-update coefficient of the target model
     :param device: Torch device
     :param termination: Also learn a :class:`TerminationModel` (same hidden layers and learning rate)
+    :param precision: ``"fp32"``, or ``"bf16"``: the models' products in bfloat16 (fp32 weights, losses and optimizer)
 
     Both are fitted with PyTorch's fused Adam (``fused=True``: the same update in one pass over each tensor).
     """
@@ -159,6 +162,7 @@ class DynamicsModelTrainer:
         tau: float = 0.005,
         device: th.device | str = "auto",
         termination: bool = False,
+        precision: str = "fp32",
     ):
         if not isinstance(observation_space, spaces.Box) or not isinstance(action_space, spaces.Box):
             raise TypeError(
@@ -180,8 +184,7 @@ class DynamicsModelTrainer:
             self.termination = TerminationModel(observation_space, self.net_arch).to(device)
             self.termination_optimizer = th.optim.Adam(self.termination.parameters(), lr=learning_rate, fused=True)
         self.device = device
-        # "bf16": the model's products in bfloat16 (SRL sets it from its own ``precision``)
-        self.precision = "fp32"
+        self.precision = precision
 
     def train_step(self, replay_data: ReplayBufferSamples) -> th.Tensor:
         """
@@ -329,6 +332,7 @@ class DynamicsModelLearner(BaseCallback):
     def _on_rollout_end(self) -> None:
         # The algorithm trains right after this: as many model updates, so that the model follows its schedule
         model = self.model
+        assert isinstance(model, OffPolicyAlgorithm), "DynamicsModelLearner fits a model next to an off-policy algorithm"
         rollout_steps, self._rollout_steps = self._rollout_steps, 0
         if self.trainer is None or model.replay_buffer is None or model.num_timesteps <= model.learning_starts:
             return
@@ -360,7 +364,7 @@ class DynamicsModelLearner(BaseCallback):
         :param path: File to write
         """
         assert self.trainer is not None, "nothing to save before the first learn()"
-        th.save(self.trainer.state_dict(), path)
+        th.save(self.trainer.state_dict(), path)  # type: ignore[arg-type]
 
     def load(
         self,
@@ -377,7 +381,7 @@ class DynamicsModelLearner(BaseCallback):
         :param action_space: Action space the model was trained on
         :param device: Where to put the model
         """
-        data = th.load(path, map_location=get_device(device), weights_only=False)
+        data = th.load(path, map_location=get_device(device), weights_only=False)  # type: ignore[arg-type]
         self.net_arch, self.learning_rate, self.tau = tuple(data["net_arch"]), data["learning_rate"], data["tau"]
         self.trainer = DynamicsModelTrainer(
             observation_space, action_space, self.net_arch, self.learning_rate, self.tau, device, "termination" in data

@@ -1,5 +1,6 @@
 """Policies for SRL: a GRU sequence actor and SB3's twin critic."""
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -17,7 +18,6 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_srl.common.utils import check_finite_input, check_positive_int
-from sb3_srl.srl.fused_rollout import fused_gru_rollout
 from sb3_srl.srl.rollout import gru_rollout
 
 
@@ -69,10 +69,6 @@ class SequenceActor(BasePolicy):
         self.gru = nn.GRUCell(action_dim, gru_hidden_size)
         self.mu = nn.Linear(gru_hidden_size, action_dim)
         self.log_std = nn.Linear(gru_hidden_size, action_dim)
-        #: The rollout node's hidden-side products in bfloat16; SRL sets it from its ``precision``
-        self.rollout_bf16 = False
-        #: Training rollouts on float32 CPU tensors through the fused C++ kernel; SRL sets it from ``rollout_kernel``
-        self.rollout_fused = False
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -94,6 +90,8 @@ class SequenceActor(BasePolicy):
         n_actions: int,
         deterministic: bool = False,
         with_log_prob: bool = False,
+        node: Callable[..., tuple[th.Tensor, th.Tensor]] = gru_rollout,
+        bf16: bool = False,
     ) -> tuple[th.Tensor, th.Tensor | None]:
         """
         Unroll the GRU for ``n_actions`` steps (any length, also longer than the training ``seq_len``).
@@ -103,6 +101,9 @@ class SequenceActor(BasePolicy):
         :param n_actions: Number of actions to produce
         :param deterministic: Use the mean actions (fed back as such) instead of sampling
         :param with_log_prob: Also return the log-probability of each action
+        :param node: What runs a sampled or differentiated rollout: :func:`~sb3_srl.srl.rollout.gru_rollout` or
+            a node with its signature (SRL's training kernels choose it)
+        :param bf16: That node's hidden-side products in bfloat16 (training with ``precision="bf16"``)
         :return: Scaled actions, shape (batch, n_actions, action_dim), and log-probs (batch, n_actions) or None
         """
         h = self.encoder(self.extract_features(obs, self.features_extractor))
@@ -110,21 +111,21 @@ class SequenceActor(BasePolicy):
         if deterministic and not th.is_grad_enabled() and not with_log_prob:
             # Acting: the same maths as the node with zero noise, in the fewer kernel calls of nn.GRUCell, which
             # is what a decision at batch 1 costs (docs/performance.md)
-            actions = []
+            steps = []
             for _ in range(n_actions):
                 h = self.gru(action, h)
                 action = th.tanh(self.mu(h))
-                actions.append(action)
-            return th.stack(actions, dim=1), None
+                steps.append(action)
+            return th.stack(steps, dim=1), None
         if deterministic:
             # Zero noise: the mean actions, fed back
             noise = h.new_zeros(n_actions, *action.shape)
         else:
             # One draw per step, in step order: the same random stream as sampling inside a step-by-step loop
             noise = th.stack([th.randn_like(action) for _ in range(n_actions)])
-        fused = self.rollout_fused and h.device.type == "cpu" and h.dtype == th.float32
-        rollout = fused_gru_rollout if fused else gru_rollout
-        actions, log_prob = rollout(self.gru, self.mu, self.log_std, h, action, noise, self.rollout_bf16)
+        if h.device.type != "cpu" or h.dtype != th.float32:
+            node = gru_rollout  # the fused kernel takes float32 CPU tensors only
+        actions, log_prob = node(self.gru, self.mu, self.log_std, h, action, noise, bf16)
         return actions, log_prob if with_log_prob else None
 
     def forward(self, obs: PyTorchObs, prev_action: th.Tensor, n_actions: int = 1, deterministic: bool = False) -> th.Tensor:
@@ -160,12 +161,9 @@ class SequencePolicy(BasePolicy):
         tensor instead of a dozen operations, on CPU and GPU; measured effect: docs/performance.md)
     :param n_critics: Number of critic networks to create
     :param share_features_extractor: Whether to share the features extractor between actor and critic
-    :param actor_ema: Also keep ``actor_ema``, an exponential moving average of the actor's weights (SRL's
-        ``actor_ema_tau`` updates it); deterministic actions then come from it while ``use_actor_ema`` is True
     """
 
     actor: SequenceActor
-    actor_ema: SequenceActor | None
     critic: ContinuousCritic
     critic_target: ContinuousCritic
 
@@ -184,7 +182,6 @@ class SequencePolicy(BasePolicy):
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 2,
         share_features_extractor: bool = False,
-        actor_ema: bool = False,
     ):
         if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
             optimizer_kwargs = dict(fused=True)
@@ -206,9 +203,6 @@ class SequencePolicy(BasePolicy):
         self.net_arch = net_arch
         self.activation_fn = activation_fn
         self.gru_hidden_size = gru_hidden_size
-        if not isinstance(actor_ema, bool):
-            raise ValueError(f"`actor_ema` must be True or False, got {actor_ema!r}.")
-        self.use_actor_ema = actor_ema
         self.net_args = {
             "observation_space": self.observation_space,
             "action_space": self.action_space,
@@ -243,13 +237,6 @@ class SequencePolicy(BasePolicy):
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic.optimizer = self.optimizer_class(critic_parameters, lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.critic_target.set_training_mode(False)
-        self.actor_ema = None
-        if self.use_actor_ema:
-            # Not trained and never in training mode: the Polyak average of the actor, for acting deterministically
-            self.actor_ema = self.make_actor(features_extractor=None)
-            self.actor_ema.load_state_dict(self.actor.state_dict())
-            self.actor_ema.requires_grad_(False)
-            self.actor_ema.set_training_mode(False)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -265,19 +252,9 @@ class SequencePolicy(BasePolicy):
                 features_extractor_class=self.features_extractor_class,
                 features_extractor_kwargs=self.features_extractor_kwargs,
                 share_features_extractor=self.share_features_extractor,
-                actor_ema=self.actor_ema is not None,
             )
         )
         return data
-
-    def deterministic_actor(self) -> SequenceActor:
-        """
-        :return: The actor that acts deterministically: ``actor_ema`` if there is one and ``use_actor_ema`` is True
-            (the default when it exists), else the trained actor (the paper's policy)
-        """
-        if self.actor_ema is not None and self.use_actor_ema:
-            return self.actor_ema
-        return self.actor
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> SequenceActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
@@ -293,7 +270,7 @@ class SequencePolicy(BasePolicy):
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         # Without a sequence state: the first action of a fresh sequence, zero previous action.
         # SRL.predict() keeps the open-loop queue and re-plans every seq_len steps.
-        return (self.deterministic_actor() if deterministic else self.actor)._predict(observation, deterministic)
+        return self.actor._predict(observation, deterministic)
 
     @th.no_grad()
     def plan(self, obs: PyTorchObs, prev_action: th.Tensor, n_actions: int, deterministic: bool) -> th.Tensor:
@@ -303,11 +280,10 @@ class SequencePolicy(BasePolicy):
         :param obs: Observations (tensor, batch first)
         :param prev_action: Scaled previous actions, shape (batch, action_dim)
         :param n_actions: Length of the sequence
-        :param deterministic: Mean actions (of :meth:`deterministic_actor`) instead of samples (of the trained actor)
+        :param deterministic: Mean actions instead of samples
         :return: Scaled actions, shape (batch, n_actions, action_dim)
         """
-        actor = self.deterministic_actor() if deterministic else self.actor
-        return actor(obs, prev_action, n_actions, deterministic)
+        return self.actor(obs, prev_action, n_actions, deterministic)
 
     def prev_action_tensor(self, prev_action: np.ndarray | None, batch: int) -> th.Tensor:
         """

@@ -93,6 +93,74 @@ def _gates(
     n.addcmul_(rz[:, :hidden], hidden_n).tanh_()
 
 
+def join_heads(
+    weight_mu: th.Tensor, bias_mu: th.Tensor, weight_log_std: th.Tensor, bias_log_std: th.Tensor
+) -> tuple[th.Tensor, th.Tensor]:
+    """:return: Both heads as one layer (mean | raw log-std), for one product per step"""
+    return th.cat([weight_mu, weight_log_std]), th.cat([bias_mu, bias_log_std])
+
+
+def allocate_steps(h0: th.Tensor, prev_action: th.Tensor, noise: th.Tensor) -> tuple[th.Tensor, ...]:
+    """
+    The tensors a rollout node fills step by step and keeps for its backward pass, step first.
+
+    :return: hidden states (h0 first), sigmoid gates r|z, candidates n, W_hn h + b_hn, actions (the previous action
+        first) and heads (mean | raw log-std)
+    """
+    n_steps, batch, action_dim = noise.shape
+    hidden = h0.shape[1]
+    hs = h0.new_empty(n_steps + 1, batch, hidden)
+    rz = h0.new_empty(n_steps, batch, 2 * hidden)
+    ns = h0.new_empty(n_steps, batch, hidden)
+    hidden_ns = h0.new_empty(n_steps, batch, hidden)
+    actions = h0.new_empty(n_steps + 1, batch, action_dim)
+    heads = h0.new_empty(n_steps, batch, 2 * action_dim)
+    hs[0] = h0
+    actions[0] = prev_action
+    return hs, rz, ns, hidden_ns, actions, heads
+
+
+def batch_first(actions: th.Tensor, log_prob: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """:return: A node's outputs as the actor returns them: actions (batch, n, action_dim), log-probs (batch, n)"""
+    return actions[1:].transpose(0, 1).contiguous(), log_prob.t().contiguous()
+
+
+def input_gradients(
+    ctx: th.autograd.function.FunctionCtx,
+    grad_h0: th.Tensor,
+    grad_prev_action: th.Tensor,
+    grad_weight_ih: th.Tensor,
+    grad_weight_hh: th.Tensor,
+    grad_bias_ih: th.Tensor,
+    grad_bias_hh: th.Tensor,
+    grad_heads: th.Tensor,
+    hs: th.Tensor,
+) -> tuple[th.Tensor | None, ...]:
+    """
+    :return: A node's backward result in the order of its inputs (``bf16, h0, prev_action, noise, *weights``), the
+        heads' weight gradients of every step in one product, None where no gradient was asked for
+    """
+    action_dim, hidden = grad_heads.shape[2] // 2, hs.shape[2]
+    grad_heads_rows = grad_heads.view(-1, 2 * action_dim)
+    grad_weight_heads = grad_heads_rows.t() @ hs[1:].reshape(-1, hidden)
+    grad_bias_heads = grad_heads_rows.sum(dim=0)
+    grads = (
+        None,
+        grad_h0,
+        grad_prev_action,
+        None,
+        grad_weight_ih,
+        grad_weight_hh,
+        grad_bias_ih,
+        grad_bias_hh,
+        grad_weight_heads[:action_dim],
+        grad_bias_heads[:action_dim],
+        grad_weight_heads[action_dim:],
+        grad_bias_heads[action_dim:],
+    )
+    return tuple(grad if need else None for grad, need in zip(grads, ctx.needs_input_grad))  # type: ignore[attr-defined]
+
+
 class GRURolloutFunction(th.autograd.Function):
     r"""
     J steps of the sequence actor, with the sampled a_j fed back and differentiated through::
@@ -126,36 +194,20 @@ class GRURolloutFunction(th.autograd.Function):
     @staticmethod
     def forward(  # type: ignore[override]
         ctx: th.autograd.function.FunctionCtx,
+        bf16: bool,
         h0: th.Tensor,
         prev_action: th.Tensor,
         noise: th.Tensor,
-        weight_ih: th.Tensor,
-        weight_hh: th.Tensor,
-        bias_ih: th.Tensor,
-        bias_hh: th.Tensor,
-        weight_mu: th.Tensor,
-        bias_mu: th.Tensor,
-        weight_log_std: th.Tensor,
-        bias_log_std: th.Tensor,
-        bf16: bool = False,
+        *weights: th.Tensor,
     ) -> tuple[th.Tensor, th.Tensor]:
+        weight_ih, weight_hh, bias_ih, bias_hh, weight_mu, bias_mu, weight_log_std, bias_log_std = weights
         n_steps, batch, action_dim = noise.shape
         weight_hh_bf16 = weight_hh.bfloat16() if bf16 else None
         hidden = h0.shape[1]
-        # Both heads in one product per step: mean | raw log-std
-        weight_heads = th.cat([weight_mu, weight_log_std])
-        bias_heads = th.cat([bias_mu, bias_log_std])
-        hs = h0.new_empty(n_steps + 1, batch, hidden)
-        # The gates of every step, for the backward pass
-        rz = h0.new_empty(n_steps, batch, 2 * hidden)
-        ns = h0.new_empty(n_steps, batch, hidden)
-        hidden_ns = h0.new_empty(n_steps, batch, hidden)
-        actions = h0.new_empty(n_steps + 1, batch, action_dim)
-        heads = h0.new_empty(n_steps, batch, 2 * action_dim)
+        weight_heads, bias_heads = join_heads(weight_mu, bias_mu, weight_log_std, bias_log_std)
+        hs, rz, ns, hidden_ns, actions, heads = allocate_steps(h0, prev_action, noise)
         # With bf16, each step's h as the product's input, kept for the W_hh gradient
         hs_bf16 = h0.new_empty(n_steps, batch, hidden, dtype=th.bfloat16) if bf16 else h0.new_empty(0)
-        hs[0] = h0
-        actions[0] = prev_action
         # Only what feeds the next step runs per step; the log-probs follow for all steps at once
         for j in range(n_steps):
             h = hs[j]
@@ -181,8 +233,7 @@ class GRURolloutFunction(th.autograd.Function):
         weights = (weight_ih, weight_hh, bias_ih, bias_hh, weight_heads)
         ctx.save_for_backward(noise, *weights, hs, actions, heads, rz, ns, hidden_ns, hs_bf16)
         ctx.bf16 = bf16  # type: ignore[attr-defined]
-        # Batch first, as the actor returns them
-        return actions[1:].transpose(0, 1).contiguous(), log_prob.t().contiguous()
+        return batch_first(actions, log_prob)
 
     @staticmethod
     def backward(  # type: ignore[override]
@@ -249,29 +300,14 @@ class GRURolloutFunction(th.autograd.Function):
             if not bf16:
                 grad_h = th.addmm(grad_h - grad_h_1mz, grad_gates_h, weight_hh)  # grad_h * z + ...
             else:
+                assert grad_gates_bf16 is not None and weight_hh_bf16 is not None
                 grad_h = (grad_h - grad_h_1mz).add_(th.mm(grad_gates_bf16[j].copy_(grad_gates_h), weight_hh_bf16))
-        if bf16:
+        if grad_gates_bf16 is not None:
             grad_weight_hh = th.mm(grad_gates_bf16.view(-1, 3 * hidden).t(), hs_bf16.view(-1, hidden)).float()
-        # The heads' weights, every step in one product
-        grad_heads_rows = grad_heads.view(-1, 2 * action_dim)
-        grad_weight_heads = grad_heads_rows.t() @ hs[1:].reshape(-1, hidden)
-        grad_bias_heads = grad_heads_rows.sum(dim=0)
-        needs = ctx.needs_input_grad  # type: ignore[attr-defined]
-        grads = (
-            grad_h,
-            grad_next_input,
-            None,
-            grad_weight_ih,
-            grad_weight_hh,
-            th.cat([grad_bias_hh[: 2 * hidden], grad_bias_in]),
-            grad_bias_hh,
-            grad_weight_heads[:action_dim],
-            grad_bias_heads[:action_dim],
-            grad_weight_heads[action_dim:],
-            grad_bias_heads[action_dim:],
-            None,
+        grad_bias_ih = th.cat([grad_bias_hh[: 2 * hidden], grad_bias_in])
+        return input_gradients(
+            ctx, grad_h, grad_next_input, grad_weight_ih, grad_weight_hh, grad_bias_ih, grad_bias_hh, grad_heads, hs
         )
-        return tuple(grad if need else None for grad, need in zip(grads, needs))
 
 
 def gru_rollout(
@@ -293,10 +329,11 @@ def gru_rollout(
     :param noise: Standard normal noise, shape (n_actions, batch, action_dim); zeros for the deterministic rollout
     :param bf16: The hidden-side products in bfloat16 (fp32 accumulation), for ``precision="bf16"``
     :param function: The autograd node that runs it: this one, or the fused CPU kernel's
-        (:class:`~sb3_srl.srl.fused_rollout.FusedGRURolloutFunction`, float32 CPU tensors), which takes the same inputs
+        (:class:`~sb3_srl.srl.kernels.fused_rollout.FusedGRURolloutFunction`, float32 CPU tensors), which takes the same inputs
     :return: Scaled actions (batch, n_actions, action_dim) and their log-probs (batch, n_actions)
     """
     return function.apply(  # type: ignore[no-any-return]
+        bf16,
         h0,
         prev_action,
         noise,
@@ -308,5 +345,4 @@ def gru_rollout(
         mu.bias,
         log_std.weight,
         log_std.bias,
-        bf16,
     )

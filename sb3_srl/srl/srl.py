@@ -4,9 +4,10 @@ import contextlib
 import io
 import pathlib
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, TypeVar
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
@@ -23,31 +24,31 @@ from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
 from sb3_srl.common.precision import PRECISIONS, matmul_precision, resolve_precision
-from sb3_srl.common.utils import check_finite_input, check_positive_int
+from sb3_srl.common.utils import check_finite_input, is_positive_int
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
-from sb3_srl.srl.dynamics import DynamicsModelTrainer, check_dynamics_args
-from sb3_srl.srl.frozen_critic import frozen_critic_q, fusable_critic
-from sb3_srl.srl.fused_rollout import ROLLOUT_KERNELS, resolve_rollout_kernel
+from sb3_srl.srl.dynamics import DynamicsModelTrainer
+from sb3_srl.srl.kernels import ROLLOUT_KERNELS, TrainingKernels
 from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
 
 SelfSRL = TypeVar("SelfSRL", bound="SRL")
 
-#: SRL's own constructor arguments, checked again when :meth:`SRL.load` overrides them
-_SRL_ARGS = (
-    "seq_len",
-    "train_seq_len",
-    "policy_delay",
-    "actor_micro_batch_size",
-    "actor_ema_tau",
-    "deterministic_loss_weight",
-    "backprop_through_model",
-    "termination_model",
-    "dynamics_net_arch",
-    "dynamics_learning_rate",
-    "dynamics_tau",
-    "precision",
-    "rollout_kernel",
-)
+#: The longest sequence SRL plans per decision: a decision costs seq_len GRU steps, and a training step 2 x seq_len
+MAX_SEQ_LEN = 1024
+
+# SRL's own arguments (beside the dynamics model's, which DynamicsModelTrainer checks): what each takes
+_SRL_ARGS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "seq_len": (lambda v: is_positive_int(v) and v <= MAX_SEQ_LEN, f"an integer in [1, {MAX_SEQ_LEN}]"),
+    "policy_delay": (is_positive_int, "an integer >= 1"),
+    "actor_micro_batch_size": (lambda v: v is None or is_positive_int(v), "None or an integer >= 1"),
+    "backprop_through_model": (lambda v: isinstance(v, (bool, np.bool_)), "True or False"),
+    "termination_model": (lambda v: isinstance(v, (bool, np.bool_)), "True or False"),
+    "precision": (lambda v: v in PRECISIONS, f"one of {PRECISIONS}"),
+    "rollout_kernel": (lambda v: v in ROLLOUT_KERNELS, f"one of {ROLLOUT_KERNELS}"),
+}
+#: Options of earlier development versions, with the value that meant "off": a model saved with another fails to load
+_REMOVED_ARGS = {"train_seq_len": None, "actor_ema_tau": None, "deterministic_loss_weight": 0.0}
+# The training kernels of a model, its rollout state and its callbacks are rebuilt, never saved
+_NOT_SAVED = ["dynamics_trainer", "kernels", "_rollout_state", "_learn_callback"]
 
 
 def _progress_bars(callback: BaseCallback | None) -> list[ProgressBarCallback]:
@@ -62,52 +63,39 @@ def _progress_bars(callback: BaseCallback | None) -> list[ProgressBarCallback]:
 SequenceState = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
-def _is_number(value: Any) -> bool:
-    return not isinstance(value, bool) and isinstance(value, (int, float, np.integer, np.floating))
-
-
 def check_srl_args(**kwargs: Any) -> None:
     """
     Check SRL's own arguments (any subset, by name), as the constructor and :meth:`SRL.load` take them.
 
-    :param kwargs: ``seq_len``, ``train_seq_len``, ``policy_delay``, ``actor_micro_batch_size``, ``actor_ema_tau``,
-        ``deterministic_loss_weight``, ``backprop_through_model``, ``termination_model``, ``dynamics_net_arch``,
-        ``dynamics_learning_rate``, ``dynamics_tau``, ``precision``, ``rollout_kernel``
+    :param kwargs: any of ``seq_len``, ``policy_delay``, ``actor_micro_batch_size``, ``backprop_through_model``,
+        ``termination_model``, ``precision``, ``rollout_kernel``
     :raises ValueError: naming the argument, what it got and what it takes
     """
-    for name in ("seq_len", "policy_delay"):
-        if name in kwargs:
-            check_positive_int(name, kwargs[name])
-    if kwargs.get("train_seq_len") is not None:
-        check_positive_int("train_seq_len", kwargs["train_seq_len"])
-        if "seq_len" in kwargs and kwargs["train_seq_len"] < kwargs["seq_len"]:
-            raise ValueError(
-                f"`train_seq_len` ({kwargs['train_seq_len']}) must be >= `seq_len` ({kwargs['seq_len']}): the actor "
-                "executes seq_len actions per decision, and actions past train_seq_len would never be trained. "
-                "Use None for the paper's method (train_seq_len = seq_len)."
-            )
-    if kwargs.get("actor_micro_batch_size") is not None:
-        check_positive_int("actor_micro_batch_size", kwargs["actor_micro_batch_size"])
-    tau = kwargs.get("actor_ema_tau")
-    if tau is not None and not (_is_number(tau) and 0 < tau <= 1):
-        raise ValueError(f"`actor_ema_tau` must be a number in (0, 1] (or None for no actor average), got {tau!r}.")
-    weight = kwargs.get("deterministic_loss_weight", 0.0)
-    if not (_is_number(weight) and weight >= 0):
-        raise ValueError(f"`deterministic_loss_weight` must be a number >= 0 (0: the paper's loss), got {weight!r}.")
-    if "backprop_through_model" in kwargs and not isinstance(kwargs["backprop_through_model"], (bool, np.bool_)):
-        raise ValueError(f"`backprop_through_model` must be True or False, got {kwargs['backprop_through_model']!r}.")
-    if "termination_model" in kwargs and not isinstance(kwargs["termination_model"], (bool, np.bool_)):
-        raise ValueError(f"`termination_model` must be True or False, got {kwargs['termination_model']!r}.")
-    if "precision" in kwargs and kwargs["precision"] not in PRECISIONS:
-        raise ValueError(f"`precision` must be one of {PRECISIONS}, got {kwargs['precision']!r}.")
-    if "rollout_kernel" in kwargs and kwargs["rollout_kernel"] not in ROLLOUT_KERNELS:
-        raise ValueError(f"`rollout_kernel` must be one of {ROLLOUT_KERNELS}, got {kwargs['rollout_kernel']!r}.")
-    if any(name in kwargs for name in ("dynamics_net_arch", "dynamics_learning_rate", "dynamics_tau")):
-        check_dynamics_args(
-            kwargs.get("dynamics_net_arch", (400, 300)),
-            kwargs.get("dynamics_learning_rate", 3e-4),
-            kwargs.get("dynamics_tau", 0.005),
-        )
+    for name, value in kwargs.items():
+        if name in _REMOVED_ARGS:
+            raise ValueError(f"`{name}` is no longer an SRL option: its measured effect was negative (docs/srl.md).")
+        valid, takes = _SRL_ARGS[name]
+        if not valid(value):
+            raise ValueError(f"`{name}` must be {takes}, got {value!r}.")
+
+
+#: The package extra that installs what a family of Gymnasium envs needs, by the word its error names
+_ENV_EXTRAS = {"box2d": "box2d", "mujoco": "mujoco"}
+
+
+def make_env_or_explain(env: GymEnv | str, verbose: int = 0) -> GymEnv:
+    """
+    :param env: An env, or the Gymnasium id of one
+    :param verbose: SB3's verbosity
+    :return: SB3's ``maybe_make_env(env)``
+    :raises ImportError: where the env's physics engine is not installed, with the command that installs it
+    """
+    try:
+        return maybe_make_env(env, verbose)
+    except gym.error.DependencyNotInstalled as error:
+        extra = next((extra for word, extra in _ENV_EXTRAS.items() if word in str(error).lower()), None)
+        fix = f'pip install "sb3-srl[{extra}]"' if extra else "install the package the message names"
+        raise ImportError(f"{env!r} needs a physics engine that is not installed ({error}). Install it: {fix}.") from error
 
 
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
@@ -127,6 +115,13 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) ->
             f"SRL needs a bounded action space (it squashes actions with tanh into [low, high]), got {action_space}. "
             "Give the env finite action bounds, e.g. with gymnasium.wrappers.ClipAction or RescaleAction."
         )
+    flat_low, flat_high = np.asarray(action_space.low).ravel(), np.asarray(action_space.high).ravel()
+    if np.any(flat_high <= flat_low):
+        dims = np.flatnonzero(flat_high <= flat_low).tolist()
+        raise ValueError(
+            f"SRL needs every action dimension to have low < high (it scales actions into [low, high]); dimension(s) "
+            f"{dims} of {action_space} have none. Remove the dimension from the action space, or give it a range."
+        )
     if isinstance(observation_space, spaces.Dict):
         raise TypeError(
             "SRL does not support Dict observation spaces yet (its dynamics model predicts a flat state). "
@@ -136,6 +131,38 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) ->
         raise TypeError(
             f"SRL supports flat (1-d) Box observations only, got {observation_space}; image observations are not "
             "supported yet. Use a flat state vector or flatten the observation (gymnasium.wrappers.FlattenObservation)."
+        )
+
+
+def _check_saved_model(data: dict[str, Any], params: dict[str, Any], path: Any) -> None:
+    """
+    :param data: The saved model's attributes (``load_from_zip_file``)
+    :param params: Its saved state dicts
+    :param path: Where it was read from, for the messages
+    :raises ValueError: for a model of another algorithm, one whose dynamics model is missing, or one saved with an
+        option SRL no longer has; each message says what to do
+    """
+    policy_class = data.get("policy_class")
+    if not (isinstance(policy_class, type) and issubclass(policy_class, SequencePolicy)):
+        name = getattr(policy_class, "__name__", repr(policy_class))
+        raise ValueError(
+            f"{path} is not an SRL model: its policy is {name} (a SAC model has SACPolicy). Load it with its own class "
+            "(e.g. stable_baselines3.SAC.load); sb3_srl's FAS and export CLIs take a SAC model as sac:PATH."
+        )
+    missing = [name for name in ("dynamics_trainer.dynamics", "dynamics_trainer.dynamics_target") if name not in params]
+    if missing:
+        raise ValueError(
+            f"{path} has SRL's policy but not its dynamics model ({', '.join(missing)} missing): the file was not "
+            "written by SRL.save, or it was cut short. Save the model again with SRL.save."
+        )
+    removed = {name: data[name] for name, off in _REMOVED_ARGS.items() if name in data and data[name] != off}
+    if data.get("policy_kwargs", {}).get("actor_ema"):
+        removed["actor_ema_tau"] = data.get("actor_ema_tau")
+    if removed:
+        settings = ", ".join(f"{name}={value!r}" for name, value in removed.items())
+        raise ValueError(
+            f"{path} was saved with {settings}, an option SRL no longer has (its measured effect was negative, "
+            "docs/srl.md): train the model again with this version."
         )
 
 
@@ -187,12 +214,7 @@ class SRL(SAC):
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
     :param seed: Seed for the pseudo random generators
     :param device: Device (cpu, cuda, ...) on which the code should be run; ``"auto"`` picks the GPU if there is one.
-    :param seq_len: J, the number of primitive actions the actor produces per decision
-    :param train_seq_len: H >= J, the length of the action sequences the actor loss scores through the model
-        (temporal recall over H actions, from the same replay states); acting still plans ``seq_len`` actions per
-        decision. Longer than J trains the actions at the end of a deployed sequence as mid-sequence ones and the
-        unrolls past J that FAS evaluates; the actor update costs about H / J times more.
-        ``None``: ``seq_len`` (the paper's method). Measured effect: docs/srl.md
+    :param seq_len: J, the number of primitive actions the actor produces per decision (at most ``MAX_SEQ_LEN``)
     :param policy_delay: the actor and the entropy coefficient are updated every ``policy_delay`` gradient steps,
         counted on the global update counter (update 0 included)
     :param dynamics_net_arch: hidden layers of the dynamics model
@@ -201,37 +223,24 @@ class SRL(SAC):
     :param actor_micro_batch_size: the actor update runs its minibatch in micro-batches of this many rows and
         sums their gradients: the same gradient as one pass, with less memory, for large batches or long
         sequences on a small GPU; ``None``: one pass
-    :param actor_ema_tau: soft-update coefficient of ``policy.actor_ema``, a Polyak average of the actor's weights
-        updated every gradient step, which then gives the deterministic actions (evaluation, ``predict_sequence``,
-        FAS, deployment); training is unchanged. The first updates average faster (coefficient
-        ``max(actor_ema_tau, 9 / (10 + n_updates))``), so short runs do not act with their initial weights.
-        ``None``: no average, the trained actor acts (the paper's method). Measured effect: docs/srl.md
-    :param deterministic_loss_weight: weight of a second term in the actor loss that scores the deterministic
-        sequence (mean actions fed back, the one that acts at deployment) through the model and the critic;
-        0: the paper's loss, which scores only the sampled sequence
     :param backprop_through_model: differentiate the actor loss through the target model's states as well
         (s~_{j+1} = model(s~_j, a_j) keeps its graph; the model's weights stay fixed), so that each action is
         also scored by how the states it leads to are valued later in the sequence. ``False``: the paper's
-        loss, whose model states carry no gradient. Measured effect: docs/srl.md
+        loss, whose model states carry no gradient
     :param termination_model: learn P(terminated | s') beside the dynamics model (a classifier fitted to the replay
         buffer's terminations; time-limit truncations do not count) and weight step j of the actor loss by the
-        predicted probability that the episode is still running at s~_j, so that states past a predicted
-        termination, where neither the model nor the critic was ever trained, stop steering the actor.
-        ``False``: the paper (terminations inside the rollout ignored). Measured effect: docs/results.md
-    :param precision: ``"fp32"``, or ``"bf16"``: the critic's, the target critic's and the dynamics model's matrix
-        products (critic update, model update, the model rollout and the J critic evaluations of the actor
-        update) and the GRU's hidden-side products in training run in bfloat16, with fp32 weights, optimizer
-        states, losses, log-probs, TD targets, Q outputs and entropy coefficient; acting stays fp32. Where the
-        device has no native bf16 (CPU without AVX512-BF16/AMX, GPU before Ampere) it warns and trains in fp32.
-        Measured effect: docs/performance.md
-    :param rollout_kernel: how training runs the actor's GRU rollout and the actor update's critic evaluations:
-        ``"fused"``, C++ kernels for CPU training: one pass per GRU step, and the frozen critic's input gradient
-        only, with each layer's bias and ReLU in one pass (for a ReLU MLP critic; others go through autograd).
-        They are compiled with the machine's C++ compiler on first use (about a minute, then cached) and need a
-        compiler with OpenMP and ninja (``pip install sb3-srl[fused]``); ``"torch"``, the PyTorch implementation;
-        ``"auto"``, the fused kernels when training on CPU where they build, else (with a warning if they do not
-        build) the PyTorch one. The same maths either way (to float32 rounding; in bf16, to its resolution);
-        acting is unaffected. Measured effect: docs/performance.md
+        predicted probability that the episode is still running at s~_j. ``False``: the paper (terminations inside
+        the rollout ignored)
+    :param precision: ``"fp32"``, or ``"bf16"``: the matrix products of training (critic and model updates, the
+        model rollout, the actor update's critic evaluations, the GRU's hidden-side products) in bfloat16, with
+        fp32 weights, optimizer states, losses, log-probs, targets and entropy coefficient; acting stays fp32.
+        Where the device has no native bf16 (CPU without AVX512-BF16/AMX, GPU before Ampere) it warns and trains
+        in fp32
+    :param rollout_kernel: how training runs the actor's GRU rollout and the actor update's critic evaluations
+        (:class:`~sb3_srl.srl.kernels.TrainingKernels`): ``"fused"``, C++ kernels for CPU training, compiled
+        with the machine's C++ compiler when ``learn()`` first needs them (once per machine; they need a compiler
+        with OpenMP and ninja, ``pip install sb3-srl[fused]``); ``"torch"``, PyTorch's operations; ``"auto"``,
+        the C++ kernels when training on CPU where they build, else PyTorch. The same maths either way
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -242,6 +251,7 @@ class SRL(SAC):
     actor: SequenceActor  # type: ignore[assignment]
     replay_buffer: SequenceReplayBuffer  # type: ignore[assignment]
     dynamics_trainer: DynamicsModelTrainer
+    kernels: TrainingKernels
 
     def __init__(
         self,
@@ -273,14 +283,11 @@ class SRL(SAC):
         seed: int | None = None,
         device: th.device | str = "auto",
         seq_len: int = 4,
-        train_seq_len: int | None = None,
         policy_delay: int = 4,
         dynamics_net_arch: Sequence[int] = (400, 300),
         dynamics_learning_rate: float = 3e-4,
         dynamics_tau: float = 0.005,
         actor_micro_batch_size: int | None = None,
-        actor_ema_tau: float | None = None,
-        deterministic_loss_weight: float = 0.0,
         backprop_through_model: bool = False,
         termination_model: bool = False,
         precision: str = "fp32",
@@ -290,25 +297,15 @@ class SRL(SAC):
         # Checked before the env is built, so that bad settings fail at once
         check_srl_args(
             seq_len=seq_len,
-            train_seq_len=train_seq_len,
             policy_delay=policy_delay,
             actor_micro_batch_size=actor_micro_batch_size,
-            actor_ema_tau=actor_ema_tau,
-            deterministic_loss_weight=deterministic_loss_weight,
             backprop_through_model=backprop_through_model,
             termination_model=termination_model,
-            dynamics_net_arch=dynamics_net_arch,
-            dynamics_learning_rate=dynamics_learning_rate,
-            dynamics_tau=dynamics_tau,
             precision=precision,
             rollout_kernel=rollout_kernel,
         )
+        # A copy: SB3 writes into the policy's keyword arguments, which must not reach a dict the caller shares
         policy_kwargs = dict(policy_kwargs or {})
-        if "actor_ema" in policy_kwargs and policy_kwargs["actor_ema"] != (actor_ema_tau is not None):
-            raise ValueError(
-                "Set the actor average with SRL's `actor_ema_tau` (None: none), not with policy_kwargs['actor_ema']."
-            )
-        policy_kwargs["actor_ema"] = actor_ema_tau is not None
         if use_sde:
             raise ValueError("SRL does not support gSDE (`use_sde=True`): its exploration noise is sampled per action.")
         if n_steps != 1:
@@ -320,17 +317,14 @@ class SRL(SAC):
             )
         if env is not None:
             # SB3's base class would only assert on the action space: check every space here, with the fix
-            env = maybe_make_env(env, verbose)
+            env = make_env_or_explain(env, verbose)
             check_spaces(env.observation_space, env.action_space)
         self.seq_len = int(seq_len)
-        self.train_seq_len = None if train_seq_len is None else int(train_seq_len)
         self.policy_delay = int(policy_delay)
-        self.dynamics_net_arch = check_dynamics_args(dynamics_net_arch, dynamics_learning_rate, dynamics_tau)
+        self.dynamics_net_arch = tuple(dynamics_net_arch)
         self.dynamics_learning_rate = dynamics_learning_rate
         self.dynamics_tau = dynamics_tau
         self.actor_micro_batch_size = None if actor_micro_batch_size is None else int(actor_micro_batch_size)
-        self.actor_ema_tau = None if actor_ema_tau is None else float(actor_ema_tau)
-        self.deterministic_loss_weight = float(deterministic_loss_weight)
         self.backprop_through_model = bool(backprop_through_model)
         self.termination_model = bool(termination_model)
         self.precision = precision
@@ -338,7 +332,7 @@ class SRL(SAC):
         self._rollout_state: SequenceState | None = None
 
         super().__init__(
-            policy,
+            policy,  # type: ignore[arg-type]
             env,
             learning_rate=learning_rate,
             buffer_size=buffer_size,
@@ -374,6 +368,7 @@ class SRL(SAC):
         # OffPolicyAlgorithm adds SAC's gSDE flag, which the sequence policy does not take
         self.policy_kwargs.pop("use_sde", None)
         super()._setup_model()
+        self.precision = resolve_precision(self.precision, self.device)
         self.dynamics_trainer = DynamicsModelTrainer(
             self.observation_space,
             self.action_space,
@@ -381,14 +376,11 @@ class SRL(SAC):
             self.dynamics_learning_rate,
             self.dynamics_tau,
             self.device,
-            # Models saved before this option have no such attribute
-            termination=getattr(self, "termination_model", False),
+            termination=self.termination_model,
+            precision=self.precision,
         )
-        self.precision = resolve_precision(self.precision, self.device)
-        self.dynamics_trainer.precision = self.precision
-        self.actor.rollout_bf16 = self.precision == "bf16"
-        # Models saved before this option have no such attribute
-        self.actor.rollout_fused = resolve_rollout_kernel(getattr(self, "rollout_kernel", "auto"), self.device, self.verbose)
+        # Nothing is built here: learn() prepares the kernels, so that loading, acting and evaluating never compile
+        self.kernels = TrainingKernels(self.rollout_kernel, self.device, self.precision)
 
     @property
     def dynamics(self) -> th.nn.Module:
@@ -409,22 +401,18 @@ class SRL(SAC):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             ent_coef = self._current_ent_coef()
             ent_coefs.append(ent_coef)
-            critic_losses.append(self._critic_step(replay_data, ent_coef))
+            critic_losses.append(self._critic_step(replay_data, ent_coef))  # type: ignore[arg-type]
             # The model and the actor share a second, independent minibatch (as in the authors' code)
             model_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             dynamics_losses.append(self.dynamics_trainer.train_step(model_data))
             if self._n_updates % self.policy_delay == 0:
-                actor_loss, ent_coef_loss = self._actor_step(model_data, ent_coef)
+                actor_loss, ent_coef_loss = self._actor_step(model_data, ent_coef)  # type: ignore[arg-type]
                 actor_losses.append(actor_loss)
                 if ent_coef_loss is not None:
                     ent_coef_losses.append(ent_coef_loss)
             if gradient_step % self.target_update_interval == 0:
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
-            if self.policy.actor_ema is not None and self.actor_ema_tau is not None:
-                # A faster average at first (TensorFlow's ExponentialMovingAverage rule), then actor_ema_tau
-                tau = max(self.actor_ema_tau, 9 / (10 + self._n_updates))
-                polyak_update(self.actor.parameters(), self.policy.actor_ema.parameters(), tau)
             self._n_updates += 1
 
         def mean(values: list[th.Tensor]) -> float:
@@ -449,8 +437,8 @@ class SRL(SAC):
         """Model-free SAC critic update; the bootstrap action is the first action of a fresh sequence from s'."""
         with th.no_grad():
             # The previous action of the fresh sequence at s' is a_t itself
-            next_actions, next_log_prob = self.actor.rollout(
-                replay_data.next_observations, replay_data.actions, 1, with_log_prob=True
+            next_actions, next_log_prob = self.kernels.rollout(
+                self.actor, replay_data.next_observations, replay_data.actions, 1, with_log_prob=True
             )
             with self._matmul_precision():
                 next_q_values = th.cat(self.critic_target(replay_data.next_observations, next_actions[:, 0]), dim=1)
@@ -468,29 +456,24 @@ class SRL(SAC):
 
     def actor_loss(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
-        The temporal-recall actor loss: sum over the H = ``train_seq_len`` (default J) actions of the per-step SAC
-        actor loss.
+        The temporal-recall actor loss: sum over the J = ``seq_len`` actions of the per-step SAC actor loss, the
+        critic's weights held constant.
 
         The states between the actions come from the target dynamics model, without gradient (with
         ``backprop_through_model``, with the actions' gradient); with ``termination_model`` each step's term is
-        weighted by the predicted probability that the episode is still running there. With
-        ``deterministic_loss_weight`` > 0 the deterministic sequence (mean actions fed back, the one that is
-        deployed) is scored the same way and ``weight * sum_j mean_batch[-min Q(s~_j, a_j)]`` added.
+        weighted by the predicted probability that the episode is still running there.
 
         :param replay_data: Minibatch (observations and previous actions are used)
         :param ent_coef: Current entropy coefficient (detached)
-        :return: The actor loss and the log-probs of the sampled sequence, shape (batch, H)
+        :return: The actor loss and the log-probs of the sampled sequence, shape (batch, J)
         """
-        length = self.train_seq_len or self.seq_len
-        actions, log_prob = self.actor.rollout(replay_data.observations, replay_data.prev_actions, length, with_log_prob=True)
+        actions, log_prob = self.kernels.rollout(
+            self.actor, replay_data.observations, replay_data.prev_actions, self.seq_len, with_log_prob=True
+        )
         assert log_prob is not None
         q_values, alive = self._sequence_min_q(replay_data.observations, actions)
         # Mean over the batch, sum over the sequence: no discount over j, no division by J
         loss = (alive * (ent_coef * log_prob - q_values)).mean(dim=0).sum()
-        if self.deterministic_loss_weight > 0:
-            mean_actions, _ = self.actor.rollout(replay_data.observations, replay_data.prev_actions, length, True)
-            mean_q_values, mean_alive = self._sequence_min_q(replay_data.observations, mean_actions)
-            loss = loss - self.deterministic_loss_weight * (mean_alive * mean_q_values).mean(dim=0).sum()
         return loss, log_prob
 
     def _sequence_min_q(self, observations: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -508,12 +491,7 @@ class SRL(SAC):
             states = [observations.float(), *target_model.rollout(observations, actions[:, :-1], dtype)]
         # All J (state, action) pairs through the critic in one call
         sequence_states = th.stack(states, dim=1)
-        if self.actor.rollout_fused and fusable_critic(self.critic):
-            # The actor update's frozen critic: its input gradient only, through the fused CPU passes
-            q_values = frozen_critic_q(self.critic, sequence_states.flatten(0, 1), actions.flatten(0, 1), dtype)
-        else:
-            with self._matmul_precision():
-                q_values = th.cat(self.critic(sequence_states.flatten(0, 1), actions.flatten(0, 1)), dim=1)
+        q_values = self.kernels.critic_q(self.critic, sequence_states.flatten(0, 1), actions.flatten(0, 1))
         min_q = th.min(q_values.float(), dim=1).values.view(actions.shape[0], actions.shape[1])
         return min_q, self.dynamics_trainer.survival(sequence_states.detach())
 
@@ -525,22 +503,13 @@ class SRL(SAC):
         batch = replay_data.observations.shape[0]
         self.actor.optimizer.zero_grad()
         actor_loss, log_probs = th.zeros((), device=self.device), []
-        # The critic scores J x batch pairs: frozen, it computes only dQ/da, not gradients for its own weights
-        actor_params = {id(param) for param in self.actor.parameters()}
-        frozen = [param for param in self.critic.parameters() if param.requires_grad and id(param) not in actor_params]
-        for param in frozen:
-            param.requires_grad_(False)
-        try:
-            for part in split_samples(replay_data, self.actor_micro_batch_size or batch):
-                # Each part's loss is a mean over its rows: weighted by its share, the gradients sum to the batch's
-                part_loss, part_log_prob = self.actor_loss(part, ent_coef)
-                part_loss = part_loss * (part_log_prob.shape[0] / batch)
-                part_loss.backward()
-                actor_loss += part_loss.detach()
-                log_probs.append(part_log_prob.detach())
-        finally:
-            for param in frozen:
-                param.requires_grad_(True)
+        for part in split_samples(replay_data, self.actor_micro_batch_size or batch):
+            # Each part's loss is a mean over its rows: weighted by its share, the gradients sum to the batch's
+            part_loss, part_log_prob = self.actor_loss(part, ent_coef)
+            part_loss = part_loss * (part_log_prob.shape[0] / batch)
+            part_loss.backward()
+            actor_loss += part_loss.detach()
+            log_probs.append(part_log_prob.detach())
         self.actor.optimizer.step()
         log_prob = th.cat(log_probs)
         ent_coef_loss = None
@@ -574,6 +543,17 @@ class SRL(SAC):
         :param deterministic: Whether or not to return deterministic actions.
         :return: the action(s) in env units and the next state
         """
+        return self._act(observation, state, episode_start, deterministic, self.policy.plan)
+
+    def _act(
+        self,
+        observation: np.ndarray,
+        state: SequenceState | None,
+        episode_start: np.ndarray | None,
+        deterministic: bool,
+        plan: Callable[[th.Tensor, th.Tensor, int, bool], th.Tensor],
+    ) -> tuple[np.ndarray, SequenceState]:
+        """:meth:`predict`, with the sequences planned by ``plan(obs, prev_action, n_actions, deterministic)``."""
         self.policy.set_training_mode(False)
         check_finite_input("observation", observation)
         obs_tensor, vectorized = self.policy.obs_to_tensor(observation)
@@ -598,12 +578,12 @@ class SRL(SAC):
         replan = np.flatnonzero(step >= self.seq_len)
         if len(replan) > 0:
             prev_tensor = th.as_tensor(prev[replan], device=self.device)
-            queue[replan] = self.policy.plan(obs_tensor[replan], prev_tensor, self.seq_len, deterministic).cpu().numpy()  # type: ignore[index]
+            queue[replan] = plan(obs_tensor[replan], prev_tensor, self.seq_len, deterministic).cpu().numpy()  # type: ignore[index]
             step[replan] = 0
         scaled_action = queue[np.arange(n_envs), step]
         step += 1
         prev = scaled_action.copy()
-        actions = self.policy.unscale_action(scaled_action.reshape((-1, *self.action_space.shape)))  # type: ignore[misc]
+        actions = self.policy.unscale_action(scaled_action.reshape((-1, *self.action_space.shape)))  # type: ignore[misc, arg-type]
         if not vectorized:
             actions = actions.squeeze(axis=0)
         return actions, (queue, step, prev)
@@ -639,12 +619,18 @@ class SRL(SAC):
             scaled_action = self.policy.scale_action(np.array([self.action_space.sample() for _ in range(n_envs)]))
         else:
             assert self._rollout_state is not None
-            _, self._rollout_state = self.predict(self._last_obs, self._rollout_state, deterministic=False)  # type: ignore[arg-type]
+            # Exploration samples its sequences as training does (the training kernels, the training precision)
+            _, self._rollout_state = self._act(self._last_obs, self._rollout_state, None, False, self._plan_for_training)  # type: ignore[arg-type]
             # The queue is flat (n_envs, action_dim); SB3's noise, bounds and buffer take the env's action shape
-            scaled_action = self._rollout_state[2].reshape((n_envs, *self.action_space.shape))  # type: ignore[misc]
+            scaled_action = self._rollout_state[2].reshape((n_envs, *self.action_space.shape))  # type: ignore[misc, arg-type]
         if action_noise is not None:
             scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
         return self.policy.unscale_action(scaled_action), scaled_action
+
+    @th.no_grad()
+    def _plan_for_training(self, obs: th.Tensor, prev_action: th.Tensor, n_actions: int, deterministic: bool) -> th.Tensor:
+        assert not deterministic
+        return self.kernels.rollout(self.actor, obs, prev_action, n_actions)[0]
 
     def _store_transition(
         self,
@@ -690,6 +676,8 @@ class SRL(SAC):
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
         env_reset = reset_num_timesteps or self._last_obs is None
+        # The one place that builds the fused kernels (once per machine): training is what needs them
+        self.kernels.prepare(self.verbose)
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if env_reset or self._rollout_state is None:
             # The env was reset: every env starts with an empty sequence and a zero previous action
@@ -745,10 +733,9 @@ class SRL(SAC):
         **kwargs: Any,
     ) -> SelfSRL:
         """
-        SB3's ``load``, with SRL's overrides in ``kwargs`` checked as the constructor checks them. A ``seq_len``
-        other than the saved one is allowed, with a warning (the GRU rolls any length; training on is a
-        different run); whether the model keeps an actor average (``actor_ema_tau`` None or not) or a termination
-        model (``termination_model``) cannot change.
+        SB3's ``load``, with SRL's overrides in ``kwargs`` checked as the constructor checks them, and a clear error
+        for a file that is not an SRL model. A ``seq_len`` other than the saved one is allowed, with a warning (the
+        GRU rolls any length; training on is a different run); ``termination_model`` cannot change.
 
         :param path: path to the file (or a file-like) where to load the agent from
         :param env: the new environment to run the loaded model on (can be None if you only need prediction)
@@ -759,35 +746,29 @@ class SRL(SAC):
         :param kwargs: extra arguments to change the model when loading
         :return: new model instance with loaded parameters
         """
-        check_srl_args(**{name: value for name, value in kwargs.items() if name in _SRL_ARGS})
-        if any(name in kwargs for name in ("seq_len", "actor_ema_tau", "train_seq_len", "termination_model")):
-            saved, _, _ = load_from_zip_file(path, load_data=True, custom_objects=custom_objects, device=device)
-            if hasattr(path, "seek"):
-                path.seek(0)
-            saved = saved or {}
-            # The saved value of whichever of the two is not overridden must agree with the new one
-            check_srl_args(
-                seq_len=kwargs.get("seq_len", saved.get("seq_len", 1)),
-                train_seq_len=kwargs.get("train_seq_len", saved.get("train_seq_len")),
+        check_srl_args(**{name: value for name, value in kwargs.items() if name in _SRL_ARGS or name in _REMOVED_ARGS})
+        saved, params, _ = load_from_zip_file(path, load_data=True, custom_objects=custom_objects, device="cpu")
+        if hasattr(path, "seek"):
+            path.seek(0)
+        saved = saved or {}
+        _check_saved_model(saved, params or {}, path)
+        if "actor_ema" in saved.get("policy_kwargs", {}):
+            # Written (as False) by the versions that had the actor average; the policy no longer takes it
+            policy_kwargs = {k: v for k, v in saved["policy_kwargs"].items() if k != "actor_ema"}
+            custom_objects = {**(custom_objects or {}), "policy_kwargs": policy_kwargs}
+        if "seq_len" in kwargs and int(kwargs["seq_len"]) != saved.get("seq_len"):
+            warnings.warn(
+                f"Loading an SRL model trained with seq_len={saved.get('seq_len')} as seq_len={kwargs['seq_len']}: it now "
+                f"plans {kwargs['seq_len']} actions per decision with networks trained for {saved.get('seq_len')}, and "
+                f"training on trains SRL-{kwargs['seq_len']} from these weights (a different run). Leave seq_len "
+                "out to keep the saved one.",
+                stacklevel=2,
             )
-            if "seq_len" in kwargs and saved.get("seq_len") is not None and int(kwargs["seq_len"]) != saved["seq_len"]:
-                warnings.warn(
-                    f"Loading an SRL model trained with seq_len={saved['seq_len']} as seq_len={kwargs['seq_len']}: it now "
-                    f"plans {kwargs['seq_len']} actions per decision with networks trained for {saved['seq_len']}, and "
-                    f"training on trains SRL-{kwargs['seq_len']} from these weights (a different run). Leave seq_len "
-                    "out to keep the saved one.",
-                    stacklevel=2,
-                )
-            if "actor_ema_tau" in kwargs and (kwargs["actor_ema_tau"] is None) != (saved.get("actor_ema_tau") is None):
-                raise ValueError(
-                    f"This model was saved with actor_ema_tau={saved.get('actor_ema_tau')!r}; a load override can change "
-                    "its value but not switch the actor average on or off (the saved networks differ)."
-                )
-            if "termination_model" in kwargs and bool(kwargs["termination_model"]) != saved.get("termination_model", False):
-                raise ValueError(
-                    f"This model was saved with termination_model={saved.get('termination_model', False)}; a load "
-                    "override cannot switch the termination model on or off (the saved networks differ). Leave it out."
-                )
+        if "termination_model" in kwargs and bool(kwargs["termination_model"]) != saved.get("termination_model"):
+            raise ValueError(
+                f"This model was saved with termination_model={saved.get('termination_model')}; a load override cannot "
+                "switch the termination model on or off (the saved networks differ). Leave it out."
+            )
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
@@ -812,7 +793,7 @@ class SRL(SAC):
     # ------------------------------------------------------------------ save / load
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "dynamics_trainer", "_rollout_state", "_learn_callback"]
+        return [*super()._excluded_save_params(), *_NOT_SAVED]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()

@@ -9,7 +9,7 @@ from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
-from sb3_srl.srl.fused_rollout import load_kernels
+from sb3_srl.srl.kernels.build import load_kernels
 
 # One critic's layers as the passes take them: (weight in the products' dtype, bias as float32) per hidden layer,
 # then the output layer's weight row and bias as float32
@@ -20,25 +20,24 @@ def fusable_critic(critic: ContinuousCritic) -> bool:
     """
     :param critic: SB3's twin critic
     :return: Whether :func:`frozen_critic_q` can evaluate it: flat observations (``FlattenExtractor``), every
-        Q-network ``Linear`` -> ``ReLU`` (one or more times) -> ``Linear`` to one output, on the CPU, and no weight
-        that requires a gradient (the passes compute none)
+        Q-network ``Linear`` -> ``ReLU`` (one or more times) -> ``Linear`` to one output, on the CPU
     """
     if not isinstance(critic.features_extractor, FlattenExtractor):
         return False
     for q_net in critic.q_networks:
-        layers = list(q_net)
+        layers = list(q_net)  # type: ignore[call-overload]
         hidden, last = layers[:-1], layers[-1]
         if len(hidden) < 2 or len(hidden) % 2 or not isinstance(last, nn.Linear) or last.out_features != 1:
             return False
         if not all(isinstance(linear, nn.Linear) and type(relu) is nn.ReLU for linear, relu in zip(hidden[::2], hidden[1::2])):
             return False
-    return all(param.device.type == "cpu" and not param.requires_grad for param in critic.parameters())
+    return all(param.device.type == "cpu" for param in critic.parameters())
 
 
 def _layers(critic: ContinuousCritic, dtype: th.dtype) -> list[CriticLayers]:
     nets = []
     for q_net in critic.q_networks:
-        linears = [layer for layer in q_net if isinstance(layer, nn.Linear)]
+        linears = [layer for layer in q_net if isinstance(layer, nn.Linear)]  # type: ignore[attr-defined]
         # Weights and biases rounded to the products' dtype, as autocast would feed them; the biases are added in float32
         hidden = [(linear.weight.detach().to(dtype), linear.bias.detach().to(dtype).float()) for linear in linears[:-1]]
         out = linears[-1]
@@ -103,13 +102,13 @@ def frozen_critic_q(critic: ContinuousCritic, observations: th.Tensor, actions: 
     :param actions: scaled actions, shape (n, action_dim), float32
     :param dtype: the products' dtype (``th.bfloat16`` for SRL's ``precision="bf16"``)
     :return: Q-values of every critic, shape (n, n_critics), float32, differentiable with respect to the observations
-        and the actions
+        and the actions only (the critic's weights are constants here, whatever their ``requires_grad``)
     :raises ValueError: for a critic the passes would compute wrongly (see :func:`fusable_critic`)
     """
     if not fusable_critic(critic):
         raise ValueError(
-            "frozen_critic_q takes a CPU critic of ReLU MLPs on flat observations with every weight frozen "
-            "(requires_grad False); evaluate any other critic with critic(observations, actions)."
+            "frozen_critic_q takes a CPU critic of ReLU MLPs on flat observations; evaluate any other critic with "
+            "critic(observations, actions)."
         )
     inputs = th.cat([observations.flatten(1).float(), actions.float()], dim=1)
     return FrozenCriticFunction.apply(inputs, _layers(critic, dtype), dtype)  # type: ignore[no-untyped-call]

@@ -3,7 +3,7 @@ Why SequenceVecWrapper steps SubprocVecEnv's workers through their pipes: primit
 wrapper's parallel send-then-receive against the public API's one ``env_method("step", ...)`` call per env
 (which waits for each worker in turn), same envs, same actions.
 
-    python benchmarks/wrapper_step.py --env Hopper-v5 --n-envs 4 --decisions 200
+    python benchmarks/diagnostics/wrapper_step.py --env Hopper-v5 --n-envs 4 --decisions 200
 """
 
 import argparse

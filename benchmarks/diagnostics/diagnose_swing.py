@@ -13,8 +13,8 @@ the training's random streams (their states are saved and restored around every 
   replay states, and the gap between the two rollouts' actions per step;
 - the actor-loss gradient norm on a replay minibatch.
 
-    python benchmarks/diagnose_swing.py --seq-len 16 --seed 100 --out benchmarks/results/diagnosis/srl-16-s100.json
-    python benchmarks/diagnose_swing.py --plot benchmarks/results/diagnosis/*.json --out diagnosis.png
+    python benchmarks/diagnostics/diagnose_swing.py --seq-len 16 --seed 100 --out benchmarks/results/diagnosis/srl-16-s100.json
+    python benchmarks/diagnostics/diagnose_swing.py --plot benchmarks/results/diagnosis/*.json --out diagnosis.png
 """
 
 import argparse

@@ -4,7 +4,7 @@ Cost of a FAS evaluation against the cost of training, to size FASEvalCallback's
 Prints, per env: seconds per SRL training step (after learning_starts) and seconds per evaluated
 episode-ASL of a 16-ASL FAS evaluation, with the torch thread count.
 
-    python benchmarks/fas_eval_cost.py --envs Pendulum-v1 Hopper-v5 --threads 1
+    python benchmarks/diagnostics/fas_eval_cost.py --envs Pendulum-v1 Hopper-v5 --threads 1
 """
 
 import argparse

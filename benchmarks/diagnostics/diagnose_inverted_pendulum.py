@@ -13,7 +13,7 @@ a good controller needs to handle) and by the SRL model itself:
 - how the deterministic first action follows the state: its correlation with the reference policy's action and
   its spread over the states, against the reference's.
 
-    python benchmarks/diagnose_inverted_pendulum.py --reference sac.zip --models srl-16.zip [srl-4.zip ...]
+    python benchmarks/diagnostics/diagnose_inverted_pendulum.py --reference sac.zip --models srl-16.zip [srl-4.zip ...]
 """
 
 import argparse

@@ -3,7 +3,7 @@ How saved SRL models' episodes end: length (primitive steps), return and final x
 envs report ``x_position``), when the model observes every k steps and plays k actions open loop in between.
 A return can come from a long walk or from one lunge and a fall; this tells them apart.
 
-    python benchmarks/episode_lengths.py --env Hopper-v5 --ks 1 16 \\
+    python benchmarks/diagnostics/episode_lengths.py --env Hopper-v5 --ks 1 16 \\
         --models benchmarks/results/Hopper-v5/models/srl-16-bf16-s0/final_model.zip \\
                  benchmarks/results/Hopper-v5/models/srl-16-bptm-bf16-s0/final_model.zip
 """

@@ -1,0 +1,53 @@
+"""
+A short seeded SRL run per code path, and the SHA-256 of everything it trained (policy, dynamics model and its
+target, termination model, entropy coefficient): a refactoring that must not change training prints the same
+hashes before and after (run it on both commits).
+
+    python benchmarks/diagnostics/training_hash.py
+"""
+
+import hashlib
+
+import torch as th
+
+from sb3_srl import SRL
+
+CONFIGS = [
+    ("Pendulum-v1", {}),
+    ("InvertedPendulum-v5", dict(backprop_through_model=True, termination_model=True)),
+]
+
+
+def main() -> None:
+    th.set_num_threads(1)
+    for env_id, kwargs in CONFIGS:
+        for kernel in ("fused", "torch"):
+            model = SRL(
+                "MlpSequencePolicy",
+                env_id,
+                seq_len=4,
+                learning_starts=150,
+                batch_size=64,
+                seed=7,
+                rollout_kernel=kernel,
+                policy_kwargs=dict(net_arch=dict(pi=[64], qf=[64, 64]), gru_hidden_size=64),
+                dynamics_net_arch=(64, 64),
+                **kwargs,
+            )
+            model.learn(400)
+            digest = hashlib.sha256()
+            trainer = model.dynamics_trainer
+            modules = [model.policy, trainer.dynamics, trainer.dynamics_target]
+            if trainer.termination is not None:
+                modules.append(trainer.termination)
+            for module in modules:
+                for name, value in sorted(module.state_dict().items()):
+                    digest.update(name.encode())
+                    digest.update(value.detach().cpu().contiguous().numpy().tobytes())
+            digest.update(model.log_ent_coef.detach().numpy().tobytes())
+            options = ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "the paper's loss"
+            print(f"{env_id:20s} {kernel:5s} fp32 ({options}): {digest.hexdigest()[:16]}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,130 @@
+"""
+Building and loading the C++ extension behind the fused training kernels: once per machine, with PyTorch's public
+extension API, into a build folder of our own, under an OS lock that dies with the process that holds it.
+"""
+
+import contextlib
+import functools
+import hashlib
+import os
+import platform
+import sys
+import sysconfig
+from collections.abc import Iterator
+from pathlib import Path
+from types import ModuleType
+
+import torch as th
+
+# The extension: the rollout steps, the frozen critic's passes and the module binding them (kernels.h declares them)
+SOURCES = [Path(__file__).parent / "csrc" / name for name in ("gru_rollout_cpu.cpp", "frozen_mlp_cpu.cpp", "module.cpp")]
+
+
+def _cpu_key() -> str:
+    # Compiled with -march=native: a build cached in a home directory shared by machines with other CPUs
+    # (a cluster) must not be loaded there, so the extension's name carries the CPU's identity
+    try:
+        with open("/proc/cpuinfo") as f:
+            ident = "".join(line for line in f if line.startswith(("flags", "model name")))
+    except OSError:
+        ident = platform.processor()
+    return hashlib.sha1(f"{platform.machine()} {ident}".encode()).hexdigest()[:10]
+
+
+def extension_name() -> str:
+    """:return: The extension's module name on this machine (it carries the CPU's identity)"""
+    return f"sb3_srl_kernels_cpu_{_cpu_key()}"
+
+
+def build_directory() -> Path:
+    """
+    :return: Where the extension is built and cached: ``$TORCH_EXTENSIONS_DIR`` (else ``~/.cache/torch_extensions``),
+        a folder per Python and torch version, then the extension's name
+    """
+    root = os.environ.get("TORCH_EXTENSIONS_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "torch_extensions")
+    version = f"py{sys.version_info.major}{sys.version_info.minor}_torch{th.__version__.split('+')[0]}"
+    return Path(root) / version / extension_name()
+
+
+def is_built() -> bool:
+    """:return: Whether a build of the extension is cached for this machine (loading it then takes about a second)"""
+    suffix = sysconfig.get_config_var("EXT_SUFFIX") or ".so"
+    folder = build_directory()
+    return any((folder / f"{extension_name()}{ending}").is_file() for ending in (".so", ".pyd", suffix))
+
+
+@contextlib.contextmanager
+def _build_lock(folder: Path) -> Iterator[None]:
+    """
+    Hold ``folder/sb3_srl.lock`` while building: an OS lock (``flock``), so a build that dies (SIGKILL, SIGTERM,
+    Ctrl-C) releases it, and another process waits only for a live build. PyTorch's own ``lock`` file, which stays
+    behind when its build is killed, can then only be such a leftover once ours is held: it is removed, and said so.
+    """
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: PyTorch's own lock file only
+        yield
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / "sb3_srl.lock", "w") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"sb3-srl: waiting for another process that is building the kernels (lock {handle.name})", file=sys.stderr)
+            fcntl.flock(handle, fcntl.LOCK_EX)
+        leftover = folder / "lock"
+        if leftover.exists():
+            print(f"sb3-srl: removing {leftover}, left by a build of the kernels that did not finish", file=sys.stderr)
+            leftover.unlink(missing_ok=True)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def load_kernels(verbose: bool = False) -> ModuleType:
+    """
+    Build (first call on a machine, a minute or more) and load the extension, once per process.
+
+    :param verbose: Print the compiler's output
+    :return: The extension module
+    :raises RuntimeError: Where it cannot be built (no C++ compiler with OpenMP, no ninja), with the reason and the fix
+    """
+    result = _build(verbose)
+    if isinstance(result, RuntimeError):
+        raise result
+    return result
+
+
+@functools.cache
+def _build(verbose: bool) -> ModuleType | RuntimeError:
+    # The failure is kept too: a process that cannot build tries once, not at every model it trains
+    from torch.utils import cpp_extension
+
+    folder = build_directory()
+    flags = ["-O3", "-march=native", "-fopenmp"]
+    if platform.machine().lower() in ("x86_64", "amd64"):
+        flags.append("-mprefer-vector-width=512")  # GCC's default 256 leaves half of AVX-512 unused; ignored below it
+    try:
+        with _build_lock(folder):
+            if not is_built():
+                print(
+                    f"sb3-srl: building the fused CPU training kernels in {folder} (once per machine; a minute or more "
+                    "on a small machine)",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            return cpp_extension.load(
+                name=extension_name(),
+                sources=[str(source) for source in SOURCES],
+                extra_cflags=flags,
+                extra_ldflags=["-fopenmp"],
+                build_directory=str(folder),
+                verbose=verbose,
+            )
+    except Exception as error:  # the compiler's and ninja's failures come as several exception types
+        return RuntimeError(
+            f"Could not build sb3-srl's fused CPU training kernels ({type(error).__name__}: {error}). They need a C++17 "
+            "compiler with OpenMP (g++ or clang++; set CXX to choose) and ninja (`pip install sb3-srl[fused]`). "
+            "Install them, or pass rollout_kernel='torch' (to SRL(...) or SRL.load(...)) to use the PyTorch implementation."
+        )
