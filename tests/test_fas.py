@@ -333,3 +333,10 @@ def test_cli_interrupted_keeps_the_asls_done_as_partial(tmp_path, srl_model, cap
     assert "Interrupted" in captured.err and "partial" in captured.out
     summary = json.loads((out / "results.json").read_text())
     assert summary["partial"] and summary["models"][0]["asls"] == [1, 2] and summary["models"][0]["partial"]
+
+
+@pytest.mark.parametrize("option", ["--n-envs", "--n-eval-episodes"])
+def test_cli_counts_below_one_are_usage_errors(option, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        fas_main(["m.zip", "--env", "Pendulum-v1", option, "0"])
+    assert exit_info.value.code == 2 and f"{option}: expected an integer >= 1, got 0" in capsys.readouterr().err
