@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # SRL and SB3 SAC training throughput on a CUDA GPU at fp32 and bf16 (docs/performance.md, "CUDA"), in one short
 # run recorded apart from the CPU figures: the GPU's name, then benchmarks/throughput.py's tables and raw JSON.
-#   benchmarks/cuda_throughput.sh [RESULTS_DIR]     # default benchmarks/results; needs the package installed
+#   benchmarks/cuda_throughput.sh [RESULTS_DIR]     # default benchmarks/results/performance; needs the package installed
 set -euo pipefail
 cd "$(dirname "$0")/.."
-out="${1:-benchmarks/results}"
+out="${1:-benchmarks/results/performance}"
 mkdir -p "$out"
 python -c "import sys, torch; sys.exit(0 if torch.cuda.is_available() else 'torch sees no CUDA device: run this on a GPU')"
 {
