@@ -12,8 +12,9 @@ memory (``MALLOC_TUNING``, docs/performance.md).
     python benchmarks/reproduce.py run --env Pendulum-v1 --algos chunked --js 16 --planning-js 16 --seeds 0 1 2
     python benchmarks/reproduce.py summary --out benchmarks/results/Pendulum-v1
 
-Algorithms: ``srl`` (SRL-J), ``sac`` (SAC-J: SAC with its action repeated J times; J=1 is SAC), ``chunked``
-(SB3 SAC whose action is the whole J-action chunk, open loop). ``--planning-js``: after an SRL-J run, also
+Algorithms: ``srl`` (SRL-J), ``sac`` (SAC-J: SAC with its action repeated J times; J=1 is SAC), ``sacr``
+(SAC-R-J: SAC trained with each action held for a number of steps drawn uniformly from 1..J per decision,
+evaluated like SAC-J), ``chunked`` (SB3 SAC whose action is the whole J-action chunk, open loop). ``--planning-js``: after an SRL-J run, also
 evaluate online planning with that run's own model. In the background: ``nohup python benchmarks/reproduce.py
 run ... > run.log 2>&1 &`` (progress in ``--out``/progress.log).
 """
@@ -51,9 +52,9 @@ BUDGETS = {
     "HalfCheetah-v5": 5_000_000,
     "Humanoid-v5": 10_000_000,
 }
-ALGOS = ("srl", "sac", "chunked")
-LABELS = {"srl": "SRL", "sac": "SAC", "chunked": "chunked SAC", "planning": "online planning"}
-ORDER = ["srl-trained", "srl", "sac", "chunked", "planning-trained", "planning"]
+ALGOS = ("srl", "sac", "sacr", "chunked")
+LABELS = {"srl": "SRL", "sac": "SAC", "sacr": "SAC-R", "chunked": "chunked SAC", "planning": "online planning"}
+ORDER = ["srl-trained", "srl", "sac", "sacr", "chunked", "planning-trained", "planning"]
 
 
 @dataclass(frozen=True)
@@ -136,12 +137,14 @@ class CurveCallback(BaseCallback):
 
     :param env_id: Gymnasium id of the evaluation env
     :param spec: The run
-    :param per_decision: Primitive steps per model timestep (J for SAC-J and chunked SAC, else 1)
+    :param per_decision: Primitive steps per model timestep (J for SAC-J and chunked SAC, else 1); None for SAC-R,
+        whose decisions span a random number of them: it counts them from the wrapper's infos and stops the run
+        at the budget
     :param as_policy: Turns the model into what FAS evaluates (chunked SAC: a ChunkedPolicy)
     :param run_dir: Folder of the best checkpoint (``best_model.zip``)
     """
 
-    def __init__(self, spec: "RunSpec", per_decision: int, as_policy: Callable[[Any], Any], run_dir: str):
+    def __init__(self, spec: "RunSpec", per_decision: int | None, as_policy: Callable[[Any], Any], run_dir: str):
         super().__init__()
         self.spec = spec
         self.per_decision = per_decision
@@ -150,16 +153,21 @@ class CurveCallback(BaseCallback):
         self.curve: list[dict[str, float]] = []
         self.best: tuple[float, int] | None = None
         self.eval_env: Any = None
+        self.primitive_steps = 0
 
     def _on_training_start(self) -> None:
         self.eval_env = make_vec_env(self.spec.env_id, n_envs=1, seed=self.spec.seed + 10_000)
 
     def _on_step(self) -> bool:
-        step = self.num_timesteps * self.per_decision
+        if self.per_decision is None:
+            self.primitive_steps += sum(int(info["n_primitive_steps"]) for info in self.locals["infos"])
+            step = self.primitive_steps
+        else:
+            step = self.num_timesteps * self.per_decision
         # Once per eval_freq primitive steps, also when a decision spans several of them
         if step // self.spec.eval_freq > len(self.curve):
             self.evaluate(step)
-        return True
+        return step < self.spec.budget
 
     def evaluate(self, step: int) -> None:
         from sb3_srl.fas import run_episodes
@@ -183,7 +191,7 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
     import torch as th
 
     from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
-    from sb3_srl.baselines import ChunkedPolicy, ChunkReplayBuffer, MixedPrecisionSAC, OnlinePlanningPolicy
+    from sb3_srl.baselines import ChunkedPolicy, ChunkReplayBuffer, MixedPrecisionSAC, OnlinePlanningPolicy, RandomFrameSkip
 
     th.set_num_threads(1)
     run_dir = os.path.join(spec.out, "models", spec.name)
@@ -191,12 +199,15 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
     venv = make_vec_env(spec.env_id, n_envs=1, seed=spec.seed)
     if spec.algo == "sac" and spec.j > 1:
         env = SequenceVecWrapper(venv, steps_per_decision=spec.j, mode="repeat")
+    elif spec.algo == "sacr":
+        env = RandomFrameSkip(venv, max_steps=spec.j, seed=spec.seed)
     elif spec.algo == "chunked":
         env = SequenceVecWrapper(venv, steps_per_decision=spec.j, mode="sequence")
     else:
         env = venv
-    # SAC-J and chunked SAC take one VecEnv step per decision: their counters run in decisions
-    per_decision = spec.j if spec.algo in ("sac", "chunked") else 1
+    # SAC-J and chunked SAC take one VecEnv step per decision: their counters run in decisions; SAC-R's decisions
+    # span 1..J steps, so its callback counts them (and stops the run at the budget)
+    per_decision: int | None = {"sac": spec.j, "chunked": spec.j, "sacr": None}.get(spec.algo, 1)
     if spec.algo == "srl":
         from candidates import CANDIDATES
 
@@ -215,11 +226,13 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
         kwargs: dict[str, Any] = {}
         if spec.algo == "chunked":
             kwargs = dict(replay_buffer_class=ChunkReplayBuffer, replay_buffer_kwargs=dict(gamma=0.99))
+        # SAC-R's decisions average (J + 1) / 2 primitive steps
+        steps_per_decision = (spec.j + 1) / 2 if per_decision is None else per_decision
         # SB3 SAC itself at fp32 (tests/test_precision.py), with the same precision option as SRL
         model = MixedPrecisionSAC(
             "MlpPolicy",
             env,
-            learning_starts=spec.learning_starts // per_decision,
+            learning_starts=round(spec.learning_starts / steps_per_decision),
             seed=spec.seed,
             precision=spec.precision,
             **kwargs,
@@ -230,7 +243,8 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
 
     curve = CurveCallback(spec, per_decision, as_policy, run_dir)
     start = time.perf_counter()
-    model.learn(spec.budget // per_decision, callback=curve)
+    # SAC-R: an upper bound (every decision is at least one step); its callback stops the run at the budget
+    model.learn(spec.budget // (per_decision or 1), callback=curve)
     train_time = time.perf_counter() - start
     model.save(os.path.join(run_dir, "final_model"))
 
@@ -325,7 +339,7 @@ def run(args: argparse.Namespace) -> None:
     specs = []
     for algo in args.algos:
         for j in args.js:
-            if algo in ("srl", "chunked") and j == 1:
+            if algo in ("srl", "sacr", "chunked") and j == 1:
                 continue  # as in the paper: SRL-J and chunks for J >= 2
             for seed in args.seeds:
                 specs.append(

@@ -257,3 +257,25 @@ def test_throughput_tables_of_cuda_results(tmp_path):
     for extra, message in refusals:
         refused = subprocess.run([sys.executable, script, "--device", "cuda", *extra], capture_output=True, text=True)
         assert refused.returncode == 2 and message in refused.stderr
+
+
+def test_sac_r_holds_each_action_for_a_random_number_of_steps():
+    """SAC-R's env: one SAC action per decision, held for k ~ U{1..J} primitive steps, k drawn per decision."""
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_srl.baselines import RandomFrameSkip
+
+    env = RandomFrameSkip(DummyVecEnv([lambda: CadenceEnv(env_id=1)]), max_steps=4, seed=0)
+    assert env.action_space == CadenceEnv().action_space  # SB3 trains on it directly
+    env.reset()
+    drawn = []
+    for _ in range(60):
+        k = int(env.next_steps[0])
+        _, _, dones, infos = env.step(np.zeros((1, 2), np.float32))
+        drawn.append(k)
+        assert infos[0]["n_primitive_steps"] == k or dones[0]  # an episode end cuts the last decision short
+    assert set(drawn) == {1, 2, 3, 4}
+    SAC("MlpPolicy", env, learning_starts=10, batch_size=16, policy_kwargs=dict(net_arch=[8])).learn(30)
+    with pytest.raises(ValueError, match="`max_steps` must be an integer >= 1"):
+        RandomFrameSkip(DummyVecEnv([lambda: CadenceEnv()]), max_steps=0)

@@ -81,6 +81,17 @@ def test_yaml_files():
         assert sac_j[env_id]["vec_env_wrapper"][0]["sb3_srl.SequenceVecWrapper"]["mode"] == "repeat"
         assert sac_j[env_id]["n_timesteps"] * j == sac[env_id]["n_timesteps"]
         assert sac_j[env_id]["learning_starts"] * j == sac[env_id]["learning_starts"]
+    # SAC-R-16: the tasks of its results rows, about the same primitive budget in decisions of 8.5 steps on average
+    sac_r = load("sac_r.yml")
+    assert set(sac_r) == {"default", "Pendulum-v1", "Hopper-v5"}
+    for env_id, hp in sac_r.items():
+        (wrapper,) = hp["vec_env_wrapper"]
+        assert wrapper == {"sb3_srl.baselines.RandomFrameSkip": {"max_steps": 16}}
+        assert round(sac[env_id]["n_timesteps"] / 8.5) == hp["n_timesteps"]
+        assert round(sac[env_id]["learning_starts"] / 8.5) == hp["learning_starts"]
+        assert {k: v for k, v in hp.items() if k not in ("n_timesteps", "learning_starts", "vec_env_wrapper", "callback")} == {
+            k: v for k, v in sac[env_id].items() if k not in ("n_timesteps", "learning_starts", "callback")
+        }
     assert srl["Ant-v5"]["env_kwargs"] == {"include_cfrc_ext_in_observation": False}
     assert srl["Ant-v5"]["callback"][0]["sb3_srl.FASEvalCallback"]["env_kwargs"] == srl["Ant-v5"]["env_kwargs"]
 
@@ -280,5 +291,5 @@ def test_wheel_ships_the_hook_and_the_yamls(tmp_path):
     (wheel,) = tmp_path.glob("sb3_srl-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     assert "sb3_srl_zoo.pth" in names
-    assert {f"zoo_plugin/hyperparams/{name}.yml" for name in ("srl", "sac", "sac_j")} <= names
+    assert {f"zoo_plugin/hyperparams/{name}.yml" for name in ("srl", "sac", "sac_j", "sac_r")} <= names
     assert "sb3_srl/srl/srl.py" in names and "zoo_plugin/registration.py" in names

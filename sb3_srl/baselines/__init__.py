@@ -6,12 +6,21 @@ and ``python -m sb3_srl.fas`` take:
 - chunked SAC (action chunking): :class:`ChunkReplayBuffer` to train SB3 SAC on whole J-action chunks
   through :class:`~sb3_srl.fas.SequenceVecWrapper`, and :class:`ChunkedPolicy` to act.
 
-SAC-J needs no code of its own: SB3 SAC trained through ``SequenceVecWrapper(venv, steps_per_decision=J, mode="repeat")``.
+SAC-J needs no code of its own: SB3 SAC trained through ``SequenceVecWrapper(venv, steps_per_decision=J, mode="repeat")``;
+SAC-R (randomized frame-skipping) is SB3 SAC trained through :class:`RandomFrameSkip`.
 :class:`MixedPrecisionSAC` is SB3 SAC with SRL's ``precision`` option, for comparisons at equal precision.
 """
 
 from sb3_srl.baselines.chunked import ChunkedPolicy, ChunkReplayBuffer
+from sb3_srl.baselines.frame_skip import RandomFrameSkip
 from sb3_srl.baselines.planning import OnlinePlanningPolicy
 from sb3_srl.baselines.sac import MixedPrecisionSAC, MixedPrecisionSACPolicy
 
-__all__ = ["ChunkReplayBuffer", "ChunkedPolicy", "MixedPrecisionSAC", "MixedPrecisionSACPolicy", "OnlinePlanningPolicy"]
+__all__ = [
+    "ChunkReplayBuffer",
+    "ChunkedPolicy",
+    "MixedPrecisionSAC",
+    "MixedPrecisionSACPolicy",
+    "OnlinePlanningPolicy",
+    "RandomFrameSkip",
+]
