@@ -14,9 +14,9 @@ memory (``MALLOC_TUNING``, docs/performance.md).
 
 Algorithms: ``srl`` (SRL-J), ``sac`` (SAC-J: SAC with its action repeated J times; J=1 is SAC), ``sacr``
 (SAC-R-J: SAC trained with each action held for a number of steps drawn uniformly from 1..J per decision,
-evaluated like SAC-J), ``chunked`` (SB3 SAC whose action is the whole J-action chunk, open loop). ``--planning-js``: after an SRL-J run, also
-evaluate online planning with that run's own model. In the background: ``nohup python benchmarks/reproduce.py
-run ... > run.log 2>&1 &`` (progress in ``--out``/progress.log).
+evaluated like SAC-J), ``chunked`` (SB3 SAC whose action is the whole J-action chunk, open loop).
+``--planning-js``: after an SRL-J run, also evaluate online planning with that run's own model. In the
+background: ``nohup python benchmarks/reproduce.py run ... > run.log 2>&1 &`` (progress in ``--out``/progress.log).
 """
 
 import argparse
