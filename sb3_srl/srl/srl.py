@@ -67,8 +67,7 @@ def check_srl_args(**kwargs: Any) -> None:
     """
     Check SRL's own arguments (any subset, by name), as the constructor and :meth:`SRL.load` take them.
 
-    :param kwargs: any of ``seq_len``, ``policy_delay``, ``actor_micro_batch_size``, ``backprop_through_model``,
-        ``termination_model``, ``precision``, ``rollout_kernel``
+    :param kwargs: any of SRL's own arguments (the keys of ``_SRL_ARGS``), by name
     :raises ValueError: naming the argument, what it got and what it takes
     """
     for name, value in kwargs.items():
