@@ -15,10 +15,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
 from sb3_srl.baselines import ChunkedPolicy, ChunkReplayBuffer, OnlinePlanningPolicy
+from tests.conftest import SMALL
 from tests.envs import CadenceEnv
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = dict(policy_kwargs=dict(net_arch=dict(pi=[16], qf=[16]), gru_hidden_size=16), dynamics_net_arch=(16,))
 
 
 def test_chunk_buffer_rewards_and_discounts():
@@ -78,7 +78,7 @@ def test_chunked_policy_holds_the_last_action_past_j():
 
 
 def test_online_planning_uses_the_model_between_actions():
-    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, seed=0, **TINY)
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, seed=0, **SMALL)
     planner = OnlinePlanningPolicy(model)
     obs = np.array([[0.5, 0.8, -1.0]], dtype=np.float32)
     actions = planner.predict_sequence(obs, 5)

@@ -12,16 +12,17 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from sb3_srl import SRL
 from sb3_srl.export import OnnxSequenceActor, export_actor
 from sb3_srl.export.__main__ import main as export_main
+from tests.conftest import SMALL
 from tests.envs import CadenceEnv
 
 ort = pytest.importorskip("onnxruntime")
 
-TINY = dict(policy_kwargs=dict(net_arch=[16], gru_hidden_size=16), dynamics_net_arch=(16,), batch_size=16, seed=0)
+SETTINGS = dict(SMALL, batch_size=16, seed=0)
 
 
 @pytest.fixture(scope="module")
 def model():
-    srl = SRL("MlpSequencePolicy", CadenceEnv(action_shape=(2, 2)), seq_len=4, learning_starts=30, **TINY)
+    srl = SRL("MlpSequencePolicy", CadenceEnv(action_shape=(2, 2)), seq_len=4, learning_starts=30, **SETTINGS)
     srl.learn(120)
     return srl
 
@@ -91,7 +92,7 @@ def test_only_the_actor_is_exported(tmp_path):
 
 def test_vec_normalize_statistics_are_baked_in(tmp_path):
     venv = VecNormalize(DummyVecEnv([CadenceEnv]), norm_reward=False)
-    srl = SRL("MlpSequencePolicy", venv, seq_len=3, learning_starts=30, **TINY)
+    srl = SRL("MlpSequencePolicy", venv, seq_len=3, learning_starts=30, **SETTINGS)
     srl.learn(80)
     venv.save(str(tmp_path / "vecnormalize.pkl"))
     export_actor(srl, str(tmp_path / "actor.onnx"), vec_normalize=str(tmp_path / "vecnormalize.pkl"))
