@@ -2,8 +2,10 @@
 
 import contextlib
 import io
+import os
 import pathlib
 import warnings
+import zipfile
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, TypeVar
 
@@ -18,7 +20,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Progr
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import is_image_space
-from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.save_util import json_to_data, open_path
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
@@ -133,10 +135,44 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) ->
         )
 
 
-def _check_saved_model(data: dict[str, Any], params: dict[str, Any], path: Any) -> None:
+def _read_saved_model(
+    path: str | pathlib.Path | io.BufferedIOBase, custom_objects: dict[str, Any] | None
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """
-    :param data: The saved model's attributes (``load_from_zip_file``)
-    :param params: Its saved state dicts
+    What :meth:`SRL.load` checks before SB3 loads the file: its attributes and the names of its members, without
+    reading the weights (SB3's own ``open_path`` and ``json_to_data``, as ``load_from_zip_file`` uses them).
+
+    :param path: The saved model (``.zip`` added where missing, as SB3 does), or a file-like, left at its start
+    :param custom_objects: Replacements for saved attributes, as for SB3's ``load``
+    :return: The saved attributes, and the custom objects SB3's ``load`` should use (the caller's, plus what a
+        removed option needs)
+    :raises ValueError: for a file that is not a zip, a model of another algorithm, one whose dynamics model is
+        missing, or one saved with an option SRL no longer has; each message says what to do
+    """
+    file = open_path(path, "r", suffix="zip")
+    try:
+        with zipfile.ZipFile(file) as archive:
+            names = {os.path.splitext(name)[0] for name in archive.namelist()}
+            data = json_to_data(archive.read("data").decode(), custom_objects) if "data" in names else {}
+    except zipfile.BadZipFile as error:
+        raise ValueError(f"{path} is not a saved model (not a zip file, or corrupt).") from error
+    finally:
+        if isinstance(path, (str, pathlib.Path)):
+            file.close()
+        else:
+            path.seek(0)
+    _check_saved_model(data, names, path)
+    if "actor_ema" in data.get("policy_kwargs", {}):
+        # Written (as False) by the versions that had the actor average; the policy no longer takes it
+        policy_kwargs = {k: v for k, v in data["policy_kwargs"].items() if k != "actor_ema"}
+        return data, {**(custom_objects or {}), "policy_kwargs": policy_kwargs}
+    return data, custom_objects or {}
+
+
+def _check_saved_model(data: dict[str, Any], members: set[str], path: Any) -> None:
+    """
+    :param data: The saved model's attributes
+    :param members: The names of its saved state dicts (zip members without ``.pth``)
     :param path: Where it was read from, for the messages
     :raises ValueError: for a model of another algorithm, one whose dynamics model is missing, or one saved with an
         option SRL no longer has; each message says what to do
@@ -148,7 +184,7 @@ def _check_saved_model(data: dict[str, Any], params: dict[str, Any], path: Any) 
             f"{path} is not an SRL model: its policy is {name} (a SAC model has SACPolicy). Load it with its own class "
             "(e.g. stable_baselines3.SAC.load); sb3_srl's FAS and export CLIs take a SAC model as sac:PATH."
         )
-    missing = [name for name in ("dynamics_trainer.dynamics", "dynamics_trainer.dynamics_target") if name not in params]
+    missing = [name for name in ("dynamics_trainer.dynamics", "dynamics_trainer.dynamics_target") if name not in members]
     if missing:
         raise ValueError(
             f"{path} has SRL's policy but not its dynamics model ({', '.join(missing)} missing): the file was not "
@@ -746,15 +782,7 @@ class SRL(SAC):
         :return: new model instance with loaded parameters
         """
         check_srl_args(**{name: value for name, value in kwargs.items() if name in _SRL_ARGS or name in _REMOVED_ARGS})
-        saved, params, _ = load_from_zip_file(path, load_data=True, custom_objects=custom_objects, device="cpu")
-        if hasattr(path, "seek"):
-            path.seek(0)
-        saved = saved or {}
-        _check_saved_model(saved, params or {}, path)
-        if "actor_ema" in saved.get("policy_kwargs", {}):
-            # Written (as False) by the versions that had the actor average; the policy no longer takes it
-            policy_kwargs = {k: v for k, v in saved["policy_kwargs"].items() if k != "actor_ema"}
-            custom_objects = {**(custom_objects or {}), "policy_kwargs": policy_kwargs}
+        saved, custom_objects = _read_saved_model(path, custom_objects)
         if "seq_len" in kwargs and int(kwargs["seq_len"]) != saved.get("seq_len"):
             warnings.warn(
                 f"Loading an SRL model trained with seq_len={saved.get('seq_len')} as seq_len={kwargs['seq_len']}: it now "
