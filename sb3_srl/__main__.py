@@ -10,23 +10,18 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_srl import SRL
-from sb3_srl.common.utils import non_negative_int_arg, positive_int_arg
+from sb3_srl.common.utils import check_writable_folder, non_negative_int_arg, positive_int_arg
 
 
-def check_save_path(path: str) -> str | None:
-    """:return: Why ``path`` cannot be written (checked before training, so that no training is lost), or None"""
+def check_save_path(path: str) -> None:
+    """
+    :param path: The ``--save`` argument, checked before training so that no training is lost
+    :raises ValueError: where the model could not be written there
+    """
     path = path if path.endswith(".zip") else path + ".zip"  # SB3's save adds the suffix
-    folder = os.path.dirname(os.path.abspath(path))
     if os.path.isdir(path):
-        return f"{path} is a folder"
-    existing = folder
-    while not os.path.exists(existing):
-        existing = os.path.dirname(existing)
-    if not os.path.isdir(existing):
-        return f"{existing} is a file, not a folder"
-    if not os.access(existing, os.W_OK) or (os.path.exists(path) and not os.access(path, os.W_OK)):
-        return f"{existing if not os.path.exists(path) else path} is not writable"
-    return None
+        raise ValueError(f"--save {path!r} is a folder; give the file to write, e.g. {os.path.join(path, 'srl.zip')}.")
+    check_writable_folder(os.path.dirname(os.path.abspath(path)), "--save")
 
 
 def save(model: SRL, path: str) -> str:
@@ -59,8 +54,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--device", default="auto", help="torch device (default: auto)")
     parser.add_argument("--save", default=None, help="where to save the trained model (.zip), optional")
     args = parser.parse_args(argv)
-    if args.save and (problem := check_save_path(args.save)):
-        parser.error(f"--save {args.save}: {problem}; give a path you can write")
+    if args.save:
+        try:
+            check_save_path(args.save)
+        except ValueError as error:
+            parser.error(str(error))
 
     th.set_num_threads(args.threads)
     try:

@@ -48,7 +48,10 @@ def test_a_save_path_that_cannot_be_written_fails_before_training(tmp_path, caps
     monkeypatch.setattr(SRL, "learn", lambda *a, **k: pytest.fail("trained although the model could not be saved"))
     (tmp_path / "afile").write_text("")
     (tmp_path / "d.zip").mkdir()
-    for path, problem in [(tmp_path / "afile" / "m.zip", "is a file, not a folder"), (tmp_path / "d.zip", "is a folder")]:
+    for path, problem in [
+        (tmp_path / "afile" / "m.zip", "a file is in the way of that folder"),
+        (tmp_path / "d.zip", "is a folder"),
+    ]:
         with pytest.raises(SystemExit) as exit_info:
             main(["--save", str(path)])
         assert exit_info.value.code == 2 and problem in capsys.readouterr().err

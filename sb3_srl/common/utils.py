@@ -1,6 +1,7 @@
 """Argument checks shared by the algorithm, the FAS stack, the baselines and the CLIs."""
 
 import argparse
+import os
 from typing import Any
 
 import numpy as np
@@ -56,3 +57,26 @@ def positive_int_arg(text: str) -> int:
 def non_negative_int_arg(text: str) -> int:
     """argparse ``type`` of the CLIs: an integer >= 0 (else argparse's usage error, exit status 2)"""
     return _int_arg(text, 0)
+
+
+def check_writable_folder(folder: str, name: str) -> None:
+    """
+    Create ``folder`` if needed and make sure a file can be written there, before any work whose result goes there.
+
+    :param folder: The folder
+    :param name: The argument that gave it, for the message (e.g. ``"--out"``)
+    :raises ValueError: in one line, where the folder cannot be created or written, with the fix
+    """
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise ValueError(f"{name} {folder!r}: a file is in the way of that folder; give a folder path.") from None
+    except OSError as error:
+        raise ValueError(f"{name} {folder!r} cannot be created ({error.strerror}); give a folder you can write.") from None
+    probe = os.path.join(folder, ".sb3_srl_write_test")
+    try:
+        with open(probe, "w"):
+            pass
+        os.remove(probe)
+    except OSError as error:
+        raise ValueError(f"{name} {folder!r} cannot be written ({error.strerror}); give a folder you can write.") from None

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from sb3_srl.common.utils import positive_int_arg
+from sb3_srl.common.utils import check_writable_folder, positive_int_arg
 from sb3_srl.fas.evaluation import evaluate_fas, make_eval_env, run_episodes
 from sb3_srl.fas.plotting import Curve, plot_fas_curves
 from sb3_srl.fas.score import DEFAULT_ASLS, FAS_CONSTANTS, check_asls, fas_constants
@@ -205,26 +205,6 @@ def check_env_id(env_id: str) -> None:
         ) from None
 
 
-def check_output_folder(folder: str) -> None:
-    """
-    :param folder: The ``--out`` argument
-    :raises ValueError: in one line, before anything is evaluated, where the folder cannot be created or written
-    """
-    try:
-        os.makedirs(folder, exist_ok=True)
-    except (FileExistsError, NotADirectoryError):
-        raise ValueError(f"--out {folder!r}: a file is in the way of that folder; give a folder path.") from None
-    except OSError as error:
-        raise ValueError(f"--out {folder!r} cannot be created ({error.strerror}); give a folder you can write.") from None
-    probe = os.path.join(folder, ".sb3_srl_write_test")
-    try:
-        with open(probe, "w"):
-            pass
-        os.remove(probe)
-    except OSError as error:
-        raise ValueError(f"--out {folder!r} cannot be written ({error.strerror}); give a folder you can write.") from None
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m sb3_srl.fas", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -276,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
         check_env_id(args.env)
         asls = check_asls(args.asls)
         fas_constants(args.env, args.offset, args.max_reward)
-        check_output_folder(args.out)
+        check_writable_folder(args.out, "--out")
         specs = parse_models(args)
         models = [load_model(spec, args.device, args.env) for spec in specs]
     except (ValueError, FileNotFoundError) as error:

@@ -116,9 +116,8 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) ->
             f"SRL needs a bounded action space (it squashes actions with tanh into [low, high]), got {action_space}. "
             "Give the env finite action bounds, e.g. with gymnasium.wrappers.ClipAction or RescaleAction."
         )
-    flat_low, flat_high = np.asarray(action_space.low).ravel(), np.asarray(action_space.high).ravel()
-    if np.any(flat_high <= flat_low):
-        dims = np.flatnonzero(flat_high <= flat_low).tolist()
+    dims = np.flatnonzero(action_space.high.ravel() <= action_space.low.ravel()).tolist()
+    if dims:
         raise ValueError(
             f"SRL needs every action dimension to have low < high (it scales actions into [low, high]); dimension(s) "
             f"{dims} of {action_space} have none. Remove the dimension from the action space, or give it a range."
