@@ -9,10 +9,10 @@ and its products' GFLOP/s.
     python benchmarks/profile_step.py --threads 1 --seq-len 16
     python benchmarks/profile_step.py --threads 1 --seq-len 16 --precision bf16   # SRL and SAC in bf16
     python benchmarks/profile_step.py --threads 1 --seq-len 16 --precision bf16 --compile   # + torch.compile timings
-    python benchmarks/profile_step.py --threads 1 --seq-len 16 --rollout-kernel torch      # SRL's steps with the PyTorch node
+    python benchmarks/profile_step.py --threads 1 --seq-len 16 --training-kernels torch   # SRL's steps with the PyTorch node
 
 The rollout is timed with both implementations (the fused C++ kernel and the PyTorch node) whichever the
-steps use (``--rollout-kernel``, SRL's ``rollout_kernel``; the default, ``auto``, is the fused kernel on CPU).
+steps use (``--training-kernels``, SRL's ``training_kernels``; the default, ``auto``, is the fused kernel on CPU).
 """
 
 import argparse
@@ -107,7 +107,9 @@ def main() -> None:
     parser.add_argument("--seq-len", type=int, default=16)
     parser.add_argument("--env", default="Pendulum-v1")
     parser.add_argument("--precision", choices=["fp32", "bf16"], default="fp32", help="of SRL and SAC (MixedPrecisionSAC)")
-    parser.add_argument("--rollout-kernel", choices=["auto", "fused", "torch"], default="auto", help="SRL's rollout_kernel")
+    parser.add_argument(
+        "--training-kernels", choices=["auto", "fused", "torch"], default="auto", help="SRL's training_kernels"
+    )
     parser.add_argument(
         "--compile", action="store_true", help="also time torch.compile (inductor) of the plain loop and of the actor loss"
     )
@@ -124,7 +126,7 @@ def main() -> None:
         learning_starts=300,
         seed=0,
         precision=args.precision,
-        rollout_kernel=args.rollout_kernel,
+        training_kernels=args.training_kernels,
     )
     model.learn(300)
     data = model.replay_buffer.sample(256)

@@ -10,7 +10,7 @@ action, against SAC's ``predict`` per step.
     python benchmarks/throughput.py --envs Pendulum-v1 Hopper-v5 --threads 1 default
     python benchmarks/throughput.py --resident-buffer   # peak memory once the 1e6 buffer is filled
     python benchmarks/throughput.py --envs Pendulum-v1 --threads 1 --precision fp32 bf16  # SAC and SRL at both
-    python benchmarks/throughput.py --rollout-kernels torch fused   # SRL with each rollout implementation
+    python benchmarks/throughput.py --training-kernels torch fused   # SRL with each rollout implementation
     python benchmarks/throughput.py ... --from-json a.json b.json   # the tables of earlier runs (their --json files)
     MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=40000000000 python benchmarks/throughput.py ...  # tuned malloc
     python benchmarks/throughput.py --device cuda --precision fp32 bf16   # on a GPU (benchmarks/cuda_throughput.sh)
@@ -46,7 +46,7 @@ def make_model(
     j: int,
     env_id: str,
     precision: str,
-    rollout_kernel: str,
+    training_kernels: str,
     buffer_size: int = 1_000_000,
     sac_fused_adam: bool = False,
     device: str = "cpu",
@@ -56,7 +56,7 @@ def make_model(
     :param j: SRL's seq_len (ignored for SAC)
     :param env_id: Gymnasium env id
     :param precision: ``"fp32"`` or ``"bf16"``
-    :param rollout_kernel: SRL's ``rollout_kernel`` (ignored for SAC)
+    :param training_kernels: SRL's ``training_kernels`` (ignored for SAC)
     :param buffer_size: Replay buffer size
     :param sac_fused_adam: SAC with PyTorch's fused Adam (SRL's default), not SB3's default Adam
     :param device: ``"cpu"`` or ``"cuda"``
@@ -75,7 +75,7 @@ def make_model(
         seq_len=j,
         policy_delay=4,
         precision=precision,
-        rollout_kernel=rollout_kernel,
+        training_kernels=training_kernels,
         **common,
     )
 
@@ -89,14 +89,14 @@ def worker(
     buffer_size: int,
     resident_buffer: bool,
     precision: str,
-    rollout_kernel: str,
+    training_kernels: str,
     device: str = "cpu",
 ) -> dict:
     import torch as th
 
     if threads != "default":
         th.set_num_threads(int(threads))
-    model = make_model(algo, j, env_id, precision, rollout_kernel, buffer_size, device=device)
+    model = make_model(algo, j, env_id, precision, training_kernels, buffer_size, device=device)
     model.learn(LEARNING_STARTS)
     if resident_buffer:
         touch_unused_buffer(model.replay_buffer)
@@ -121,7 +121,7 @@ def worker(
         "algo": algo,
         "j": j,
         "precision": getattr(model, "precision", "fp32"),
-        "rollout_kernel": rollout_kernel if algo == "srl" else "-",
+        "training_kernels": training_kernels if algo == "srl" else "-",
         "env": env_id,
         "threads": th.get_num_threads(),
         "steps_per_s": updates / elapsed,
@@ -164,11 +164,11 @@ def main() -> None:
     )
     parser.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="where the models train")
     parser.add_argument(
-        "--rollout-kernels",
+        "--training-kernels",
         nargs="+",
         choices=["fused", "torch"],
         default=None,
-        help="SRL's rollout_kernel settings to time (default: what SRL's 'auto' picks, 'fused' on CPU, 'torch' on CUDA)",
+        help="SRL's training_kernels settings to time (default: what SRL's 'auto' picks, 'fused' on CPU, 'torch' on CUDA)",
     )
     parser.add_argument("--json", default=None, help="also write the raw results here")
     parser.add_argument(
@@ -188,20 +188,20 @@ def main() -> None:
         )
         print(json.dumps(result))
         return
-    if args.rollout_kernels is None:
-        args.rollout_kernels = ["fused" if args.device == "cpu" else "torch"]
+    if args.training_kernels is None:
+        args.training_kernels = ["fused" if args.device == "cpu" else "torch"]
     if args.device == "cuda" and not args.from_json:
         import torch as th
 
-        if "fused" in args.rollout_kernels:
-            parser.error("--rollout-kernels fused is SRL's CPU kernel: on --device cuda time 'torch' (what 'auto' picks)")
+        if "fused" in args.training_kernels:
+            parser.error("--training-kernels fused is SRL's CPU kernel: on --device cuda time 'torch' (what 'auto' picks)")
         if not th.cuda.is_available():
             parser.error("--device cuda, but torch sees no CUDA device (torch.cuda.is_available() is False)")
 
     # SAC fp32 (SB3's SAC exactly) is the reference of the ratios; SAC and SRL at each precision asked for
     configurations = [
         *[("sac", 1, precision, "-") for precision in args.precision],
-        *[("srl", j, precision, kernel) for j in args.js for precision in args.precision for kernel in args.rollout_kernels],
+        *[("srl", j, precision, kernel) for j in args.js for precision in args.precision for kernel in args.training_kernels],
     ]
     if args.from_json:
         results = []
@@ -240,10 +240,10 @@ def main() -> None:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)
 
-    keys = ("env", "threads", "algo", "j", "precision", "rollout_kernel")
+    keys = ("env", "threads", "algo", "j", "precision", "training_kernels")
     if args.from_json:
         # What the files hold, not what this command line would have measured
-        measured = {(r["algo"], r["j"], r["precision"], r["rollout_kernel"]) for r in results}
+        measured = {(r["algo"], r["j"], r["precision"], r["training_kernels"]) for r in results}
         configurations = sorted(measured, key=lambda c: (c[0] != "sac", c[1], c[2] != "fp32", c[3]))
         args.envs = list(dict.fromkeys(r["env"] for r in results))
         args.updates = results[0].get("updates", "?")
@@ -269,7 +269,7 @@ def main() -> None:
                 return [
                     r
                     for r in rows
-                    if r["algo"] == algo and r["j"] == j and r["precision"] == precision and r["rollout_kernel"] == kernel
+                    if r["algo"] == algo and r["j"] == j and r["precision"] == precision and r["training_kernels"] == kernel
                 ]
 
             def speed(runs: list[dict]) -> float:
@@ -304,7 +304,7 @@ def main() -> None:
             print(
                 f"{r['env']:<14}{r['threads']:>8}{'SRL-' + str(r['j']):>8}{r['decision_16_us']:>15.0f}"
                 f"{r['per_action_16_us']:>12.0f}{r['decision_30_us']:>15.0f}{r['per_action_30_us']:>12.0f}  {r['precision']}"
-                f" {r['rollout_kernel']}"
+                f" {r['training_kernels']}"
             )
 
 

@@ -15,6 +15,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
 from sb3_srl.baselines import ChunkedPolicy, ChunkReplayBuffer, OnlinePlanningPolicy
+from sb3_srl.common.type_aliases import SequencePredictor
+from sb3_srl.fas.evaluation import uses_sequences
 from tests.conftest import SMALL
 from tests.envs import CadenceEnv
 
@@ -158,7 +160,7 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
     assert [point["step"] for point in sac_2["curve"]] == [200, 400]  # primitive steps, also for SAC-J
     planning = json.loads((out / "planning-2-s0.json").read_text())
     assert planning["train_wall_clock_s"] == record["train_wall_clock_s"]  # the same run, acting through its model
-    assert record["trained_precision"] == "fp32" and record["rollout_kernel"] in ("fused", "torch")
+    assert record["trained_precision"] == "fp32" and record["training_kernels"] in ("fused", "torch")
     assert {"torch", "stable_baselines3", "sb3_srl"} <= set(record["versions"]) and "reproduce.py" in record["command"]
     assert record["versions"]["malloc"] == "MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=40000000000"
     assert record["train_primitive_steps_per_s"] > 0
@@ -225,7 +227,7 @@ def test_throughput_tables_of_cuda_results(tmp_path):
             algo=algo,
             j=j,
             precision=precision,
-            rollout_kernel="-" if algo == "sac" else "torch",
+            training_kernels="-" if algo == "sac" else "torch",
             env="Pendulum-v1",
             threads=1,
             steps_per_s=steps_per_s,
@@ -251,7 +253,7 @@ def test_throughput_tables_of_cuda_results(tmp_path):
     srl_row = next(line for line in out.stdout.splitlines() if "SRL-16 bf16 torch" in line)
     assert srl_row.split()[-6:] == ["0.25", "0.20", "2000", "1.00", "60", "1.50"]
     # On this CPU-only machine: a clear refusal, before any measurement
-    refusals = [(["--rollout-kernels", "fused"], "SRL's CPU kernel")]
+    refusals = [(["--training-kernels", "fused"], "SRL's CPU kernel")]
     if not th.cuda.is_available():
         refusals.append(([], "torch sees no CUDA device"))
     for extra, message in refusals:
@@ -279,3 +281,14 @@ def test_sac_r_holds_each_action_for_a_random_number_of_steps():
     SAC("MlpPolicy", env, learning_starts=10, batch_size=16, policy_kwargs=dict(net_arch=[8])).learn(30)
     with pytest.raises(ValueError, match="`max_steps` must be an integer >= 1"):
         RandomFrameSkip(DummyVecEnv([lambda: CadenceEnv()]), max_steps=0)
+
+
+def test_sequence_predictors_act_open_loop_and_sac_repeats():
+    """FAS evaluation unrolls the models that are SequencePredictors and repeats every other model's action."""
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=2, **SMALL)
+    venv = make_vec_env("Pendulum-v1", n_envs=1)
+    sac_on_chunks = SAC("MlpPolicy", SequenceVecWrapper(venv, steps_per_decision=2), policy_kwargs=dict(net_arch=[8]))
+    chunked = ChunkedPolicy(sac_on_chunks, venv.action_space)
+    for predictor in (model, model.policy, OnlinePlanningPolicy(model), chunked):
+        assert isinstance(predictor, SequencePredictor) and uses_sequences(predictor)
+    assert not uses_sequences(SAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8])))

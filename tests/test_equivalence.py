@@ -86,15 +86,15 @@ def test_actor_loss_and_gradients_match_plain_version():
         th.testing.assert_close(grad, ref.grad, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("rollout_kernel", ["torch", "fused"])
+@pytest.mark.parametrize("training_kernels", ["torch", "fused"])
 @pytest.mark.parametrize("action_dim, seq_len", [(2, 2), (2, 4), (3, 3), (3, 4)])
 @pytest.mark.parametrize("through_model", [False, True])
-def test_actor_gradient_matches_the_plain_loop_for_several_action_dims(rollout_kernel, action_dim, seq_len, through_model):
+def test_actor_gradient_matches_the_plain_loop_for_several_action_dims(training_kernels, action_dim, seq_len, through_model):
     """
     The actor gradient of either loss, through the real dynamics model, against the plain nn.GRUCell loop with
     autograd through that model: the through-the-model path has no defect where actions have several dimensions.
     """
-    if rollout_kernel == "fused":
+    if training_kernels == "fused":
         fused_kernels_or_skip()
     model = SRL(
         "MlpSequencePolicy",
@@ -106,7 +106,7 @@ def test_actor_gradient_matches_the_plain_loop_for_several_action_dims(rollout_k
         policy_kwargs=dict(net_arch=dict(pi=[16], qf=[16, 16]), gru_hidden_size=12),
         dynamics_net_arch=(16,),
         backprop_through_model=through_model,
-        rollout_kernel=rollout_kernel,
+        training_kernels=training_kernels,
     )
     model.learn(40)
     data = model.replay_buffer.sample(16)

@@ -138,7 +138,7 @@ def test_critic_q_is_the_same_either_way_and_trains_no_critic_weight(precision):
 @pytest.mark.parametrize("backprop_through_model", [False, True])
 def test_the_actor_update_takes_the_fused_critic_with_the_same_gradient(monkeypatch, backprop_through_model):
     kernels_or_skip()
-    model = make_model()  # rollout_kernel "auto": the fused kernels on this CPU
+    model = make_model()  # training_kernels "auto": the fused kernels on this CPU
     assert model.kernels.fused
     data = model.replay_buffer.sample(32)
     ent_coef = model._current_ent_coef()
@@ -174,7 +174,7 @@ def test_fused_and_torch_kernels_give_the_same_training_step(precision):
     copies = []
     for kernel in ("torch", "fused"):
         buffer.seek(0)
-        copy = SRL.load(buffer, rollout_kernel=kernel, precision=precision, device="cpu")
+        copy = SRL.load(buffer, training_kernels=kernel, precision=precision, device="cpu")
         copy.replay_buffer, _ = model.replay_buffer, copy.set_logger(model.logger)
         copy.kernels.prepare()
         assert copy.kernels.fused == (kernel == "fused")
@@ -222,12 +222,12 @@ def test_nothing_is_built_until_learn(tmp_path, no_build, monkeypatch):
     assert calls == [1] and loaded.kernels.fused
 
 
-def test_rollout_kernel_round_trips_and_torch_never_builds(tmp_path, no_build):
-    model = SRL("MlpSequencePolicy", CadenceEnv(), rollout_kernel="torch", learning_starts=5, batch_size=8, **SMALL)
+def test_training_kernels_round_trip_and_torch_never_builds(tmp_path, no_build):
+    model = SRL("MlpSequencePolicy", CadenceEnv(), training_kernels="torch", learning_starts=5, batch_size=8, **SMALL)
     model.learn(20)
     model.save(tmp_path / "torch.zip")
     loaded = SRL.load(tmp_path / "torch.zip", env=CadenceEnv())
-    assert loaded.rollout_kernel == "torch"
+    assert loaded.training_kernels == "torch"
     loaded.learn(20)
     assert not loaded.kernels.fused
 
@@ -241,22 +241,22 @@ def test_a_kernel_that_does_not_build_warns_on_auto_and_fails_on_fused(broken_co
         warnings.simplefilter("error")  # said once per process, not at every model
         SRL("MlpSequencePolicy", CadenceEnv(), learning_starts=5, batch_size=8, **SMALL).learn(10)
     # "fused": loads and acts without the kernels; training says what failed and the fix
-    model.rollout_kernel = "fused"
+    model.training_kernels = "fused"
     buffer = io.BytesIO()
     model.save(buffer)
     buffer.seek(0)
     fused = SRL.load(buffer, env=CadenceEnv())
     fused.predict_sequence(np.zeros(3, np.float32))
-    with pytest.raises(RuntimeError, match=r"rollout_kernel='torch' \(to SRL\(\.\.\.\) or SRL\.load"):
+    with pytest.raises(RuntimeError, match=r"training_kernels='torch' \(to SRL\(\.\.\.\) or SRL\.load"):
         fused.learn(10)
     buffer.seek(0)
-    SRL.load(buffer, env=CadenceEnv(), rollout_kernel="torch").learn(10)
+    SRL.load(buffer, env=CadenceEnv(), training_kernels="torch").learn(10)
 
 
 def test_the_build_error_names_the_fix(broken_compiler, monkeypatch, capsys):
     from torch.utils import cpp_extension
 
-    with pytest.raises(RuntimeError, match=r"c\+\+: not found.*C\+\+17 compiler.*rollout_kernel='torch'"):
+    with pytest.raises(RuntimeError, match=r"c\+\+: not found.*C\+\+17 compiler.*training_kernels='torch'"):
         build.load_kernels()
     assert "building the fused CPU training kernels" in capsys.readouterr().err  # said when it starts
     # tried once per process: the same error again, without a second build
@@ -265,14 +265,14 @@ def test_the_build_error_names_the_fix(broken_compiler, monkeypatch, capsys):
         build.load_kernels()
 
 
-def test_bad_rollout_kernel(tmp_path):
-    with pytest.raises(ValueError, match="`rollout_kernel` must be one of"):
-        SRL("MlpSequencePolicy", CadenceEnv(), rollout_kernel="cuda")
-    SRL("MlpSequencePolicy", CadenceEnv(), rollout_kernel="torch", **SMALL).save(tmp_path / "m.zip")
-    with pytest.raises(ValueError, match="`rollout_kernel` must be one of"):
-        SRL.load(tmp_path / "m.zip", rollout_kernel=True)
+def test_bad_training_kernels(tmp_path):
+    with pytest.raises(ValueError, match="`training_kernels` must be one of"):
+        SRL("MlpSequencePolicy", CadenceEnv(), training_kernels="cuda")
+    SRL("MlpSequencePolicy", CadenceEnv(), training_kernels="torch", **SMALL).save(tmp_path / "m.zip")
+    with pytest.raises(ValueError, match="`training_kernels` must be one of"):
+        SRL.load(tmp_path / "m.zip", training_kernels=True)
     # The CPU kernel asked for on a GPU: refused when the model is built, before anything is compiled
-    with pytest.raises(ValueError, match=r"rollout_kernel='fused' is the CPU kernel.*cuda"):
+    with pytest.raises(ValueError, match=r"training_kernels='fused' is the CPU kernel.*cuda"):
         TrainingKernels("fused", th.device("cuda"))
     assert not TrainingKernels("auto", th.device("cuda")).fused
 

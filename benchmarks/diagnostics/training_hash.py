@@ -29,7 +29,7 @@ def main() -> None:
                 learning_starts=150,
                 batch_size=64,
                 seed=7,
-                rollout_kernel=kernel,
+                training_kernels=kernel,
                 policy_kwargs=dict(net_arch=dict(pi=[64], qf=[64, 64]), gru_hidden_size=64),
                 dynamics_net_arch=(64, 64),
                 **kwargs,

@@ -98,11 +98,8 @@ class ChunkedPolicy:
         prev_action: np.ndarray | None = None,
     ) -> np.ndarray:
         """
-        :param observation: Observations, shape (n_envs, *obs_shape)
-        :param n_actions: Number of actions k
-        :param deterministic: Deterministic chunk
-        :param prev_action: Unused (a chunk does not depend on the previous action)
-        :return: Actions in env units, shape (n_envs, k, *action_shape)
+        :meth:`~sb3_srl.common.type_aliases.SequencePredictor.predict_sequence`: the chunk's first k actions (its
+        last one held beyond the chunk); ``prev_action`` is unused, as a chunk does not depend on it.
         """
         chunk, _ = self.model.predict(observation, deterministic=deterministic)
         if n_actions <= self.chunk_len:

@@ -33,11 +33,8 @@ class OnlinePlanningPolicy:
         prev_action: np.ndarray | None = None,
     ) -> np.ndarray:
         """
-        :param observation: Observations, shape (n_envs, *obs_shape)
-        :param n_actions: Number of actions k
-        :param deterministic: Mean actions
-        :param prev_action: Action executed before the decision, env units (zeros in scaled units if None)
-        :return: Actions in env units, shape (n_envs, k, *action_shape)
+        :meth:`~sb3_srl.common.type_aliases.SequencePredictor.predict_sequence`: each action the actor's first for
+        the model's predicted state (``prev_action`` None: zeros in scaled units).
         """
         policy = self.policy
         policy.set_training_mode(False)

@@ -10,14 +10,15 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
+from sb3_srl.common.type_aliases import SequencePredictor
 from sb3_srl.common.utils import check_positive_int
 from sb3_srl.fas.score import DEFAULT_ASLS, FASResult, check_asls, fas, fas_constants
 from sb3_srl.fas.sequence_wrapper import SequenceVecWrapper, StepSampler
 
 
 def uses_sequences(model: Any) -> bool:
-    """:return: Whether ``model`` can unroll an action sequence from one observation (``predict_sequence``)."""
-    return callable(getattr(model, "predict_sequence", None))
+    """:return: Whether ``model`` unrolls an action sequence from one observation (a :class:`SequencePredictor`)."""
+    return isinstance(model, SequencePredictor)
 
 
 def make_eval_env(
@@ -59,7 +60,8 @@ def run_episodes(
 
     A sequence model (SRL) unrolls its plan from the observation; any other model repeats its action.
 
-    :param model: An SB3 model, or anything with ``predict`` (and optionally ``predict_sequence``)
+    :param model: An SB3 model, or anything with ``predict``; a
+        :class:`~sb3_srl.common.type_aliases.SequencePredictor` acts open loop
     :param env: A DummyVecEnv or SubprocVecEnv
     :param k: Primitive steps per decision (None with a ``step_sampler``)
     :param n_eval_episodes: Number of episodes, spread over the envs as in SB3's evaluate_policy

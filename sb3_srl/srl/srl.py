@@ -29,7 +29,7 @@ from sb3_srl.common.precision import PRECISIONS, matmul_precision, resolve_preci
 from sb3_srl.common.utils import check_finite_input, is_positive_int
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
 from sb3_srl.srl.dynamics import DynamicsModelTrainer
-from sb3_srl.srl.kernels import ROLLOUT_KERNELS, TrainingKernels
+from sb3_srl.srl.kernels import TRAINING_KERNELS, TrainingKernels
 from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
 
 SelfSRL = TypeVar("SelfSRL", bound="SRL")
@@ -45,7 +45,7 @@ _SRL_ARGS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "backprop_through_model": (lambda v: isinstance(v, (bool, np.bool_)), "True or False"),
     "termination_model": (lambda v: isinstance(v, (bool, np.bool_)), "True or False"),
     "precision": (lambda v: v in PRECISIONS, f"one of {PRECISIONS}"),
-    "rollout_kernel": (lambda v: v in ROLLOUT_KERNELS, f"one of {ROLLOUT_KERNELS}"),
+    "training_kernels": (lambda v: v in TRAINING_KERNELS, f"one of {TRAINING_KERNELS}"),
 }
 #: Options of earlier development versions, with the value that meant "off": a model saved with another fails to load
 _REMOVED_ARGS = {"train_seq_len": None, "actor_ema_tau": None, "deterministic_loss_weight": 0.0}
@@ -270,7 +270,7 @@ class SRL(SAC):
         fp32 weights, optimizer states, losses, log-probs, targets and entropy coefficient; acting stays fp32.
         Where the device has no native bf16 (CPU without AVX512-BF16/AMX, GPU before Ampere) it warns and trains
         in fp32
-    :param rollout_kernel: how training runs the actor's GRU rollout and the actor update's critic evaluations
+    :param training_kernels: how training runs the actor's GRU rollout and the actor update's critic evaluations
         (:class:`~sb3_srl.srl.kernels.TrainingKernels`): ``"fused"``, C++ kernels for CPU training, compiled
         with the machine's C++ compiler when ``learn()`` first needs them (once per machine; they need a compiler
         with OpenMP and ninja, ``pip install sb3-srl[fused]``); ``"torch"``, PyTorch's operations; ``"auto"``,
@@ -325,7 +325,7 @@ class SRL(SAC):
         backprop_through_model: bool = False,
         termination_model: bool = False,
         precision: str = "fp32",
-        rollout_kernel: str = "auto",
+        training_kernels: str = "auto",
         _init_setup_model: bool = True,
     ):
         # Checked before the env is built, so that bad settings fail at once
@@ -336,7 +336,7 @@ class SRL(SAC):
             backprop_through_model=backprop_through_model,
             termination_model=termination_model,
             precision=precision,
-            rollout_kernel=rollout_kernel,
+            training_kernels=training_kernels,
         )
         # A copy: SB3 writes into the policy's keyword arguments, which must not reach a dict the caller shares
         policy_kwargs = dict(policy_kwargs or {})
@@ -362,7 +362,7 @@ class SRL(SAC):
         self.backprop_through_model = bool(backprop_through_model)
         self.termination_model = bool(termination_model)
         self.precision = precision
-        self.rollout_kernel = rollout_kernel
+        self.training_kernels = training_kernels
         self._rollout_state: SequenceState | None = None
 
         super().__init__(
@@ -414,7 +414,7 @@ class SRL(SAC):
             precision=self.precision,
         )
         # Nothing is built here: learn() prepares the kernels, so that loading, acting and evaluating never compile
-        self.kernels = TrainingKernels(self.rollout_kernel, self.device, self.precision)
+        self.kernels = TrainingKernels(self.training_kernels, self.device, self.precision)
 
     @property
     def dynamics(self) -> th.nn.Module:

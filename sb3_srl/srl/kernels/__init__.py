@@ -17,9 +17,9 @@ from sb3_srl.srl.kernels.fused_rollout import fused_gru_rollout
 from sb3_srl.srl.policies import SequenceActor
 from sb3_srl.srl.rollout import gru_rollout
 
-__all__ = ["ROLLOUT_KERNELS", "TrainingKernels", "build_directory", "load_kernels"]
+__all__ = ["TRAINING_KERNELS", "TrainingKernels", "build_directory", "load_kernels"]
 
-ROLLOUT_KERNELS = ("auto", "fused", "torch")
+TRAINING_KERNELS = ("auto", "fused", "torch")
 # "auto" says once per process that it falls back, not at every model it trains
 _fallback_warned = False
 
@@ -29,33 +29,33 @@ class TrainingKernels:
     How one SRL model's training runs its rollouts and its frozen critic. Nothing is built when it is created:
     :meth:`prepare`, called when ``learn()`` starts, builds the C++ extension the first time on a machine.
 
-    :param rollout_kernel: ``"fused"``: the C++ kernels (CPU only; an error where they do not build); ``"torch"``:
+    :param training_kernels: ``"fused"``: the C++ kernels (CPU only; an error where they do not build); ``"torch"``:
         PyTorch's operations; ``"auto"``: the C++ kernels when training on CPU where they build, else PyTorch (with
         a warning if they do not build)
     :param device: The training device
     :param precision: ``"fp32"`` or ``"bf16"`` (the rollout's hidden-side products and the critic's in bfloat16)
-    :raises ValueError: for an unknown ``rollout_kernel``, or ``"fused"`` off the CPU
+    :raises ValueError: for an unknown ``training_kernels``, or ``"fused"`` off the CPU
     """
 
-    def __init__(self, rollout_kernel: str, device: th.device, precision: str = "fp32"):
-        if rollout_kernel not in ROLLOUT_KERNELS:
-            raise ValueError(f"`rollout_kernel` must be one of {ROLLOUT_KERNELS}, got {rollout_kernel!r}.")
-        if rollout_kernel == "fused" and device.type != "cpu":
+    def __init__(self, training_kernels: str, device: th.device, precision: str = "fp32"):
+        if training_kernels not in TRAINING_KERNELS:
+            raise ValueError(f"`training_kernels` must be one of {TRAINING_KERNELS}, got {training_kernels!r}.")
+        if training_kernels == "fused" and device.type != "cpu":
             raise ValueError(
-                f"rollout_kernel='fused' is the CPU kernel, but the model is on {device}: pass rollout_kernel='auto' (the "
+                f"training_kernels='fused' is the CPU kernel, but the model is on {device}: pass training_kernels='auto' (the "
                 "PyTorch implementation off the CPU; to SRL(...) or SRL.load(...)) or device='cpu'."
             )
-        self.rollout_kernel = rollout_kernel
+        self.training_kernels = training_kernels
         self.device = device
         self.precision = precision
-        self._fused: bool | None = None if rollout_kernel != "torch" and device.type == "cpu" else False
+        self._fused: bool | None = None if training_kernels != "torch" and device.type == "cpu" else False
 
     def prepare(self, verbose: int = 0) -> None:
         """
         Build (once per machine) and load the C++ kernels where they are chosen; a no-op after the first call.
 
         :param verbose: SB3's verbosity: 1 or more says when the kernels are being loaded
-        :raises RuntimeError: with ``rollout_kernel="fused"``, where they cannot be built (the reason and the fix)
+        :raises RuntimeError: with ``training_kernels="fused"``, where they cannot be built (the reason and the fix)
         """
         if self._fused is not None:
             return
@@ -64,7 +64,7 @@ class TrainingKernels:
         try:
             load_kernels()
         except RuntimeError as error:
-            if self.rollout_kernel == "fused":
+            if self.training_kernels == "fused":
                 raise
             global _fallback_warned
             if not _fallback_warned:

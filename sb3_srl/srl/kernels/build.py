@@ -126,5 +126,5 @@ def _build(verbose: bool) -> ModuleType | RuntimeError:
         return RuntimeError(
             f"Could not build sb3-srl's fused CPU training kernels ({type(error).__name__}: {error}). They need a C++17 "
             "compiler with OpenMP (g++ or clang++; set CXX to choose) and ninja (`pip install sb3-srl[fused]`). "
-            "Install them, or pass rollout_kernel='torch' (to SRL(...) or SRL.load(...)) to use the PyTorch implementation."
+            "Install them, or pass training_kernels='torch' (to SRL(...) or SRL.load(...)) to use the PyTorch implementation."
         )
