@@ -45,6 +45,37 @@ class ShareSRL(SRL):
         return min_q, self.dynamics_trainer.survival(sequence_states.detach())
 
 
+class DreamerSRL(SRL):
+    """
+    Dreamer's actor objective (Hafner et al.): SRL differentiated through the model's states, each step weighted
+    by the predicted probability that the episode still runs there, *that weight differentiated too*, as
+    Dreamer's lambda-return keeps the gradient of its predicted continuation. ``termination_model`` alone
+    detaches it, so the actor is never pushed away from a predicted termination; here the gradient of
+    sum_j alive_j * Q_j reaches the actions through the termination head's input (its weights held constant).
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        kwargs["backprop_through_model"] = True
+        kwargs["termination_model"] = True
+        super().__init__(*args, **kwargs)
+
+    def _sequence_min_q(self, observations: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        target_model = self.dynamics_trainer.dynamics_target
+        dtype = th.bfloat16 if self.precision == "bf16" else th.float32
+        states = [observations.float(), *target_model.rollout(observations, actions[:, :-1], dtype)]
+        sequence_states = th.stack(states, dim=1)
+        q_values = self.kernels.critic_q(self.critic, sequence_states.flatten(0, 1), actions.flatten(0, 1))
+        batch, n = actions.shape[:2]
+        min_q = th.min(q_values.float(), dim=1).values.view(batch, n)
+        termination = self.dynamics_trainer.termination
+        assert termination is not None
+        constants = {name: param.detach() for name, param in termination.named_parameters()}
+        logits = th.func.functional_call(termination, constants, (sequence_states[:, 1:].flatten(0, 1),))
+        alive = th.sigmoid(-logits.float().view(batch, n - 1)).cumprod(dim=1)
+        return min_q, th.cat([alive.new_ones(batch, 1), alive], dim=1)
+
+
 CANDIDATES: dict[str, tuple[type[SRL], dict[str, Any]]] = {
     "share50": (ShareSRL, {"model_share": 0.5}),
+    "dreamer": (DreamerSRL, {}),
 }
