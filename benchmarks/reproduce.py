@@ -20,6 +20,7 @@ background: ``nohup python benchmarks/reproduce.py run ... > run.log 2>&1 &`` (p
 """
 
 import argparse
+import inspect
 import json
 import os
 import platform
@@ -337,6 +338,12 @@ def run(args: argparse.Namespace) -> None:
     out = args.out or os.path.join("benchmarks", "results", args.env)
     os.makedirs(out, exist_ok=True)
     specs = []
+    # The default written out, so that a record says which loss it ran whatever the default was when it ran
+    # (records without the key ran the paper's loss, the default until then); candidates set their own
+    from sb3_srl import SRL
+
+    default_termination = inspect.signature(SRL).parameters["termination_model"].default
+    srl_kwargs = args.srl_kwargs if args.candidate else {"termination_model": default_termination, **args.srl_kwargs}
     for algo in args.algos:
         for j in args.js:
             if algo in ("srl", "sacr", "chunked") and j == 1:
@@ -355,7 +362,7 @@ def run(args: argparse.Namespace) -> None:
                         args.fas_episodes,
                         algo == "srl" and j in args.planning_js,
                         out,
-                        args.srl_kwargs if algo == "srl" else {},
+                        srl_kwargs if algo == "srl" else {},
                         args.precision,
                         args.candidate if algo == "srl" else None,
                     )

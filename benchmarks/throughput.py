@@ -50,6 +50,7 @@ def make_model(
     buffer_size: int = 1_000_000,
     sac_fused_adam: bool = False,
     device: str = "cpu",
+    paper_loss: bool = False,
 ) -> Any:
     """
     :param algo: ``"sac"`` (SB3 SAC with the precision option) or ``"srl"``
@@ -60,6 +61,7 @@ def make_model(
     :param buffer_size: Replay buffer size
     :param sac_fused_adam: SAC with PyTorch's fused Adam (SRL's default), not SB3's default Adam
     :param device: ``"cpu"`` or ``"cuda"``
+    :param paper_loss: SRL with the paper's actor loss (``termination_model=False``), not the default's
     :return: The model, on ``device``, seed 0, ``LEARNING_STARTS`` random steps before training, one update per env step
     """
     from sb3_srl import SRL
@@ -76,6 +78,7 @@ def make_model(
         policy_delay=4,
         precision=precision,
         training_kernels=training_kernels,
+        **({"termination_model": False} if paper_loss else {}),
         **common,
     )
 

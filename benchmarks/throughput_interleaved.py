@@ -8,6 +8,7 @@ the mean ratio, the std of the rounds' ratios (the drift), the standard error of
     python benchmarks/throughput_interleaved.py --envs Pendulum-v1 Hopper-v5 --threads 1
     python benchmarks/throughput_interleaved.py --configs sac:fp32 srl16:bf16:fused srl16:bf16:torch
     python benchmarks/throughput_interleaved.py --configs sac:fp32 sac:fp32:fusedadam srl16:bf16:fused
+    python benchmarks/throughput_interleaved.py --configs sac:fp32 srl16:fp32:fused srl16:fp32:fused:paper
 """
 
 import argparse
@@ -22,19 +23,20 @@ from throughput import LEARNING_STARTS, make_model
 DEFAULT_CONFIGS = ["sac:fp32", "sac:fp32:fusedadam", "sac:bf16", "srl16:bf16:fused", "srl16:fp32:fused"]
 
 
-def parse_config(config: str) -> tuple[str, int, str, str]:
+def parse_config(config: str) -> tuple[str, int, str, str, bool]:
     """
     :param config: ``sac:PRECISION``, ``sac:PRECISION:fusedadam`` (SAC with SRL's fused Adam) or
-        ``srlJ:PRECISION:KERNEL``, e.g. ``srl16:bf16:fused``
-    :return: algo, J, precision, rollout kernel (for SAC ``"-"`` or ``"fusedadam"``)
+        ``srlJ:PRECISION:KERNEL``, e.g. ``srl16:bf16:fused``, with ``:paper`` for the paper's actor loss
+        (``termination_model=False``) instead of the default's
+    :return: algo, J, precision, rollout kernel (for SAC ``"-"`` or ``"fusedadam"``), whether the paper's loss
     """
     parts = config.split(":")
     if parts[0] == "sac" and (len(parts) == 2 or (len(parts) == 3 and parts[2] == "fusedadam")):
-        return "sac", 1, parts[1], parts[2] if len(parts) == 3 else "-"
-    if parts[0].startswith("srl") and len(parts) == 3:
-        return "srl", int(parts[0][3:]), parts[1], parts[2]
+        return "sac", 1, parts[1], parts[2] if len(parts) == 3 else "-", False
+    if parts[0].startswith("srl") and (len(parts) == 3 or (len(parts) == 4 and parts[3] == "paper")):
+        return "srl", int(parts[0][3:]), parts[1], parts[2], len(parts) == 4
     raise ValueError(
-        f"bad configuration {config!r}: use sac:PRECISION[:fusedadam] or srlJ:PRECISION:KERNEL (e.g. srl16:bf16:fused)"
+        f"bad configuration {config!r}: use sac:PRECISION[:fusedadam] or srlJ:PRECISION:KERNEL[:paper] (e.g. srl16:bf16:fused)"
     )
 
 
@@ -45,8 +47,8 @@ def worker(env_id: str, threads: str, configs: list[str], chunk: int, rounds: in
         th.set_num_threads(int(threads))
     models = []
     for config in configs:
-        algo, j, precision, kernel = parse_config(config)
-        model = make_model(algo, j, env_id, precision, kernel, sac_fused_adam=kernel == "fusedadam")
+        algo, j, precision, kernel, paper_loss = parse_config(config)
+        model = make_model(algo, j, env_id, precision, kernel, sac_fused_adam=kernel == "fusedadam", paper_loss=paper_loss)
         model.learn(LEARNING_STARTS + chunk)  # random steps, then a first chunk of updates as warm-up
         models.append(model)
     speeds = np.zeros((rounds, len(models)))
@@ -58,14 +60,14 @@ def worker(env_id: str, threads: str, configs: list[str], chunk: int, rounds: in
             speeds[r, i] = chunk / (time.perf_counter() - start)
     print(f"\n{env_id}, torch threads {th.get_num_threads()}, {rounds} rounds of {chunk} env steps")
     print(f"malloc: {malloc_setting()}")
-    print(f"{'configuration':<20}{'steps/s':>10}{'+- std':>8}{'/SAC fp32':>11}{'+- std':>8}{'+- s.e.':>9}{'median':>8}")
+    print(f"{'configuration':<24}{'steps/s':>10}{'+- std':>8}{'/SAC fp32':>11}{'+- std':>8}{'+- s.e.':>9}{'median':>8}")
     reference = configs.index("sac:fp32") if "sac:fp32" in configs else 0
     for i, config in enumerate(configs):
         ratios = speeds[:, i] / speeds[:, reference]
         # The spread of single rounds (std) is the machine's drift; the mean's own uncertainty is its standard error
         sem = ratios.std(ddof=1) / np.sqrt(rounds) if rounds > 1 else float("nan")
         print(
-            f"{config:<20}{speeds[:, i].mean():>10.1f}{speeds[:, i].std():>8.1f}{ratios.mean():>11.2f}{ratios.std():>8.2f}"
+            f"{config:<24}{speeds[:, i].mean():>10.1f}{speeds[:, i].std():>8.1f}{ratios.mean():>11.2f}{ratios.std():>8.2f}"
             f"{sem:>9.2f}{np.median(ratios):>8.2f}",
             flush=True,
         )
@@ -75,7 +77,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=["Pendulum-v1", "Hopper-v5"])
     parser.add_argument("--threads", nargs="+", default=["1", "default"], help="torch thread settings, e.g. 1 default")
-    parser.add_argument("--configs", nargs="+", default=DEFAULT_CONFIGS, help="sac:PRECISION or srlJ:PRECISION:KERNEL")
+    parser.add_argument("--configs", nargs="+", default=DEFAULT_CONFIGS, help="sac:PRECISION or srlJ:PRECISION:KERNEL[:paper]")
     parser.add_argument("--chunk", type=int, default=100, help="env steps (one update each) per model per round")
     parser.add_argument("--rounds", type=int, default=10)
     parser.add_argument("--worker", nargs=2, metavar=("ENV", "THREADS"), help=argparse.SUPPRESS)

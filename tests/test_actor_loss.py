@@ -62,8 +62,9 @@ def tiny_model(seq_len, action_dim, **kwargs):
 
 
 def test_actor_loss_by_hand():
+    """The paper's loss (``termination_model=False``): every step of the sequence counts fully."""
     seq_len, batch, action_dim = 3, 5, 2
-    model = tiny_model(seq_len, action_dim)
+    model = tiny_model(seq_len, action_dim, termination_model=False)
     fixed = FixedModel()
     model.dynamics_trainer.dynamics_target = fixed
     gen = th.Generator().manual_seed(1)
@@ -160,7 +161,7 @@ def test_backprop_through_model_by_hand():
     seq_len, batch, action_dim = 3, 5, 2
     grads = {}
     for through in (False, True):
-        model = tiny_model(seq_len, action_dim, backprop_through_model=through)
+        model = tiny_model(seq_len, action_dim, backprop_through_model=through, termination_model=False)
         model.dynamics_trainer.dynamics_target = FixedModel().requires_grad_(False)
         data = start_states(batch, action_dim)
         observations, prev_actions = data.observations, data.prev_actions
@@ -192,9 +193,10 @@ class FixedTermination(nn.Module):
 
 
 def test_termination_model_weights_the_loss_by_hand():
-    """With termination_model, step j's term is weighted by prod_{i=1..j} (1 - P(terminated at s~_i)), no gradient."""
+    """The default loss: step j's term is weighted by prod_{i=1..j} (1 - P(terminated at s~_i)), no gradient."""
     seq_len, batch, action_dim = 4, 5, 2
-    model = tiny_model(seq_len, action_dim, termination_model=True)
+    model = tiny_model(seq_len, action_dim)
+    assert model.termination_model
     model.dynamics_trainer.dynamics_target = FixedModel().requires_grad_(False)
     model.dynamics_trainer.termination = FixedTermination()
     data = start_states(batch, action_dim)

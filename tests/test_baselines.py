@@ -141,16 +141,18 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
     first = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert first.returncode == 0, first.stderr[-3000:]
     names = sorted(p.name for p in out.glob("*.json"))
+    # SRL's runs are the default's, with the termination model: the record says so and the files are named so
     assert names == [
         "chunked-2-s0.json",
-        "planning-2-s0.json",
+        "planning-2-term-s0.json",
         "sac-1-s0.json",
         "sac-2-s0.json",
-        "srl-2-s0.json",
+        "srl-2-term-s0.json",
     ]
-    record = json.loads((out / "srl-2-s0.json").read_text())
+    record = json.loads((out / "srl-2-term-s0.json").read_text())
     assert len(record["mean_returns_final"]) == 16 and len(record["mean_returns_best"]) == 16
-    assert record["budget"] == 400 and record["torch_threads"] == 1 and record["srl_kwargs"] == {"policy_delay": 2}
+    assert record["budget"] == 400 and record["torch_threads"] == 1
+    assert record["srl_kwargs"] == {"termination_model": True, "policy_delay": 2}
     # the learning curve: every eval_freq primitive steps, at J and at ASL 1; the best checkpoint is one of them
     assert [point["step"] for point in record["curve"]] == [200, 400]
     assert (
@@ -158,18 +160,19 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
     )
     sac_2 = json.loads((out / "sac-2-s0.json").read_text())
     assert [point["step"] for point in sac_2["curve"]] == [200, 400]  # primitive steps, also for SAC-J
-    planning = json.loads((out / "planning-2-s0.json").read_text())
+    planning = json.loads((out / "planning-2-term-s0.json").read_text())
     assert planning["train_wall_clock_s"] == record["train_wall_clock_s"]  # the same run, acting through its model
     assert record["trained_precision"] == "fp32" and record["training_kernels"] in ("fused", "torch")
     assert {"torch", "stable_baselines3", "sb3_srl"} <= set(record["versions"]) and "reproduce.py" in record["command"]
     assert record["versions"]["malloc"] == "MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=40000000000"
     assert record["train_primitive_steps_per_s"] > 0
     summary = (out / "summary.md").read_text()
-    assert "| SRL-2 | 2 | 1 |" in summary and "| online planning-2 |" in summary and "| chunked SAC-2 |" in summary
+    assert "| SRL-2, termination model | 2 | 1 |" in summary and "| chunked SAC-2 |" in summary
+    assert "| online planning-2, termination model |" in summary
     assert "FAS, final model | FAS, best checkpoint" in summary
     # the learning curve's level: the return at J of the evaluations from a third of the budget on (both here)
     late = np.array([point["return_at_j"] for point in record["curve"]])
-    srl_row = next(line for line in summary.splitlines() if line.startswith("| SRL-2 |"))
+    srl_row = next(line for line in summary.splitlines() if line.startswith("| SRL-2, termination model |"))
     assert f"| {late.mean():.0f} +- {late.std():.0f} |" in srl_row
     for plot in ("fas_vs_asl.png", "learning_curves.png"):
         assert (out / plot).read_bytes().startswith(b"\x89PNG")
@@ -190,6 +193,12 @@ def test_reproduce_row_names_and_tags():
     assert reproduce.run_tag(through_model) == reproduce.method_tag(through_model) == "-h32-bptm"
     assert reproduce.label(through_model) == "SRL-16, trained on 32, through the model"
     assert reproduce.label(dict(algo="sac", j=1, precision="bf16")) == "SAC, bf16"
+    # Records written since the termination model became the default say which loss ran; older ones, without
+    # the key, ran the paper's
+    default = dict(algo="srl", j=16, srl_kwargs={"termination_model": True})
+    papers = dict(algo="srl", j=16, srl_kwargs={"termination_model": False})
+    assert (reproduce.run_tag(default), reproduce.label(default)) == ("-term", "SRL-16, termination model")
+    assert (reproduce.run_tag(papers), reproduce.label(papers)) == ("", "SRL-16")
 
 
 def test_episode_lengths_counts_primitive_steps_open_loop():

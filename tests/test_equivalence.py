@@ -17,12 +17,20 @@ from tests.envs import CadenceEnv
 
 
 def plain_actor_loss(model, data, ent_coef, noise=None, through_model=False):
-    """Textbook version: one critic call per step of the sequence, critic weights not frozen, the whole batch at once."""
+    """
+    Textbook version: one critic call per step of the sequence, critic weights not frozen, the whole batch at once;
+    with a termination model, step j weighted by the product of 1 - P(terminated) over the model's states s~_1..s~_j.
+    """
     actor = model.actor
+    termination = model.dynamics_trainer.termination
     h = actor.encoder(actor.extract_features(data.observations, actor.features_extractor))
     action, state, loss = data.prev_actions, data.observations, 0.0
+    alive = th.ones(data.observations.shape[0])
     log_probs = []
     for j in range(model.seq_len):
+        if j > 0 and termination is not None:
+            with th.no_grad():
+                alive = alive * th.sigmoid(-termination(state))
         h = actor.gru(action, h)
         mean = actor.mu(h)
         log_std = th.clamp(actor.log_std(h), -20, 2)
@@ -31,7 +39,7 @@ def plain_actor_loss(model, data, ent_coef, noise=None, through_model=False):
         action = th.tanh(u)
         log_prob = gaussian.log_prob(u).sum(1) - th.log(1 - action**2 + 1e-6).sum(1)
         q = th.min(th.cat(model.critic(state, action), dim=1), dim=1).values
-        loss = loss + (ent_coef * log_prob - q).mean()
+        loss = loss + (alive * (ent_coef * log_prob - q)).mean()
         log_probs.append(log_prob)
         with th.set_grad_enabled(through_model):
             state = model.dynamics_trainer.dynamics_target(state, action)
@@ -156,6 +164,12 @@ def test_training_step_matches_plain_sac_style_updates():
     with th.no_grad():
         for p, tp in zip(learner.dynamics.parameters(), learner.dynamics_target.parameters()):
             tp.mul_(1 - learner.tau).add_(learner.tau * p)
+    # The default's termination classifier: one cross-entropy step on the same transitions
+    logits = learner.termination(model_data.next_observations)
+    termination_loss = F.binary_cross_entropy_with_logits(logits, model_data.dones.flatten())
+    learner.termination_optimizer.zero_grad()
+    termination_loss.backward()
+    learner.termination_optimizer.step()
     actor_loss, log_prob = plain_actor_loss(ref, model_data, alpha)
     ref.actor.optimizer.zero_grad()
     actor_loss.backward()
@@ -171,7 +185,7 @@ def test_training_step_matches_plain_sac_style_updates():
     for module in ("actor", "critic", "critic_target"):
         for a, b in zip(getattr(model, module).parameters(), getattr(ref, module).parameters()):
             th.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
-    for module in ("dynamics", "dynamics_target"):
+    for module in ("dynamics", "dynamics_target", "termination"):
         for a, b in zip(getattr(model.dynamics_trainer, module).parameters(), getattr(learner, module).parameters()):
             th.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
     th.testing.assert_close(model.log_ent_coef, ref.log_ent_coef, rtol=1e-5, atol=1e-5)

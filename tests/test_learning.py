@@ -2,7 +2,8 @@
 
 Threshold: mean deterministic return over 10 episodes > -700, where a uniform random policy scores
 about -1200 (measured in the test). Observed when the test was written (5,000 steps, 1 torch thread):
-seed 0 -218 +- 125 and seed 1 -235 +- 157, i.e. a margin of about 470 over the threshold.
+seed 0 -218 +- 125 and seed 1 -235 +- 157, i.e. a margin of about 470 over the threshold; with the termination
+model on by default, seed 0 -221.
 """
 
 import numpy as np

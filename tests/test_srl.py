@@ -241,6 +241,25 @@ def test_srl_termination_model_save_load(tmp_path):
         SRL("MlpSequencePolicy", "Pendulum-v1", termination_model="yes")
 
 
+def test_termination_model_is_the_default_and_older_models_load_with_the_papers_loss(tmp_path):
+    """The default saves and loads its classifier; a model saved before the option existed trained without one."""
+    model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, **TINY)
+    assert model.termination_model and model.dynamics_trainer.termination is not None
+    model.save(tmp_path / "default.zip")
+    assert SRL.load(tmp_path / "default.zip").dynamics_trainer.termination is not None
+
+    paper = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, termination_model=False, **TINY)
+    # Written as the versions before the option did: no termination_model among the saved attributes
+    paper._excluded_save_params = lambda: [*SRL._excluded_save_params(paper), "termination_model"]  # type: ignore[method-assign]
+    paper.save(tmp_path / "old.zip")
+    loaded = SRL.load(tmp_path / "old.zip")
+    assert not loaded.termination_model and loaded.dynamics_trainer.termination is None
+    obs = np.zeros(3, np.float32)
+    np.testing.assert_allclose(loaded.predict_sequence(obs), paper.predict_sequence(obs))
+    with pytest.raises(ValueError, match=r"saved with termination_model=False.*cannot switch"):
+        SRL.load(tmp_path / "old.zip", termination_model=True)
+
+
 def test_adam_is_fused_unless_the_optimizer_is_chosen():
     """PyTorch's fused Adam by default (the same update, fewer passes); a user's optimizer_kwargs are kept as given."""
     model = SRL("MlpSequencePolicy", "Pendulum-v1", seed=0)

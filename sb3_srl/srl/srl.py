@@ -263,8 +263,10 @@ class SRL(SAC):
         loss, whose model states carry no gradient
     :param termination_model: learn P(terminated | s') beside the dynamics model (a classifier fitted to the replay
         buffer's terminations; time-limit truncations do not count) and weight step j of the actor loss by the
-        predicted probability that the episode is still running at s~_j. ``False``: the paper (terminations inside
-        the rollout ignored)
+        predicted probability that the episode is still running at s~_j, so that states past a predicted
+        termination, which neither the model nor the critic has seen, stop steering the actor. Where nothing
+        terminates the classifier predicts no termination and the loss is the paper's. ``False``: the paper's loss
+        (terminations inside the rollout ignored)
     :param precision: ``"fp32"``, or ``"bf16"``: the matrix products of training (critic and model updates, the
         model rollout, the actor update's critic evaluations, the GRU's hidden-side products) in bfloat16, with
         fp32 weights, optimizer states, losses, log-probs, targets and entropy coefficient; acting stays fp32.
@@ -323,7 +325,7 @@ class SRL(SAC):
         dynamics_tau: float = 0.005,
         actor_micro_batch_size: int | None = None,
         backprop_through_model: bool = False,
-        termination_model: bool = False,
+        termination_model: bool = True,
         precision: str = "fp32",
         training_kernels: str = "auto",
         _init_setup_model: bool = True,
@@ -790,11 +792,14 @@ class SRL(SAC):
                 "out to keep the saved one.",
                 stacklevel=2,
             )
-        if "termination_model" in kwargs and bool(kwargs["termination_model"]) != saved.get("termination_model"):
+        # Models saved before the option existed trained the paper's loss, whatever the default is now
+        saved_termination = bool(saved.get("termination_model", False))
+        if "termination_model" in kwargs and bool(kwargs["termination_model"]) != saved_termination:
             raise ValueError(
-                f"This model was saved with termination_model={saved.get('termination_model')}; a load override cannot "
+                f"This model was saved with termination_model={saved_termination}; a load override cannot "
                 "switch the termination model on or off (the saved networks differ). Leave it out."
             )
+        kwargs["termination_model"] = saved_termination
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
