@@ -326,3 +326,32 @@ def test_the_kernels_can_be_built_ahead_of_time():
     run = subprocess.run([sys.executable, "-m", "sb3_srl.srl.kernels"], capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
     assert f"fused CPU training kernels: {build.build_directory()}" in run.stdout
+
+
+def install_at(root, monkeypatch, edit: str = ""):
+    """The kernels' sources as another install of the package (another path) holds them, optionally edited."""
+    source_dir = root / "csrc"
+    source_dir.mkdir(parents=True)
+    for path in build.SOURCE_DIR.iterdir():
+        source_dir.joinpath(path.name).write_bytes(path.read_bytes() + edit.encode() * (path.name == "module.cpp"))
+    monkeypatch.setattr(build, "SOURCE_DIR", source_dir)
+    monkeypatch.setattr(build, "SOURCES", [source_dir / source.name for source in build.SOURCES])
+
+
+def test_installs_at_other_paths_share_one_build_and_other_sources_get_their_own(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path / "extensions"))
+    name = build.extension_name()
+    install_at(tmp_path / "venv1", monkeypatch)
+    folder = build.build_directory()
+    staged = build._staged_sources(folder)
+    # what the compiler is given lies in the build folder, whichever install asks
+    assert [path.parent for path in staged] == [folder / "csrc"] * 3 and (folder / "csrc" / "kernels.h").is_file()
+    assert [path.name for path in staged] == [source.name for source in build.SOURCES]
+    mtimes = [path.stat().st_mtime_ns for path in staged]
+    install_at(tmp_path / "venv2", monkeypatch)
+    assert build.extension_name() == name and build.build_directory() == folder
+    # unchanged copies are not rewritten, so that ninja has nothing to rebuild
+    assert build._staged_sources(folder) == staged and [path.stat().st_mtime_ns for path in staged] == mtimes
+    # another version of the sources builds beside it, never over it
+    install_at(tmp_path / "venv3", monkeypatch, edit="// another version\n")
+    assert build.extension_name() != name and build.build_directory() != folder

@@ -17,7 +17,8 @@ from types import ModuleType
 import torch as th
 
 # The extension: the rollout steps, the frozen critic's passes and the module binding them (kernels.h declares them)
-SOURCES = [Path(__file__).parent / "csrc" / name for name in ("gru_rollout_cpu.cpp", "frozen_mlp_cpu.cpp", "module.cpp")]
+SOURCE_DIR = Path(__file__).parent / "csrc"
+SOURCES = [SOURCE_DIR / name for name in ("gru_rollout_cpu.cpp", "frozen_mlp_cpu.cpp", "module.cpp")]
 
 
 def _cpu_key() -> str:
@@ -31,15 +32,29 @@ def _cpu_key() -> str:
     return hashlib.sha1(f"{platform.machine()} {ident}".encode()).hexdigest()[:10]
 
 
+def _source_files() -> list[Path]:
+    """:return: Every file the build reads from the package: the sources and the headers they include"""
+    return sorted(path for path in SOURCE_DIR.iterdir() if path.suffix in (".cpp", ".h"))
+
+
+def _source_key() -> str:
+    # The build is named by what it compiles, not by where the package lies: two installs of one version share it,
+    # and two versions never overwrite each other's
+    digest = hashlib.sha1()
+    for path in _source_files():
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:10]
+
+
 def extension_name() -> str:
-    """:return: The extension's module name on this machine (it carries the CPU's identity)"""
-    return f"sb3_srl_kernels_cpu_{_cpu_key()}"
+    """:return: The extension's module name on this machine (it carries the CPU's identity and the sources' hash)"""
+    return f"sb3_srl_kernels_cpu_{_cpu_key()}_{_source_key()}"
 
 
 def build_directory() -> Path:
     """
     :return: Where the extension is built and cached: ``$TORCH_EXTENSIONS_DIR`` (else ``~/.cache/torch_extensions``),
-        a folder per Python and torch version, then the extension's name
+        a folder per Python and torch version, then the extension's name (CPU and sources)
     """
     root = os.environ.get("TORCH_EXTENSIONS_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "torch_extensions")
     version = f"py{sys.version_info.major}{sys.version_info.minor}_torch{th.__version__.split('+')[0]}"
@@ -51,6 +66,27 @@ def is_built() -> bool:
     suffix = sysconfig.get_config_var("EXT_SUFFIX") or ".so"
     folder = build_directory()
     return any((folder / f"{extension_name()}{ending}").is_file() for ending in (".so", ".pyd", suffix))
+
+
+def _staged_sources(folder: Path) -> list[Path]:
+    """
+    Copy the sources into ``folder/csrc`` (under the build lock) and return the copies to compile. PyTorch's build
+    file names the sources by their absolute paths, so compiling the package's own files would rebuild whenever
+    the same version is loaded from another install (a second virtual environment, an editable checkout); the
+    folder is named by the sources' hash, so its copies never change once written.
+
+    :param folder: The build folder
+    :return: The copies of ``SOURCES`` in ``folder/csrc``
+    """
+    staged = folder / "csrc"
+    staged.mkdir(parents=True, exist_ok=True)
+    for path in _source_files():
+        target = staged / path.name
+        content = path.read_bytes()
+        # Written only where missing or different, so that ninja sees unchanged files as unchanged
+        if not target.is_file() or target.read_bytes() != content:
+            target.write_bytes(content)
+    return [staged / source.name for source in SOURCES]
 
 
 @contextlib.contextmanager
@@ -116,7 +152,7 @@ def _build(verbose: bool) -> ModuleType | RuntimeError:
                 )
             return cpp_extension.load(
                 name=extension_name(),
-                sources=[str(source) for source in SOURCES],
+                sources=[str(source) for source in _staged_sources(folder)],
                 extra_cflags=flags,
                 extra_ldflags=["-fopenmp"],
                 build_directory=str(folder),
