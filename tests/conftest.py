@@ -1,5 +1,7 @@
 """Shared settings of the test suite: tiny networks for fast SRL models, and the ``slow`` marker's meaning."""
 
+import os
+
 import pytest
 
 #: The smallest SRL networks, for tests of behaviour that does not depend on learning
@@ -13,3 +15,11 @@ def pytest_configure(config: pytest.Config) -> None:
         "markers",
         "slow: learns for real, or runs a CLI, the RL Zoo or the benchmark harness in a subprocess (-m 'not slow' skips)",
     )
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    # Under pytest-xdist the workers already share the cores: one torch thread each, as small networks train fastest
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        import torch as th
+
+        th.set_num_threads(1)

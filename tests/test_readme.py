@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_ci_runs_the_readme_test_command():
     readme = (ROOT / "README.md").read_text()
-    commands = re.findall(r"^(python -m pip install -e \"\.\[tests\]\" && python -m pytest tests)$", readme, re.M)
+    commands = re.findall(r"^(python -m pip install -e \"\.\[tests\]\" && python -m pytest tests -n auto)$", readme, re.M)
     assert commands, "README has no test command"
     ci_lines = [line for line in (ROOT / ".ci" / "run").read_text().splitlines() if line and not line.startswith("#")]
     assert ci_lines[-1] == commands[0]
