@@ -83,7 +83,7 @@ def _staged_sources(folder: Path) -> list[Path]:
     for path in _source_files():
         target = staged / path.name
         content = path.read_bytes()
-        # Written only where missing or different, so that ninja sees unchanged files as unchanged
+        # Rewritten only where missing or different (a copy cut short by a killed build), so ninja sees the rest as unchanged
         if not target.is_file() or target.read_bytes() != content:
             target.write_bytes(content)
     return [staged / source.name for source in SOURCES]
