@@ -58,7 +58,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as folder:
         path = os.path.join(folder, "model.zip")
-        SRL("MlpSequencePolicy", args.env, seq_len=args.seq_len).save(path)  # the defaults: training_kernels "auto"
+        SRL("MlpSequencePolicy", args.env, seq_len=args.seq_len).save(path)
         load = os.getloadavg()[0]
         print(f"{args.env}, SRL-{args.seq_len}, a fresh process each, empty TORCH_EXTENSIONS_DIR, load average {load:.1f}")
         for name, code, code_args in (

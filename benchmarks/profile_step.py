@@ -3,16 +3,12 @@ Where SRL's training time goes: milliseconds per critic, model and actor update,
 the GRU rollout node against the plain ``nn.GRUCell`` loop it replaces; and the floor the matrix products
 alone set: the FLOPs of one gradient step (counted by a torch dispatch mode, per input dtype) at the best
 matrix-product rate measured on this machine in that dtype; last, the actor update's time by kind of work
-(matrix products, the fused rollout kernel, the fused critic passes, ReLU passes, copies and casts, the rest)
+(matrix products, the rollout node, ReLU passes, copies and casts, the rest)
 and its products' GFLOP/s.
 
     python benchmarks/profile_step.py --threads 1 --seq-len 16
     python benchmarks/profile_step.py --threads 1 --seq-len 16 --precision bf16   # SRL and SAC in bf16
     python benchmarks/profile_step.py --threads 1 --seq-len 16 --precision bf16 --compile   # + torch.compile timings
-    python benchmarks/profile_step.py --threads 1 --seq-len 16 --training-kernels torch   # SRL's steps with the PyTorch node
-
-The rollout is timed with both implementations (the fused C++ kernel and the PyTorch node) whichever the
-steps use (``--training-kernels``, SRL's ``training_kernels``; the default, ``auto``, is the fused kernel on CPU).
 """
 
 import argparse
@@ -26,8 +22,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 #: The kinds of work a profiled call's self time is split into, by operator name (the rest is "other")
 KINDS = {
     "matrix products": ("aten::mm", "aten::addmm", "aten::addmm_", "aten::bmm", "aten::baddbmm"),
-    "fused rollout kernel (C++ steps, their loop)": ("FusedGRURolloutFunction", "FusedGRURolloutFunctionBackward"),
-    "fused critic passes (C++, and their Python)": ("FrozenCriticFunction", "FrozenCriticFunctionBackward"),
+    "rollout node (its Python, outside the products)": ("GRURolloutFunction", "GRURolloutFunctionBackward"),
     "ReLU forward and backward": ("aten::clamp_min", "aten::relu", "aten::relu_", "aten::threshold_backward"),
     "copies and casts": ("aten::copy_", "aten::_to_copy", "aten::cat", "aten::clone"),
 }
@@ -108,16 +103,12 @@ def main() -> None:
     parser.add_argument("--env", default="Pendulum-v1")
     parser.add_argument("--precision", choices=["fp32", "bf16"], default="fp32", help="of SRL and SAC (MixedPrecisionSAC)")
     parser.add_argument(
-        "--training-kernels", choices=["auto", "fused", "torch"], default="auto", help="SRL's training_kernels"
-    )
-    parser.add_argument(
         "--compile", action="store_true", help="also time torch.compile (inductor) of the plain loop and of the actor loss"
     )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     from sb3_srl import SRL
     from sb3_srl.baselines import MixedPrecisionSAC
-    from sb3_srl.srl.kernels import TrainingKernels
 
     model = SRL(
         "MlpSequencePolicy",
@@ -126,14 +117,13 @@ def main() -> None:
         learning_starts=300,
         seed=0,
         precision=args.precision,
-        training_kernels=args.training_kernels,
     )
     model.learn(300)
     data = model.replay_buffer.sample(256)
     ent_coef = model._current_ent_coef()
 
     def rollout_forward_backward() -> None:
-        actions, log_prob = model.kernels.rollout(model.actor, data.observations, data.prev_actions, args.seq_len, True)
+        actions, log_prob = model._sample_sequences(data.observations, data.prev_actions, args.seq_len)
         (actions.sum() + log_prob.sum()).backward()
 
     def plain_rollout_loss() -> th.Tensor:
@@ -156,7 +146,7 @@ def main() -> None:
     sac.policy.set_training_mode(True)
     print(
         f"torch threads {th.get_num_threads()}, {args.env}, batch 256, J={args.seq_len}, precision {model.precision}, "
-        f"rollout kernel {'fused' if model.kernels.fused else 'torch'}, malloc: {malloc_setting()}"
+        f"malloc: {malloc_setting()}"
     )
     print(f"SRL critic update      {timeit(lambda: model._critic_step(data, ent_coef)):8.2f} ms")
     print(f"SRL model update       {timeit(lambda: model.dynamics_trainer.train_step(data)):8.2f} ms")
@@ -165,17 +155,7 @@ def main() -> None:
     through_ms = timeit(lambda: model._actor_step(data, ent_coef))
     print(f"  backprop_through_model {through_ms:6.2f} ms (the same update, differentiated through the model)")
     model.backprop_through_model = False
-    kernels = model.kernels
-    for kind in ("torch", "fused"):
-        model.kernels = TrainingKernels(kind, model.device, model.precision)
-        try:
-            model.kernels.prepare()
-        except RuntimeError as error:
-            print(f"  fused kernel not timed: {error}")
-            continue
-        name = "the fused C++ kernel" if kind == "fused" else "the PyTorch rollout node"
-        print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms ({name})")
-    model.kernels = kernels
+    print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms (the rollout node)")
     print(f"  plain GRUCell loop   {timeit(lambda: plain_rollout_loss().backward()):8.2f} ms (the same maths in autograd)")
     if args.compile:
         # Compiling takes a minute or two per function; timeit's first call does it

@@ -283,8 +283,6 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
             "train_primitive_steps_per_s": spec.budget / train_time,
             "fas_eval_wall_clock_s": time.perf_counter() - start,
             "torch_threads": th.get_num_threads(),
-            # SRL's training kernels (the same maths to float32 rounding, tests/test_equivalence.py)
-            "training_kernels": ("fused" if model.kernels.fused else "torch") if spec.algo == "srl" else None,
             "versions": versions(),
             "command": " ".join([sys.executable, *sys.argv]),
         }

@@ -10,13 +10,12 @@ action, against SAC's ``predict`` per step.
     python benchmarks/throughput.py --envs Pendulum-v1 Hopper-v5 --threads 1 default
     python benchmarks/throughput.py --resident-buffer   # peak memory once the 1e6 buffer is filled
     python benchmarks/throughput.py --envs Pendulum-v1 --threads 1 --precision fp32 bf16  # SAC and SRL at both
-    python benchmarks/throughput.py --training-kernels torch fused   # SRL with each rollout implementation
     python benchmarks/throughput.py ... --from-json a.json b.json   # the tables of earlier runs (their --json files)
     MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=40000000000 python benchmarks/throughput.py ...  # tuned malloc
     python benchmarks/throughput.py --device cuda --precision fp32 bf16   # on a GPU (benchmarks/cuda_throughput.sh)
 
 On CUDA the timed phase ends with a device synchronisation, peak GPU memory (``torch.cuda.max_memory_allocated``)
-is reported beside the process's peak RSS, and SRL runs its PyTorch rollout (the fused kernels are CPU code).
+is reported beside the process's peak RSS.
 """
 
 import argparse
@@ -46,7 +45,6 @@ def make_model(
     j: int,
     env_id: str,
     precision: str,
-    training_kernels: str,
     buffer_size: int = 1_000_000,
     sac_fused_adam: bool = False,
     device: str = "cpu",
@@ -57,7 +55,6 @@ def make_model(
     :param j: SRL's seq_len (ignored for SAC)
     :param env_id: Gymnasium env id
     :param precision: ``"fp32"`` or ``"bf16"``
-    :param training_kernels: SRL's ``training_kernels`` (ignored for SAC)
     :param buffer_size: Replay buffer size
     :param sac_fused_adam: SAC with PyTorch's fused Adam (SRL's default), not SB3's default Adam
     :param device: ``"cpu"`` or ``"cuda"``
@@ -77,7 +74,6 @@ def make_model(
         seq_len=j,
         policy_delay=4,
         precision=precision,
-        training_kernels=training_kernels,
         **({"termination_model": False} if paper_loss else {}),
         **common,
     )
@@ -92,14 +88,13 @@ def worker(
     buffer_size: int,
     resident_buffer: bool,
     precision: str,
-    training_kernels: str,
     device: str = "cpu",
 ) -> dict:
     import torch as th
 
     if threads != "default":
         th.set_num_threads(int(threads))
-    model = make_model(algo, j, env_id, precision, training_kernels, buffer_size, device=device)
+    model = make_model(algo, j, env_id, precision, buffer_size, device=device)
     model.learn(LEARNING_STARTS)
     if resident_buffer:
         touch_unused_buffer(model.replay_buffer)
@@ -124,7 +119,6 @@ def worker(
         "algo": algo,
         "j": j,
         "precision": getattr(model, "precision", "fp32"),
-        "training_kernels": training_kernels if algo == "srl" else "-",
         "env": env_id,
         "threads": th.get_num_threads(),
         "steps_per_s": updates / elapsed,
@@ -166,45 +160,32 @@ def main() -> None:
         "--precision", nargs="+", choices=["fp32", "bf16"], default=["fp32"], help="precisions to time SAC and SRL at"
     )
     parser.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="where the models train")
-    parser.add_argument(
-        "--training-kernels",
-        nargs="+",
-        choices=["fused", "torch"],
-        default=None,
-        help="SRL's training_kernels settings to time (default: what SRL's 'auto' picks, 'fused' on CPU, 'torch' on CUDA)",
-    )
     parser.add_argument("--json", default=None, help="also write the raw results here")
     parser.add_argument(
         "--from-json", nargs="+", default=None, help="print the tables of earlier --json files instead of measuring"
     )
     parser.add_argument(
         "--worker",
-        nargs=10,
-        metavar=("ALGO", "J", "ENV", "THREADS", "UPDATES", "BUFFER", "RESIDENT", "PRECISION", "KERNEL", "DEVICE"),
+        nargs=9,
+        metavar=("ALGO", "J", "ENV", "THREADS", "UPDATES", "BUFFER", "RESIDENT", "PRECISION", "DEVICE"),
         help=argparse.SUPPRESS,
     )
     args = parser.parse_args()
     if args.worker:
-        algo, j, env_id, threads, updates, buffer_size, resident, precision, kernel, device = args.worker
-        result = worker(
-            algo, int(j), env_id, threads, int(updates), int(buffer_size), resident == "1", precision, kernel, device
-        )
+        algo, j, env_id, threads, updates, buffer_size, resident, precision, device = args.worker
+        result = worker(algo, int(j), env_id, threads, int(updates), int(buffer_size), resident == "1", precision, device)
         print(json.dumps(result))
         return
-    if args.training_kernels is None:
-        args.training_kernels = ["fused" if args.device == "cpu" else "torch"]
     if args.device == "cuda" and not args.from_json:
         import torch as th
 
-        if "fused" in args.training_kernels:
-            parser.error("--training-kernels fused is SRL's CPU kernel: on --device cuda time 'torch' (what 'auto' picks)")
         if not th.cuda.is_available():
             parser.error("--device cuda, but torch sees no CUDA device (torch.cuda.is_available() is False)")
 
     # SAC fp32 (SB3's SAC exactly) is the reference of the ratios; SAC and SRL at each precision asked for
     configurations = [
-        *[("sac", 1, precision, "-") for precision in args.precision],
-        *[("srl", j, precision, kernel) for j in args.js for precision in args.precision for kernel in args.training_kernels],
+        *[("sac", 1, precision) for precision in args.precision],
+        *[("srl", j, precision) for j in args.js for precision in args.precision],
     ]
     if args.from_json:
         results = []
@@ -216,7 +197,7 @@ def main() -> None:
         for env_id in args.envs:
             for threads in args.threads:
                 for _ in range(args.repeats):
-                    for algo, j, precision, kernel in configurations:
+                    for algo, j, precision in configurations:
                         cmd = [
                             sys.executable,
                             __file__,
@@ -229,13 +210,12 @@ def main() -> None:
                             str(args.buffer_size),
                             str(int(args.resident_buffer)),
                             precision,
-                            kernel,
                             args.device,
                         ]
                         out = subprocess.run(cmd, capture_output=True, text=True, check=True)
                         results.append(json.loads(out.stdout.strip().splitlines()[-1]))
                         print(
-                            f"  measured {env_id} {algo}-{j} {precision} {kernel} threads={threads}: "
+                            f"  measured {env_id} {algo}-{j} {precision} threads={threads}: "
                             f"{results[-1]['steps_per_s']:.1f} steps/s",
                             file=sys.stderr,
                         )
@@ -243,11 +223,11 @@ def main() -> None:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)
 
-    keys = ("env", "threads", "algo", "j", "precision", "training_kernels")
+    keys = ("env", "threads", "algo", "j", "precision")
     if args.from_json:
         # What the files hold, not what this command line would have measured
-        measured = {(r["algo"], r["j"], r["precision"], r["training_kernels"]) for r in results}
-        configurations = sorted(measured, key=lambda c: (c[0] != "sac", c[1], c[2] != "fp32", c[3]))
+        measured = {(r["algo"], r["j"], r["precision"]) for r in results}
+        configurations = sorted(measured, key=lambda c: (c[0] != "sac", c[1], c[2] != "fp32"))
         args.envs = list(dict.fromkeys(r["env"] for r in results))
         args.updates = results[0].get("updates", "?")
         args.buffer_size = results[0].get("buffer_size", "?")
@@ -268,12 +248,8 @@ def main() -> None:
         for threads in {r["threads"] for r in results if r["env"] == env_id}:
             rows = [r for r in results if r["env"] == env_id and r["threads"] == threads]
 
-            def group(algo: str, j: int, precision: str, kernel: str = "-", rows: list[dict] = rows) -> list[dict]:
-                return [
-                    r
-                    for r in rows
-                    if r["algo"] == algo and r["j"] == j and r["precision"] == precision and r["training_kernels"] == kernel
-                ]
+            def group(algo: str, j: int, precision: str, rows: list[dict] = rows) -> list[dict]:
+                return [r for r in rows if r["algo"] == algo and r["j"] == j and r["precision"] == precision]
 
             def speed(runs: list[dict]) -> float:
                 return float(np.mean([r["steps_per_s"] for r in runs])) if runs else float("nan")
@@ -286,10 +262,10 @@ def main() -> None:
             sac = group("sac", 1, "fp32") or group("sac", 1, args.precision[0])
             sac_rss = np.mean([r["peak_rss_mb"] for r in sac])
             sac_gpu = np.mean([r.get("peak_gpu_mb", np.nan) for r in sac])
-            for algo, j, precision, kernel in configurations:
-                runs = group(algo, j, precision, kernel)
+            for algo, j, precision in configurations:
+                runs = group(algo, j, precision)
                 rss = np.mean([r["peak_rss_mb"] for r in runs])
-                name = f"SAC {precision}" if algo == "sac" else f"SRL-{j} {precision} {kernel}"
+                name = f"SAC {precision}" if algo == "sac" else f"SRL-{j} {precision}"
                 same = speed(runs) / speed(group("sac", 1, precision))
                 ratios = f"{speed(runs) / speed(sac):>10.2f}{same:>10.2f}{rss:>13.0f}{rss / sac_rss:>9.2f}"
                 if gpu:
@@ -307,7 +283,6 @@ def main() -> None:
             print(
                 f"{r['env']:<14}{r['threads']:>8}{'SRL-' + str(r['j']):>8}{r['decision_16_us']:>15.0f}"
                 f"{r['per_action_16_us']:>12.0f}{r['decision_30_us']:>15.0f}{r['per_action_30_us']:>12.0f}  {r['precision']}"
-                f" {r['training_kernels']}"
             )
 
 

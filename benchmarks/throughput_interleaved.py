@@ -6,9 +6,9 @@ the mean ratio, the std of the rounds' ratios (the drift), the standard error of
 ``throughput.py`` runs each configuration in its own process instead (with its peak memory, not measured here).
 
     python benchmarks/throughput_interleaved.py --envs Pendulum-v1 Hopper-v5 --threads 1
-    python benchmarks/throughput_interleaved.py --configs sac:fp32 srl16:bf16:fused srl16:bf16:torch
-    python benchmarks/throughput_interleaved.py --configs sac:fp32 sac:fp32:fusedadam srl16:bf16:fused
-    python benchmarks/throughput_interleaved.py --configs sac:fp32 srl16:fp32:fused srl16:fp32:fused:paper
+    python benchmarks/throughput_interleaved.py --configs sac:fp32 srl16:fp32 srl16:bf16
+    python benchmarks/throughput_interleaved.py --configs sac:fp32 sac:fp32:fusedadam srl16:bf16
+    python benchmarks/throughput_interleaved.py --configs sac:fp32 srl16:fp32 srl16:fp32:paper
 """
 
 import argparse
@@ -20,23 +20,27 @@ import numpy as np
 from malloc_tuning import malloc_setting
 from throughput import LEARNING_STARTS, make_model
 
-DEFAULT_CONFIGS = ["sac:fp32", "sac:fp32:fusedadam", "sac:bf16", "srl16:bf16:fused", "srl16:fp32:fused"]
+DEFAULT_CONFIGS = ["sac:fp32", "sac:fp32:fusedadam", "sac:bf16", "srl16:bf16", "srl16:fp32"]
 
 
-def parse_config(config: str) -> tuple[str, int, str, str, bool]:
+def parse_config(config: str) -> tuple[str, int, str, str]:
     """
-    :param config: ``sac:PRECISION``, ``sac:PRECISION:fusedadam`` (SAC with SRL's fused Adam) or
-        ``srlJ:PRECISION:KERNEL``, e.g. ``srl16:bf16:fused``, with ``:paper`` for the paper's actor loss
-        (``termination_model=False``) instead of the default's
-    :return: algo, J, precision, rollout kernel (for SAC ``"-"`` or ``"fusedadam"``), whether the paper's loss
+    :param config: ``sac:PRECISION``, ``sac:PRECISION:fusedadam`` (SAC with SRL's fused Adam) or ``srlJ:PRECISION``,
+        e.g. ``srl16:bf16``, with ``:paper`` for the paper's actor loss (``termination_model=False``) instead of the
+        default's
+    :return: algo, J, precision, and the variant: ``"fusedadam"``, ``"paper"`` or ``""``
     """
     parts = config.split(":")
     if parts[0] == "sac" and (len(parts) == 2 or (len(parts) == 3 and parts[2] == "fusedadam")):
-        return "sac", 1, parts[1], parts[2] if len(parts) == 3 else "-", False
-    if parts[0].startswith("srl") and (len(parts) == 3 or (len(parts) == 4 and parts[3] == "paper")):
-        return "srl", int(parts[0][3:]), parts[1], parts[2], len(parts) == 4
+        return "sac", 1, parts[1], parts[2] if len(parts) == 3 else ""
+    if (
+        parts[0].startswith("srl")
+        and parts[0][3:].isdigit()
+        and (len(parts) == 2 or (len(parts) == 3 and parts[2] == "paper"))
+    ):
+        return "srl", int(parts[0][3:]), parts[1], parts[2] if len(parts) == 3 else ""
     raise ValueError(
-        f"bad configuration {config!r}: use sac:PRECISION[:fusedadam] or srlJ:PRECISION:KERNEL[:paper] (e.g. srl16:bf16:fused)"
+        f"bad configuration {config!r}: use sac:PRECISION[:fusedadam] or srlJ:PRECISION[:paper] (e.g. srl16:bf16)"
     )
 
 
@@ -47,8 +51,8 @@ def worker(env_id: str, threads: str, configs: list[str], chunk: int, rounds: in
         th.set_num_threads(int(threads))
     models = []
     for config in configs:
-        algo, j, precision, kernel, paper_loss = parse_config(config)
-        model = make_model(algo, j, env_id, precision, kernel, sac_fused_adam=kernel == "fusedadam", paper_loss=paper_loss)
+        algo, j, precision, variant = parse_config(config)
+        model = make_model(algo, j, env_id, precision, sac_fused_adam=variant == "fusedadam", paper_loss=variant == "paper")
         model.learn(LEARNING_STARTS + chunk)  # random steps, then a first chunk of updates as warm-up
         models.append(model)
     speeds = np.zeros((rounds, len(models)))
@@ -77,7 +81,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=["Pendulum-v1", "Hopper-v5"])
     parser.add_argument("--threads", nargs="+", default=["1", "default"], help="torch thread settings, e.g. 1 default")
-    parser.add_argument("--configs", nargs="+", default=DEFAULT_CONFIGS, help="sac:PRECISION or srlJ:PRECISION:KERNEL[:paper]")
+    parser.add_argument(
+        "--configs", nargs="+", default=DEFAULT_CONFIGS, help="sac:PRECISION[:fusedadam] or srlJ:PRECISION[:paper]"
+    )
     parser.add_argument("--chunk", type=int, default=100, help="env steps (one update each) per model per round")
     parser.add_argument("--rounds", type=int, default=10)
     parser.add_argument("--worker", nargs=2, metavar=("ENV", "THREADS"), help=argparse.SUPPRESS)

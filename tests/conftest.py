@@ -8,6 +8,8 @@ import pytest
 TINY = dict(policy_kwargs=dict(net_arch=[8], gru_hidden_size=8), dynamics_net_arch=(8,))
 #: Small separate actor and critic networks, for tests that train a little or compare numbers
 SMALL = dict(policy_kwargs=dict(net_arch=dict(pi=[16], qf=[16]), gru_hidden_size=16), dynamics_net_arch=(16,))
+#: The time limit of a test's subprocess: a limit for a hang, not for speed (CI machines are shared and loaded)
+HANG_TIMEOUT = 1800
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -17,7 +17,7 @@ from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
 from sb3_srl.baselines import ChunkedPolicy, ChunkReplayBuffer, OnlinePlanningPolicy
 from sb3_srl.common.type_aliases import SequencePredictor
 from sb3_srl.fas.evaluation import uses_sequences
-from tests.conftest import SMALL
+from tests.conftest import HANG_TIMEOUT, SMALL
 from tests.envs import CadenceEnv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -138,7 +138,7 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
     ]
     # Without MALLOC_* of the caller's, so that what the runs record is the harness's own setting
     env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
-    first = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=HANG_TIMEOUT, env=env)
     assert first.returncode == 0, first.stderr[-3000:]
     names = sorted(p.name for p in out.glob("*.json"))
     # SRL's runs are the default's, with the termination model: the record says so and the files are named so
@@ -162,7 +162,7 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
     assert [point["step"] for point in sac_2["curve"]] == [200, 400]  # primitive steps, also for SAC-J
     planning = json.loads((out / "planning-2-term-s0.json").read_text())
     assert planning["train_wall_clock_s"] == record["train_wall_clock_s"]  # the same run, acting through its model
-    assert record["trained_precision"] == "fp32" and record["training_kernels"] in ("fused", "torch")
+    assert record["trained_precision"] == "fp32"
     assert {"torch", "stable_baselines3", "sb3_srl"} <= set(record["versions"]) and "reproduce.py" in record["command"]
     assert record["versions"]["malloc"] == "MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=40000000000"
     assert record["train_primitive_steps_per_s"] > 0
@@ -176,7 +176,7 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
     assert f"| {late.mean():.0f} +- {late.std():.0f} |" in srl_row
     for plot in ("fas_vs_asl.png", "learning_curves.png"):
         assert (out / plot).read_bytes().startswith(b"\x89PNG")
-    second = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=HANG_TIMEOUT, env=env)
     assert "4 runs, 4 already finished, 0 to do" in second.stdout
 
 
@@ -236,7 +236,6 @@ def test_throughput_tables_of_cuda_results(tmp_path):
             algo=algo,
             j=j,
             precision=precision,
-            training_kernels="-" if algo == "sac" else "torch",
             env="Pendulum-v1",
             threads=1,
             steps_per_s=steps_per_s,
@@ -259,15 +258,12 @@ def test_throughput_tables_of_cuda_results(tmp_path):
     script = str(ROOT / "benchmarks" / "throughput.py")
     out = subprocess.run([sys.executable, script, "--from-json", str(path)], capture_output=True, text=True, check=True)
     assert "device: NVIDIA H100 80GB HBM3" in out.stdout
-    srl_row = next(line for line in out.stdout.splitlines() if "SRL-16 bf16 torch" in line)
+    srl_row = next(line for line in out.stdout.splitlines() if "SRL-16 bf16" in line)
     assert srl_row.split()[-6:] == ["0.25", "0.20", "2000", "1.00", "60", "1.50"]
     # On this CPU-only machine: a clear refusal, before any measurement
-    refusals = [(["--training-kernels", "fused"], "SRL's CPU kernel")]
     if not th.cuda.is_available():
-        refusals.append(([], "torch sees no CUDA device"))
-    for extra, message in refusals:
-        refused = subprocess.run([sys.executable, script, "--device", "cuda", *extra], capture_output=True, text=True)
-        assert refused.returncode == 2 and message in refused.stderr
+        refused = subprocess.run([sys.executable, script, "--device", "cuda"], capture_output=True, text=True)
+        assert refused.returncode == 2 and "torch sees no CUDA device" in refused.stderr
 
 
 def test_sac_r_holds_each_action_for_a_random_number_of_steps():

@@ -10,8 +10,6 @@ from torch.nn import functional as F
 
 from sb3_srl import SRL
 from sb3_srl.common.precision import bf16_supported
-from sb3_srl.srl.kernels import load_kernels
-from sb3_srl.srl.kernels.fused_rollout import fused_gru_rollout
 from sb3_srl.srl.rollout import GRURolloutFunction, gru_rollout
 from tests.envs import CadenceEnv
 
@@ -94,16 +92,13 @@ def test_actor_loss_and_gradients_match_plain_version():
         th.testing.assert_close(grad, ref.grad, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("training_kernels", ["torch", "fused"])
 @pytest.mark.parametrize("action_dim, seq_len", [(2, 2), (2, 4), (3, 3), (3, 4)])
 @pytest.mark.parametrize("through_model", [False, True])
-def test_actor_gradient_matches_the_plain_loop_for_several_action_dims(training_kernels, action_dim, seq_len, through_model):
+def test_actor_gradient_matches_the_plain_loop_for_several_action_dims(action_dim, seq_len, through_model):
     """
     The actor gradient of either loss, through the real dynamics model, against the plain nn.GRUCell loop with
     autograd through that model: the through-the-model path has no defect where actions have several dimensions.
     """
-    if training_kernels == "fused":
-        fused_kernels_or_skip()
     model = SRL(
         "MlpSequencePolicy",
         CadenceEnv(action_dim=action_dim),
@@ -114,7 +109,6 @@ def test_actor_gradient_matches_the_plain_loop_for_several_action_dims(training_
         policy_kwargs=dict(net_arch=dict(pi=[16], qf=[16, 16]), gru_hidden_size=12),
         dynamics_net_arch=(16,),
         backprop_through_model=through_model,
-        training_kernels=training_kernels,
     )
     model.learn(40)
     data = model.replay_buffer.sample(16)
@@ -231,15 +225,7 @@ def step_by_step_rollout(actor, h, action, noise):
     return th.stack(actions, 1), th.stack(log_probs, 1)
 
 
-def fused_kernels_or_skip():
-    """The fused CPU kernels, built if needed; the test is skipped (with the reason) where they cannot be built."""
-    try:
-        return load_kernels()
-    except RuntimeError as error:
-        pytest.skip(str(error))
-
-
-def compare_rollouts(actor, dtype, rtol, atol, deterministic=False, rollout=gru_rollout, batch=6):
+def compare_rollouts(actor, dtype, rtol, atol, deterministic=False, batch=6):
     th.manual_seed(0)
     steps = 7
     h0 = th.randn(batch, actor.gru_hidden_size, dtype=dtype, requires_grad=True)
@@ -251,7 +237,7 @@ def compare_rollouts(actor, dtype, rtol, atol, deterministic=False, rollout=gru_
     def loss(actions, log_prob):
         return (actions * weights_a).sum() + (log_prob * weights_lp).sum()
 
-    actions, log_prob = rollout(actor.gru, actor.mu, actor.log_std, h0, prev, noise)
+    actions, log_prob = gru_rollout(actor.gru, actor.mu, actor.log_std, h0, prev, noise)
     grads = th.autograd.grad(loss(actions, log_prob), inputs)
     ref_actions, ref_log_prob = step_by_step_rollout(actor, h0, prev, noise)
     ref_grads = th.autograd.grad(loss(ref_actions, ref_log_prob), inputs)
@@ -261,7 +247,7 @@ def compare_rollouts(actor, dtype, rtol, atol, deterministic=False, rollout=gru_
     for grad, ref in zip(grads, ref_grads):
         th.testing.assert_close(grad, ref, rtol=rtol, atol=atol)
     # only one of the two outputs used
-    log_prob_only = rollout(actor.gru, actor.mu, actor.log_std, h0, prev, noise)[1]
+    log_prob_only = gru_rollout(actor.gru, actor.mu, actor.log_std, h0, prev, noise)[1]
     (grad_h0,) = th.autograd.grad(log_prob_only.sum(), h0)
     (ref_h0,) = th.autograd.grad(step_by_step_rollout(actor, h0, prev, noise)[1].sum(), h0)
     th.testing.assert_close(grad_h0, ref_h0, rtol=rtol, atol=atol)
@@ -281,103 +267,6 @@ def test_rollout_node_matches_step_by_step_autograd(deterministic):
         double.log_std.bias[0] = 2.5
         double.log_std.bias[-1] = -21.0
     compare_rollouts(double, th.float64, rtol=1e-9, atol=1e-9, deterministic=deterministic)
-
-
-@pytest.mark.parametrize("deterministic", [False, True])
-@pytest.mark.parametrize("action_dim", [1, 3])
-def test_fused_rollout_matches_step_by_step_autograd(deterministic, action_dim):
-    """The fused CPU kernel: the plain loop's actions, log-probs and gradients in float32, whatever the sizes."""
-    fused_kernels_or_skip()
-    # Hidden 24 and batch 37: vector loops with remainders, and a last chunk of rows shorter than the others
-    actor = SRL(
-        "MlpSequencePolicy",
-        CadenceEnv(action_dim=action_dim),
-        seed=3,
-        policy_kwargs=dict(net_arch=dict(pi=[32], qf=[32, 32]), gru_hidden_size=24),
-        dynamics_net_arch=(32,),
-    ).actor
-    compare_rollouts(actor, th.float32, rtol=1e-5, atol=1e-5, deterministic=deterministic, rollout=fused_gru_rollout, batch=37)
-    # log-stds past the upper clamp bound: no gradient there (the lower one is tested in float64 above: at a std
-    # of 2e-9, float32 log-probs are rounding noise, in the reference too)
-    # of 2e-9, float32 log-probs are rounding noise, in the reference too). At std e^2 most actions saturate, where
-    # the tanh correction log(1 - a^2 + 1e-6) and its gradient 2a / (1 - a^2 + 1e-6) turn float32's rounding of a
-    # near 1 (6e-8, in either tanh) into relative differences of up to about 1e-4
-    with th.no_grad():
-        actor.log_std.bias.fill_(2.5)
-    compare_rollouts(actor, th.float32, rtol=1e-3, atol=1e-3, deterministic=deterministic, rollout=fused_gru_rollout, batch=37)
-
-
-def test_fused_kernel_sums_do_not_depend_on_the_thread_count():
-    """Each chunk of rows adds into its own slice of the sums, so 1 and 2 threads give the same bits."""
-    kernels = fused_kernels_or_skip()
-    th.manual_seed(0)
-    batch, hidden, action_dim = 50, 24, 2
-
-    def run():
-        tensors = dict(
-            grad_h=th.randn(batch, hidden),
-            grad_next_input=th.randn(batch, action_dim),
-            grad_action_direct=th.randn(batch, action_dim),
-            one_minus_a2=th.rand(batch, action_dim),
-            grad_raw_per_u=th.randn(batch, action_dim),
-            grad_raw_direct=th.randn(batch, action_dim),
-            weight_heads=th.randn(2 * action_dim, hidden),
-            h=th.randn(batch, hidden),
-            rz=th.rand(batch, 2 * hidden),
-            n=th.rand(batch, hidden) * 2 - 1,
-            hidden_n=th.randn(batch, hidden),
-            x=th.rand(batch, action_dim) * 2 - 1,
-            weight_ih_t=th.randn(action_dim, 3 * hidden),
-            grad_heads=th.empty(batch, 2 * action_dim),
-            grad_gates=th.empty(batch, 3 * hidden),
-            sums=th.zeros(-(-batch // 16), action_dim + 1, 4 * hidden),
-        )
-        kernels.backward_step(*tensors.values())
-        return tensors
-
-    threads = th.get_num_threads()
-    try:
-        results = []
-        for n in (1, 2):
-            th.set_num_threads(n)
-            th.manual_seed(0)
-            results.append(run())
-    finally:
-        th.set_num_threads(threads)
-    for name in ("grad_h", "grad_next_input", "grad_heads", "grad_gates", "sums"):
-        assert th.equal(results[0][name], results[1][name]), name
-    assert results[0]["sums"].abs().sum() > 0
-
-
-def test_fused_kernel_rejects_bad_inputs():
-    """A wrong dtype or a non-contiguous tensor is an error naming it, never a wrong read."""
-    kernels = fused_kernels_or_skip()
-    batch, hidden, action_dim = 4, 8, 1
-    args = [
-        th.zeros(batch, 3 * hidden),
-        th.zeros(batch, action_dim),
-        th.zeros(action_dim, 3 * hidden),
-        th.zeros(2 * hidden),
-        th.zeros(hidden),
-        th.zeros(hidden),
-        th.zeros(batch, hidden),
-        th.zeros(2 * action_dim, hidden),
-        th.zeros(2 * action_dim),
-        th.zeros(batch, action_dim),
-        *[th.zeros(batch, size) for size in (2 * hidden, hidden, hidden, hidden)],
-        None,
-        th.zeros(batch, 2 * action_dim),
-        th.zeros(batch, action_dim),
-        -20.0,
-        2.0,
-    ]
-    kernels.forward_step(*args)
-    with pytest.raises(RuntimeError, match="h must be contiguous"):
-        kernels.forward_step(*args[:6], th.zeros(hidden, batch).t(), *args[7:])
-    with pytest.raises(RuntimeError, match="x must be Float"):
-        kernels.forward_step(args[0], args[1].double(), *args[2:])
-    with pytest.raises(RuntimeError, match="gates_h must be"):
-        kernels.forward_step(th.zeros(batch, 2 * hidden), *args[1:])
 
 
 def test_deterministic_actions_are_the_plain_mean_loop():
@@ -402,11 +291,8 @@ def test_deterministic_actions_are_the_plain_mean_loop():
 
 
 @pytest.mark.skipif(not bf16_supported(th.device("cpu")), reason="no native bf16 on this CPU")
-@pytest.mark.parametrize("rollout", [gru_rollout, fused_gru_rollout])
-def test_rollout_node_bf16_matches_fp32_loop_to_bf16_resolution(rollout):
+def test_rollout_node_bf16_matches_fp32_loop_to_bf16_resolution():
     """bf16 hidden-side products: actions to about 1% (8 significant bits per input), gradients aligned (cosine)."""
-    if rollout is fused_gru_rollout:
-        fused_kernels_or_skip()
     actor = make_model().actor
     th.manual_seed(0)
     batch, steps = 64, 16
@@ -417,7 +303,7 @@ def test_rollout_node_bf16_matches_fp32_loop_to_bf16_resolution(rollout):
     inputs = (h0, prev, *actor.gru.parameters(), *actor.mu.parameters(), *actor.log_std.parameters())
     results = []
     for outputs in (
-        rollout(actor.gru, actor.mu, actor.log_std, h0, prev, noise, bf16=True),
+        gru_rollout(actor.gru, actor.mu, actor.log_std, h0, prev, noise, bf16=True),
         step_by_step_rollout(actor, h0, prev, noise),
     ):
         actions, log_prob = outputs

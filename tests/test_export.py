@@ -12,7 +12,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from sb3_srl import SRL
 from sb3_srl.export import OnnxSequenceActor, export_actor
 from sb3_srl.export.__main__ import main as export_main
-from tests.conftest import SMALL
+from tests.conftest import HANG_TIMEOUT, SMALL
 from tests.envs import CadenceEnv
 
 ort = pytest.importorskip("onnxruntime")
@@ -161,5 +161,5 @@ def test_import_sb3_srl_does_not_import_the_exporters():
     import subprocess
 
     code = "import sys, sb3_srl, sb3_srl.export; print('onnx' in sys.modules or 'onnxruntime' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert out.stdout.strip() == "False", out.stderr

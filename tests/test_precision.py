@@ -38,8 +38,12 @@ def clones(**kwargs):
 def test_bf16_step_matches_fp32_to_bf16_resolution():
     """
     bf16 keeps 8 significant bits (relative rounding 2^-9, about 0.2%) of each product's inputs and accumulates in
-    fp32, so losses agree to well under 1% and gradients point the same way (cosine > 0.99; the relative error of
-    a whole gradient, a sum of thousands of rounded terms, is a few percent).
+    fp32. What is scale-free agrees to that resolution: the model's predictions and the Q-values to 1% of their
+    size (rms), the actor loss (a sum of Q-values) to 1%, and gradients point the same way (cosine > 0.99; the
+    relative error of a whole gradient, a sum of thousands of rounded terms, is a few percent). The model's loss is
+    a small mean of squared errors e = prediction - next state, whose relative error is no measure of bf16's: a
+    rounding d of the predictions moves mean(e^2) by at most 2 rms(e) rms(d) + rms(d)^2, the bound it is held to,
+    with rms(d) measured on the same batch.
     """
     fp32, bf16 = clones()
     assert (fp32.precision, bf16.precision) == ("fp32", "bf16")
@@ -47,6 +51,10 @@ def test_bf16_step_matches_fp32_to_bf16_resolution():
     ent_coef = fp32._current_ent_coef()
     results = []
     for model in (fp32, bf16):
+        # The predictions first, while both copies hold the same weights
+        with th.no_grad(), model._matmul_precision():
+            q_values = th.cat(model.critic(data.observations, data.actions), dim=1).float()
+            next_states = model.dynamics(data.observations, data.actions).float()
         th.manual_seed(0)
         model.actor.optimizer.zero_grad()
         actor_loss, _ = model.actor_loss(data, ent_coef)
@@ -54,13 +62,20 @@ def test_bf16_step_matches_fp32_to_bf16_resolution():
         critic_loss = model._critic_step(data, ent_coef)
         dynamics_loss = model.dynamics_trainer.train_step(data)
         assert actor_loss.dtype == critic_loss.dtype == dynamics_loss.dtype == th.float32
-        results.append(
-            (actor_loss.item(), critic_loss.item(), dynamics_loss.item(), [p.grad.clone() for p in model.actor.parameters()])
-        )
-    (a32, c32, d32, g32), (a16, c16, d16, g16) = results
-    np.testing.assert_allclose([a16, c16, d16], [a32, c32, d32], rtol=1e-2)
+        grads = [p.grad.clone() for p in model.actor.parameters()]
+        results.append((actor_loss.item(), dynamics_loss.item(), grads, q_values, next_states))
+    (a32, d32, g32, q32, s32), (a16, d16, g16, q16, s16) = results
+    np.testing.assert_allclose(a16, a32, rtol=1e-2)
     for grad32, grad16 in zip(g32, g16):
         assert th.nn.functional.cosine_similarity(grad32.flatten(), grad16.flatten(), dim=0) > 0.99
+
+    def rms(x: th.Tensor) -> float:
+        return x.pow(2).mean().sqrt().item()
+
+    for pred32, pred16 in [(q32, q16), (s32, s16)]:
+        assert 0 < rms(pred16 - pred32) <= 1e-2 * rms(pred32)  # the bf16 products did run, at bf16's resolution
+    error, rounding = d32**0.5, rms(s16 - s32)
+    assert abs(d16 - d32) <= 2 * error * rounding + rounding**2, (d16, d32, error, rounding)
     # master weights and optimizer states stay fp32
     assert all(
         p.dtype == th.float32 for p in [*bf16.critic.parameters(), *bf16.dynamics.parameters(), *bf16.actor.parameters()]

@@ -5,8 +5,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import clang_format
 import pytest
+
+from tests.conftest import HANG_TIMEOUT
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -25,7 +26,7 @@ def test_main_command_runs():
         [sys.executable, "-m", "sb3_srl", "--timesteps", "300", "--learning-starts", "100", "--eval-episodes", "1"],
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=HANG_TIMEOUT,
         cwd=ROOT,
     )
     assert out.returncode == 0, out.stderr
@@ -37,7 +38,7 @@ def test_main_command_runs():
 def test_mypy_with_sb3s_settings():
     """The type checker over the package and the zoo plugin, with SB3's settings (pyproject.toml's [tool.mypy])."""
     out = subprocess.run(
-        [sys.executable, "-m", "mypy", "sb3_srl", "zoo_plugin"], capture_output=True, text=True, cwd=ROOT, timeout=900
+        [sys.executable, "-m", "mypy", "sb3_srl", "zoo_plugin"], capture_output=True, text=True, cwd=ROOT, timeout=HANG_TIMEOUT
     )
     assert out.returncode == 0, out.stdout + out.stderr
 
@@ -46,14 +47,3 @@ def test_ruff_lint_and_format():
     for args in (["check", "."], ["format", "--check", "."]):
         out = subprocess.run([sys.executable, "-m", "ruff", *args], capture_output=True, text=True, cwd=ROOT)
         assert out.returncode == 0, out.stdout + out.stderr
-
-
-def test_cpp_sources_are_clang_formatted():
-    """The fused kernel's C++ in its style (sb3_srl/srl/kernels/csrc/.clang-format: Google's, 127 columns, as ruff's)."""
-    csrc = ROOT / "sb3_srl" / "srl" / "kernels" / "csrc"
-    sources = sorted(str(path) for path in [*csrc.glob("*.cpp"), *csrc.glob("*.h")])
-    assert sources
-    # The clang-format wheel of the tests extra, whichever bin directory is on PATH
-    executable = clang_format.get_executable("clang-format")
-    out = subprocess.run([executable, "--dry-run", "--Werror", *sources], capture_output=True, text=True, cwd=ROOT)
-    assert out.returncode == 0, out.stdout + out.stderr

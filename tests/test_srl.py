@@ -20,7 +20,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
-from tests.conftest import SMALL, TINY
+from tests.conftest import HANG_TIMEOUT, SMALL, TINY
 from tests.envs import CadenceEnv, NanEnv
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -495,7 +495,9 @@ model.learn(100, callback=Interrupt(), progress_bar=True)  # the interrupt ends 
 @pytest.mark.slow
 def test_progress_bar_is_closed_when_learn_is_interrupted():
     """After Ctrl-C in learn() nothing is left open for interpreter exit (no "Exception ignored in tqdm.__del__")."""
-    run = subprocess.run([sys.executable, "-c", INTERRUPTED_RUN], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    run = subprocess.run(
+        [sys.executable, "-c", INTERRUPTED_RUN], capture_output=True, text=True, timeout=HANG_TIMEOUT, cwd=ROOT
+    )
     assert run.returncode != 0 and "KeyboardInterrupt" in run.stderr, run.stderr[-2000:]
     assert "Exception ignored" not in run.stderr, run.stderr[-2000:]
 

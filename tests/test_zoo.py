@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from sb3_srl.fas import FAS_CONSTANTS
+from tests.conftest import HANG_TIMEOUT
 
 pytest.importorskip("rl_zoo3")
 
@@ -48,7 +49,7 @@ def fast(*hyperparams):
 FAST = fast()
 
 
-def run(args, cwd, timeout=300, module="rl_zoo3.train"):
+def run(args, cwd, timeout=HANG_TIMEOUT, module="rl_zoo3.train"):
     out = subprocess.run([sys.executable, "-m", module, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     return out.stdout + out.stderr
@@ -268,7 +269,7 @@ def test_two_workers_share_one_study(tmp_path):
         )
         for seed in (1, 2)
     ]
-    outputs = [worker.communicate(timeout=300)[0] for worker in workers]
+    outputs = [worker.communicate(timeout=HANG_TIMEOUT)[0] for worker in workers]
     assert all(worker.returncode == 0 for worker in workers), outputs
     study = optuna.load_study(
         study_name="shared", storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage))
@@ -285,7 +286,7 @@ def test_wheel_ships_the_hook_and_the_yamls(tmp_path):
         [sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp_path)],
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=HANG_TIMEOUT,
     )
     assert out.returncode == 0, out.stderr
     (wheel,) = tmp_path.glob("sb3_srl-*.whl")

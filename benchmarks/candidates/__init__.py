@@ -41,7 +41,7 @@ class ShareSRL(SRL):
             step_actions = scale_gradient(actions[:, j : j + 1], share)
             states += target_model.rollout(scale_gradient(states[-1], share), step_actions, dtype)
         sequence_states = th.stack(states, dim=1)
-        q_values = self.kernels.critic_q(self.critic, sequence_states.flatten(0, 1), actions.flatten(0, 1))
+        q_values = self._frozen_critic_q(sequence_states.flatten(0, 1), actions.flatten(0, 1))
         min_q = th.min(q_values.float(), dim=1).values.view(actions.shape[0], actions.shape[1])
         return min_q, self.dynamics_trainer.survival(sequence_states.detach())
 
@@ -65,7 +65,7 @@ class DreamerSRL(SRL):
         dtype = th.bfloat16 if self.precision == "bf16" else th.float32
         states = [observations.float(), *target_model.rollout(observations, actions[:, :-1], dtype)]
         sequence_states = th.stack(states, dim=1)
-        q_values = self.kernels.critic_q(self.critic, sequence_states.flatten(0, 1), actions.flatten(0, 1))
+        q_values = self._frozen_critic_q(sequence_states.flatten(0, 1), actions.flatten(0, 1))
         batch, n = actions.shape[:2]
         min_q = th.min(q_values.float(), dim=1).values.view(batch, n)
         termination = self.dynamics_trainer.termination
@@ -128,7 +128,7 @@ class EnsembleSRL(SRL):
         )
         n_models, batch, n = sequence_states.shape[:3]
         all_actions = actions.unsqueeze(0).expand(n_models, *actions.shape)
-        q_values = self.kernels.critic_q(self.critic, sequence_states.flatten(0, 2), all_actions.flatten(0, 2))
+        q_values = self._frozen_critic_q(sequence_states.flatten(0, 2), all_actions.flatten(0, 2))
         min_q = th.min(q_values.float(), dim=1).values.view(n_models, batch, n).min(dim=0).values
         alive = th.stack([self.dynamics_trainer.survival(states.detach()) for states in sequence_states]).min(dim=0).values
         return min_q, alive

@@ -1,5 +1,5 @@
 """
-A short seeded SRL run per code path, and the SHA-256 of everything it trained (policy, dynamics model and its
+A short seeded SRL run per configuration and seed, and the SHA-256 of everything it trained (policy, dynamics model and its
 target, termination model, entropy coefficient): a refactoring that must not change training prints the same
 hashes before and after (run it on both commits).
 
@@ -21,15 +21,14 @@ CONFIGS = [
 def main() -> None:
     th.set_num_threads(1)
     for env_id, kwargs in CONFIGS:
-        for kernel in ("fused", "torch"):
+        for seed in (0, 1, 2):
             model = SRL(
                 "MlpSequencePolicy",
                 env_id,
                 seq_len=4,
                 learning_starts=150,
                 batch_size=64,
-                seed=7,
-                training_kernels=kernel,
+                seed=seed,
                 policy_kwargs=dict(net_arch=dict(pi=[64], qf=[64, 64]), gru_hidden_size=64),
                 dynamics_net_arch=(64, 64),
                 **kwargs,
@@ -46,7 +45,7 @@ def main() -> None:
                     digest.update(value.detach().cpu().contiguous().numpy().tobytes())
             digest.update(model.log_ent_coef.detach().numpy().tobytes())
             options = ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "the paper's loss"
-            print(f"{env_id:20s} {kernel:5s} fp32 ({options}): {digest.hexdigest()[:16]}")
+            print(f"{env_id:20s} seed {seed} fp32 ({options}): {digest.hexdigest()[:16]}")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,7 @@
 """Sampling SB3's replay-buffer columns together with extra ones, shared by SRL's and chunked SAC's buffers."""
 
+from typing import cast
+
 import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
@@ -24,10 +26,11 @@ def sample_columns(
     else:
         next_obs = buffer.next_observations[batch_inds, env_indices, :]
     dones = buffer.dones[batch_inds, env_indices] * (1 - buffer.timeouts[batch_inds, env_indices])
+    # Flat observations: SB3's normaliser returns an array for an array (its dict case is for Dict spaces)
     return (
-        buffer._normalize_obs(buffer.observations[batch_inds, env_indices, :], env),
+        cast(np.ndarray, buffer._normalize_obs(buffer.observations[batch_inds, env_indices, :], env)),
         buffer.actions[batch_inds, env_indices, :],
-        buffer._normalize_obs(next_obs, env),
+        cast(np.ndarray, buffer._normalize_obs(next_obs, env)),
         dones.reshape(-1, 1),
         buffer._normalize_reward(buffer.rewards[batch_inds, env_indices].reshape(-1, 1), env),
         *(column[batch_inds, env_indices].reshape(len(batch_inds), -1) for column in extra),

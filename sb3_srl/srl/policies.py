@@ -1,6 +1,5 @@
 """Policies for SRL: a GRU sequence actor and SB3's twin critic."""
 
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -90,7 +89,6 @@ class SequenceActor(BasePolicy):
         n_actions: int,
         deterministic: bool = False,
         with_log_prob: bool = False,
-        node: Callable[..., tuple[th.Tensor, th.Tensor]] = gru_rollout,
         bf16: bool = False,
     ) -> tuple[th.Tensor, th.Tensor | None]:
         """
@@ -101,9 +99,8 @@ class SequenceActor(BasePolicy):
         :param n_actions: Number of actions to produce
         :param deterministic: Use the mean actions (fed back as such) instead of sampling
         :param with_log_prob: Also return the log-probability of each action
-        :param node: What runs a sampled or differentiated rollout: :func:`~sb3_srl.srl.rollout.gru_rollout` or
-            a node with its signature (SRL's training kernels choose it)
-        :param bf16: That node's hidden-side products in bfloat16 (training with ``precision="bf16"``)
+        :param bf16: The sampled or differentiated rollout's hidden-side products in bfloat16 (training with
+            ``precision="bf16"``)
         :return: Scaled actions, shape (batch, n_actions, action_dim), and log-probs (batch, n_actions) or None
         """
         h = self.encoder(self.extract_features(obs, self.features_extractor))
@@ -123,9 +120,7 @@ class SequenceActor(BasePolicy):
         else:
             # One draw per step, in step order: the same random stream as sampling inside a step-by-step loop
             noise = th.stack([th.randn_like(action) for _ in range(n_actions)])
-        if h.device.type != "cpu" or h.dtype != th.float32:
-            node = gru_rollout  # the fused kernel takes float32 CPU tensors only
-        actions, log_prob = node(self.gru, self.mu, self.log_std, h, action, noise, bf16)
+        actions, log_prob = gru_rollout(self.gru, self.mu, self.log_std, h, action, noise, bf16)
         return actions, log_prob if with_log_prob else None
 
     def forward(self, obs: PyTorchObs, prev_action: th.Tensor, n_actions: int = 1, deterministic: bool = False) -> th.Tensor:

@@ -318,7 +318,6 @@ def gru_rollout(
     prev_action: th.Tensor,
     noise: th.Tensor,
     bf16: bool = False,
-    function: type[th.autograd.Function] = GRURolloutFunction,
 ) -> tuple[th.Tensor, th.Tensor]:
     """
     :param gru: The actor's GRU cell
@@ -328,11 +327,9 @@ def gru_rollout(
     :param prev_action: Scaled action before the decision, shape (batch, action_dim)
     :param noise: Standard normal noise, shape (n_actions, batch, action_dim); zeros for the deterministic rollout
     :param bf16: The hidden-side products in bfloat16 (fp32 accumulation), for ``precision="bf16"``
-    :param function: The autograd node that runs it: this one, or the fused CPU kernel's
-        (:class:`~sb3_srl.srl.kernels.fused_rollout.FusedGRURolloutFunction`, float32 CPU tensors), which takes the same inputs
     :return: Scaled actions (batch, n_actions, action_dim) and their log-probs (batch, n_actions)
     """
-    return function.apply(  # type: ignore[no-any-return]
+    return GRURolloutFunction.apply(  # type: ignore[no-any-return]
         bf16,
         h0,
         prev_action,

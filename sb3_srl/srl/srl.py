@@ -29,7 +29,6 @@ from sb3_srl.common.precision import PRECISIONS, matmul_precision, resolve_preci
 from sb3_srl.common.utils import check_finite_input, is_positive_int
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
 from sb3_srl.srl.dynamics import DynamicsModelTrainer
-from sb3_srl.srl.kernels import TRAINING_KERNELS, TrainingKernels
 from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
 
 SelfSRL = TypeVar("SelfSRL", bound="SRL")
@@ -45,12 +44,11 @@ _SRL_ARGS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "backprop_through_model": (lambda v: isinstance(v, (bool, np.bool_)), "True or False"),
     "termination_model": (lambda v: isinstance(v, (bool, np.bool_)), "True or False"),
     "precision": (lambda v: v in PRECISIONS, f"one of {PRECISIONS}"),
-    "training_kernels": (lambda v: v in TRAINING_KERNELS, f"one of {TRAINING_KERNELS}"),
 }
 #: Options of earlier development versions, with the value that meant "off": a model saved with another fails to load
 _REMOVED_ARGS = {"train_seq_len": None, "actor_ema_tau": None, "deterministic_loss_weight": 0.0}
-# The training kernels of a model, its rollout state and its callbacks are rebuilt, never saved
-_NOT_SAVED = ["dynamics_trainer", "kernels", "_rollout_state", "_learn_callback"]
+# A model's rollout state and its callbacks are rebuilt, never saved
+_NOT_SAVED = ["dynamics_trainer", "_rollout_state", "_learn_callback"]
 
 
 def _progress_bars(callback: BaseCallback | None) -> list[ProgressBarCallback]:
@@ -272,11 +270,6 @@ class SRL(SAC):
         fp32 weights, optimizer states, losses, log-probs, targets and entropy coefficient; acting stays fp32.
         Where the device has no native bf16 (CPU without AVX512-BF16/AMX, GPU before Ampere) it warns and trains
         in fp32
-    :param training_kernels: how training runs the actor's GRU rollout and the actor update's critic evaluations
-        (:class:`~sb3_srl.srl.kernels.TrainingKernels`): ``"fused"``, C++ kernels for CPU training, compiled
-        with the machine's C++ compiler when ``learn()`` first needs them (once per machine; they need a compiler
-        with OpenMP and ninja, ``pip install sb3-srl[fused]``); ``"torch"``, PyTorch's operations; ``"auto"``,
-        the C++ kernels when training on CPU where they build, else PyTorch. The same maths either way
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -287,7 +280,6 @@ class SRL(SAC):
     actor: SequenceActor  # type: ignore[assignment]
     replay_buffer: SequenceReplayBuffer  # type: ignore[assignment]
     dynamics_trainer: DynamicsModelTrainer
-    kernels: TrainingKernels
 
     def __init__(
         self,
@@ -327,7 +319,6 @@ class SRL(SAC):
         backprop_through_model: bool = False,
         termination_model: bool = True,
         precision: str = "fp32",
-        training_kernels: str = "auto",
         _init_setup_model: bool = True,
     ):
         # Checked before the env is built, so that bad settings fail at once
@@ -338,7 +329,6 @@ class SRL(SAC):
             backprop_through_model=backprop_through_model,
             termination_model=termination_model,
             precision=precision,
-            training_kernels=training_kernels,
         )
         # A copy: SB3 writes into the policy's keyword arguments, which must not reach a dict the caller shares
         policy_kwargs = dict(policy_kwargs or {})
@@ -364,7 +354,6 @@ class SRL(SAC):
         self.backprop_through_model = bool(backprop_through_model)
         self.termination_model = bool(termination_model)
         self.precision = precision
-        self.training_kernels = training_kernels
         self._rollout_state: SequenceState | None = None
 
         super().__init__(
@@ -415,8 +404,6 @@ class SRL(SAC):
             termination=self.termination_model,
             precision=self.precision,
         )
-        # Nothing is built here: learn() prepares the kernels, so that loading, acting and evaluating never compile
-        self.kernels = TrainingKernels(self.training_kernels, self.device, self.precision)
 
     @property
     def dynamics(self) -> th.nn.Module:
@@ -473,9 +460,7 @@ class SRL(SAC):
         """Model-free SAC critic update; the bootstrap action is the first action of a fresh sequence from s'."""
         with th.no_grad():
             # The previous action of the fresh sequence at s' is a_t itself
-            next_actions, next_log_prob = self.kernels.rollout(
-                self.actor, replay_data.next_observations, replay_data.actions, 1, with_log_prob=True
-            )
+            next_actions, next_log_prob = self._sample_sequences(replay_data.next_observations, replay_data.actions, 1)
             with self._matmul_precision():
                 next_q_values = th.cat(self.critic_target(replay_data.next_observations, next_actions[:, 0]), dim=1)
             next_q_values, _ = th.min(next_q_values.float(), dim=1, keepdim=True)
@@ -503,9 +488,7 @@ class SRL(SAC):
         :param ent_coef: Current entropy coefficient (detached)
         :return: The actor loss and the log-probs of the sampled sequence, shape (batch, J)
         """
-        actions, log_prob = self.kernels.rollout(
-            self.actor, replay_data.observations, replay_data.prev_actions, self.seq_len, with_log_prob=True
-        )
+        actions, log_prob = self._sample_sequences(replay_data.observations, replay_data.prev_actions, self.seq_len)
         assert log_prob is not None
         q_values, alive = self._sequence_min_q(replay_data.observations, actions)
         # Mean over the batch, sum over the sequence: no discount over j, no division by J
@@ -527,9 +510,37 @@ class SRL(SAC):
             states = [observations.float(), *target_model.rollout(observations, actions[:, :-1], dtype)]
         # All J (state, action) pairs through the critic in one call
         sequence_states = th.stack(states, dim=1)
-        q_values = self.kernels.critic_q(self.critic, sequence_states.flatten(0, 1), actions.flatten(0, 1))
+        q_values = self._frozen_critic_q(sequence_states.flatten(0, 1), actions.flatten(0, 1))
         min_q = th.min(q_values.float(), dim=1).values.view(actions.shape[0], actions.shape[1])
         return min_q, self.dynamics_trainer.survival(sequence_states.detach())
+
+    def _sample_sequences(
+        self, observations: th.Tensor, prev_actions: th.Tensor, n_actions: int
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """
+        The actor's sampled rollout of training and exploration, differentiable, in the training precision.
+
+        :param observations: Observations, batch first
+        :param prev_actions: Scaled actions executed before the decision, shape (batch, action_dim)
+        :param n_actions: Number of actions
+        :return: Scaled actions (batch, n_actions, action_dim) and their log-probs (batch, n_actions)
+        """
+        actions, log_prob = self.actor.rollout(
+            observations, prev_actions, n_actions, with_log_prob=True, bf16=self.precision == "bf16"
+        )
+        assert log_prob is not None
+        return actions, log_prob
+
+    def _frozen_critic_q(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """
+        :param observations: Flat states, shape (n, obs_dim)
+        :param actions: Scaled actions, shape (n, action_dim)
+        :return: Q-values of every critic, shape (n, n_critics), with the critic's weights held constant: the gradient
+            reaches the states and actions only
+        """
+        constants = {name: param.detach() for name, param in self.critic.named_parameters()}
+        with self._matmul_precision():
+            return th.cat(th.func.functional_call(self.critic, constants, (observations, actions)), dim=1)
 
     def _matmul_precision(self) -> contextlib.AbstractContextManager:
         """The context of the critic's and the model's products: bfloat16 with ``precision="bf16"``."""
@@ -655,7 +666,7 @@ class SRL(SAC):
             scaled_action = self.policy.scale_action(np.array([self.action_space.sample() for _ in range(n_envs)]))
         else:
             assert self._rollout_state is not None
-            # Exploration samples its sequences as training does (the training kernels, the training precision)
+            # Exploration samples its sequences as training does (in the training precision)
             _, self._rollout_state = self._act(self._last_obs, self._rollout_state, None, False, self._plan_for_training)  # type: ignore[arg-type]
             # The queue is flat (n_envs, action_dim); SB3's noise, bounds and buffer take the env's action shape
             scaled_action = self._rollout_state[2].reshape((n_envs, *self.action_space.shape))  # type: ignore[misc, arg-type]
@@ -666,7 +677,7 @@ class SRL(SAC):
     @th.no_grad()
     def _plan_for_training(self, obs: th.Tensor, prev_action: th.Tensor, n_actions: int, deterministic: bool) -> th.Tensor:
         assert not deterministic
-        return self.kernels.rollout(self.actor, obs, prev_action, n_actions)[0]
+        return self._sample_sequences(obs, prev_action, n_actions)[0]
 
     def _store_transition(
         self,
@@ -712,8 +723,6 @@ class SRL(SAC):
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
         env_reset = reset_num_timesteps or self._last_obs is None
-        # The one place that builds the fused kernels (once per machine): training is what needs them
-        self.kernels.prepare(self.verbose)
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if env_reset or self._rollout_state is None:
             # The env was reset: every env starts with an empty sequence and a zero previous action
