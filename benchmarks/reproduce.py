@@ -4,9 +4,14 @@ Reproduce the paper side by side: SRL-J, SAC-J, chunked SAC and online planning 
 Every run trains with the paper's settings for a budget in primitive steps, evaluates every ``--eval-freq``
 primitive steps at its training J and at ASL 1 (10 deterministic episodes: the learning curve), and both the
 final model (the one ``learn()`` returns) and the checkpoint with the best return at J are evaluated for FAS
-(16 ASLs x 10 episodes). One JSON per run under ``--out``; finished runs are skipped
-(resumable). ``--jobs`` runs that many single-threaded runs side by side, with glibc told to keep freed
-memory (``MALLOC_TUNING``, docs/performance.md).
+(16 ASLs x 10 episodes). One JSON per run under ``--out``; finished runs are skipped. Every
+``--checkpoint-every`` primitive steps a run saves a checkpoint (model, replay buffer, learning curve, best
+checkpoint; benchmarks/checkpoints.py) under ``--checkpoint-dir``; the same command started again resumes each
+unfinished run from its last checkpoint, and its JSON says where (``resumed_at``). ``--jobs`` runs that many
+single-threaded runs side by side, with glibc told to keep freed memory (``MALLOC_TUNING``, docs/performance.md).
+Each JSON records the resolved configuration of the model (``config``: every constructor argument with its value),
+the package version and the git commit of each sitting. SIGTERM is treated as Ctrl-C: the runs stop (to resume
+from their checkpoints) and the command exits with status 130.
 
     python benchmarks/reproduce.py run --env Pendulum-v1 --algos srl sac --js 2 4 8 16 --seeds 0 1 2 --jobs 2
     python benchmarks/reproduce.py run --env Pendulum-v1 --algos chunked --js 16 --planning-js 16 --seeds 0 1 2
@@ -20,10 +25,13 @@ background: ``nohup python benchmarks/reproduce.py run ... > run.log 2>&1 &`` (p
 """
 
 import argparse
+import enum
 import inspect
 import json
 import os
 import platform
+import signal
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -37,6 +45,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from checkpoints import delete_checkpoints, latest_checkpoint, save_checkpoint
 from malloc_tuning import MALLOC_TUNING, malloc_setting
 from paper_numbers import PAPER_FAS
 
@@ -54,6 +63,8 @@ BUDGETS = {
     "Humanoid-v5": 10_000_000,
 }
 ALGOS = ("srl", "sac", "sacr", "chunked")
+#: Primitive steps between the checkpoints of runs of 100k steps and more (``--checkpoint-every``)
+DEFAULT_CHECKPOINT_EVERY = 20_000
 LABELS = {"srl": "SRL", "sac": "SAC", "sacr": "SAC-R", "chunked": "chunked SAC", "planning": "online planning"}
 ORDER = ["srl-trained", "srl", "sac", "sacr", "chunked", "planning-trained", "planning"]
 
@@ -76,6 +87,13 @@ class RunSpec:
     srl_kwargs: dict = field(default_factory=dict)
     precision: str = "fp32"
     candidate: str | None = None
+    checkpoint_every: int = 0
+    checkpoint_dir: str | None = None
+
+    @property
+    def checkpoints(self) -> str:
+        """The run's checkpoint folder."""
+        return os.path.join(self.checkpoint_dir or os.path.join(self.out, "models"), self.name, "checkpoints")
 
     @property
     def name(self) -> str:
@@ -96,12 +114,21 @@ def run_tag(record: dict) -> str:
     return method_tag(record) + ("" if precision == "fp32" else f"-{precision}")
 
 
+def settings(record: dict) -> dict:
+    """
+    :param record: A run's spec or JSON record
+    :return: Its model's settings: the resolved configuration (``config``) where the record has one, over the
+        arguments given on the command line (``srl_kwargs``, all that records before ``config`` have)
+    """
+    return {**(record.get("srl_kwargs") or {}), **(record.get("config") or {})}
+
+
 def method_tag(record: dict) -> str:
     """
     :param record: A run's spec or JSON record
     :return: The part of :func:`run_tag` that changes the method (not the precision): such rows get no paper FAS
     """
-    srl_kwargs = record.get("srl_kwargs") or {}
+    srl_kwargs = settings(record)
     horizon = srl_kwargs.get("train_seq_len")
     candidate = record.get("candidate")
     return (
@@ -110,6 +137,58 @@ def method_tag(record: dict) -> str:
         + ("-bptm" if srl_kwargs.get("backprop_through_model") else "")
         + ("-term" if srl_kwargs.get("termination_model") else "")
     )
+
+
+def jsonable(value: Any) -> Any:
+    """:return: ``value`` as JSON can hold it: classes by their import path, enums by value, devices as text"""
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, enum.Enum):
+        return value.value
+    if isinstance(value, (list, tuple)):
+        return [jsonable(item) for item in value]
+    if isinstance(value, dict):
+        return {str(key): jsonable(item) for key, item in value.items()}
+    if isinstance(value, type):
+        return f"{value.__module__}.{value.__qualname__}"
+    return str(value)
+
+
+def resolved_config(model: Any) -> dict[str, Any]:
+    """
+    :param model: An SB3 model, as constructed
+    :return: Every argument of its constructor (and of its bases' where it passes ``**kwargs`` on) with the value
+        the model holds: defaults and resolutions included (``target_entropy``, a bf16 that fell back to fp32, ...)
+    """
+    names: list[str] = []
+    for cls in type(model).__mro__:
+        if "__init__" not in vars(cls):
+            continue
+        parameters = inspect.signature(vars(cls)["__init__"]).parameters
+        names += [n for n, p in parameters.items() if p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL) and n not in names]
+        if not any(p.kind == p.VAR_KEYWORD for p in parameters.values()):
+            break
+    # SB3 keeps these under other names
+    attributes = {"stats_window_size": "_stats_window_size", "policy": "policy_class"}
+    skipped = ("self", "env", "_init_setup_model")
+    return {name: jsonable(getattr(model, attributes.get(name, name))) for name in names if name not in skipped}
+
+
+def git_commit() -> str | None:
+    """:return: The commit of the checkout this script runs from (``-dirty`` with uncommitted changes), or None"""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        head = subprocess.run(["git", "-C", root, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=30)
+        if head.returncode != 0:
+            return None
+        status = subprocess.run(
+            ["git", "-C", root, "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, timeout=30
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return head.stdout.strip() + ("-dirty" if status.stdout.strip() else "")
 
 
 def versions() -> dict[str, str]:
@@ -143,31 +222,63 @@ class CurveCallback(BaseCallback):
         at the budget
     :param as_policy: Turns the model into what FAS evaluates (chunked SAC: a ChunkedPolicy)
     :param run_dir: Folder of the best checkpoint (``best_model.zip``)
+    :param state: The run's state from a checkpoint to resume from (None: a fresh run)
     """
 
-    def __init__(self, spec: "RunSpec", per_decision: int | None, as_policy: Callable[[Any], Any], run_dir: str):
+    def __init__(
+        self,
+        spec: "RunSpec",
+        per_decision: int | None,
+        as_policy: Callable[[Any], Any],
+        run_dir: str,
+        state: dict[str, Any] | None = None,
+    ):
         super().__init__()
         self.spec = spec
         self.per_decision = per_decision
         self.as_policy = as_policy
         self.run_dir = run_dir
-        self.curve: list[dict[str, float]] = []
-        self.best: tuple[float, int] | None = None
+        state = state or {}
+        self.curve: list[dict[str, float]] = state.get("curve", [])
+        best = state.get("best")
+        self.best: tuple[float, int] | None = None if best is None else (best[0], best[1])
+        self.primitive_steps: int = state.get("primitive_steps", 0)
+        self.train_time_before: float = state.get("train_wall_clock_s", 0.0)
+        self.sittings: list[dict[str, Any]] = state.get("sittings", [])
+        self.sittings.append({"from_step": self.primitive_steps, "commit": git_commit()})
+        self.checkpoints_done = self.primitive_steps // spec.checkpoint_every if spec.checkpoint_every else 0
         self.eval_env: Any = None
-        self.primitive_steps = 0
+        self.start = time.perf_counter()
 
     def _on_training_start(self) -> None:
         self.eval_env = make_vec_env(self.spec.env_id, n_envs=1, seed=self.spec.seed + 10_000)
+        self.start = time.perf_counter()
+
+    @property
+    def train_time(self) -> float:
+        """Seconds of training over every sitting of the run (evaluations of the learning curve included)."""
+        return self.train_time_before + time.perf_counter() - self.start
 
     def _on_step(self) -> bool:
         if self.per_decision is None:
             self.primitive_steps += sum(int(info["n_primitive_steps"]) for info in self.locals["infos"])
-            step = self.primitive_steps
         else:
-            step = self.num_timesteps * self.per_decision
+            self.primitive_steps = self.num_timesteps * self.per_decision
+        step = self.primitive_steps
         # Once per eval_freq primitive steps, also when a decision spans several of them
         if step // self.spec.eval_freq > len(self.curve):
             self.evaluate(step)
+        every = self.spec.checkpoint_every
+        if every and step < self.spec.budget and step // every > self.checkpoints_done:
+            self.checkpoints_done = step // every
+            state = {
+                "primitive_steps": step,
+                "curve": self.curve,
+                "best": self.best,
+                "train_wall_clock_s": self.train_time,
+                "sittings": self.sittings,
+            }
+            save_checkpoint(self.spec.checkpoints, self.model, state, os.path.join(self.run_dir, "best_model.zip"))
         return step < self.spec.budget
 
     def evaluate(self, step: int) -> None:
@@ -188,7 +299,12 @@ class CurveCallback(BaseCallback):
 
 
 def train_and_evaluate(spec: RunSpec) -> list[str]:
-    """Train one run; evaluate FAS of the model ``learn()`` returned and of the best checkpoint; write its JSONs."""
+    """
+    Train one run (from its last checkpoint, if it has one); evaluate FAS of the model ``learn()`` returned and of
+    the best checkpoint; write its JSONs; delete its checkpoints.
+    """
+    import shutil
+
     import torch as th
 
     from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
@@ -242,11 +358,19 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
     def as_policy(m: Any) -> Any:
         return ChunkedPolicy(m, venv.action_space) if spec.algo == "chunked" else m
 
-    curve = CurveCallback(spec, per_decision, as_policy, run_dir)
-    start = time.perf_counter()
+    config = resolved_config(model)
+    checkpoint = latest_checkpoint(spec.checkpoints)
+    state = None
+    if checkpoint is not None:
+        folder, state = checkpoint
+        model = type(model).load(os.path.join(folder, "model.zip"), env=env, device=model.device)
+        model.load_replay_buffer(os.path.join(folder, "replay_buffer.pkl"))
+        if os.path.isfile(os.path.join(folder, "best_model.zip")):
+            shutil.copy2(os.path.join(folder, "best_model.zip"), os.path.join(run_dir, "best_model.zip"))
+    curve = CurveCallback(spec, per_decision, as_policy, run_dir, state)
     # SAC-R: an upper bound (every decision is at least one step); its callback stops the run at the budget
-    model.learn(spec.budget // (per_decision or 1), callback=curve)
-    train_time = time.perf_counter() - start
+    model.learn(spec.budget // (per_decision or 1) - model.num_timesteps, callback=curve, reset_num_timesteps=state is None)
+    train_time = curve.train_time
     model.save(os.path.join(run_dir, "final_model"))
 
     def fas_of(m: Any, planning: bool) -> dict[str, Any]:
@@ -265,8 +389,9 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
         start = time.perf_counter()
         final, best_result = fas_of(model, planning), fas_of(best, planning)
         record = {
-            **{k: v for k, v in asdict(spec).items() if k not in ("out", "planning")},
+            **{k: v for k, v in asdict(spec).items() if k not in ("out", "planning", "checkpoint_dir")},
             "algo": algo,
+            "config": config,
             # What trained: "bf16" asked for falls back to fp32 where the CPU has no native bf16
             "trained_precision": getattr(model, "precision", "fp32"),
             "fas_final": final["fas"],
@@ -283,6 +408,8 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
             "train_primitive_steps_per_s": spec.budget / train_time,
             "fas_eval_wall_clock_s": time.perf_counter() - start,
             "torch_threads": th.get_num_threads(),
+            "resumed_at": [sitting["from_step"] for sitting in curve.sittings[1:]],
+            "sittings": curve.sittings,
             "versions": versions(),
             "command": " ".join([sys.executable, *sys.argv]),
         }
@@ -292,6 +419,7 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
         os.replace(path + ".tmp", path)  # a run is finished only once its JSON is complete
         written.append(path)
     env.close()
+    delete_checkpoints(spec.checkpoints)
     return written
 
 
@@ -307,7 +435,7 @@ def label(record: dict) -> str:
         average`` for the same run acting with its average (``actor_ema_tau``), ``SAC`` for SAC-1
     """
     algo, j = record["algo"], record["j"]
-    srl_kwargs = record.get("srl_kwargs") or {}
+    srl_kwargs = settings(record)
     averaged = algo in ("srl", "planning") and srl_kwargs.get("actor_ema_tau") is not None
     horizon = srl_kwargs.get("train_seq_len")
     precision = record.get("precision", "fp32")
@@ -335,6 +463,10 @@ def run(args: argparse.Namespace) -> None:
     eval_freq = args.eval_freq or (2500 if args.env in ("Pendulum-v1", "LunarLanderContinuous-v3") else 5000)
     out = args.out or os.path.join("benchmarks", "results", args.env)
     os.makedirs(out, exist_ok=True)
+    checkpoint_every = args.checkpoint_every
+    if checkpoint_every is None:
+        # Long runs checkpoint by default, often enough that a killed run loses minutes, not hours
+        checkpoint_every = DEFAULT_CHECKPOINT_EVERY if budget >= 100_000 else 0
     specs = []
     # The default written out, so that a record says which loss it ran whatever the default was when it ran
     # (records without the key ran the paper's loss, the default until then); candidates set their own
@@ -363,6 +495,8 @@ def run(args: argparse.Namespace) -> None:
                         srl_kwargs if algo == "srl" else {},
                         args.precision,
                         args.candidate if algo == "srl" else None,
+                        checkpoint_every,
+                        args.checkpoint_dir,
                     )
                 )
     todo = [s for s in specs if not (os.path.isfile(s.path()) and (not s.planning or os.path.isfile(s.path("planning"))))]
@@ -373,7 +507,9 @@ def run(args: argparse.Namespace) -> None:
     for key, value in MALLOC_TUNING.items():
         # Unless the caller's environment sets them; the spawned workers are fresh interpreters that read it at start
         os.environ.setdefault(key, value)
-    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:
+    failed = 0
+    pool = ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn"))
+    try:
         futures = {pool.submit(train_and_evaluate, spec): spec for spec in todo}
         with tqdm(total=len(todo), desc=f"{args.env} runs", unit="run") as bar:
             for future in as_completed(futures):
@@ -382,11 +518,28 @@ def run(args: argparse.Namespace) -> None:
                     written = future.result()
                     message = f"{time.strftime('%H:%M:%S')} done {spec.name}: {', '.join(map(os.path.basename, written))}"
                 except Exception as error:  # one failed run must not stop the others
+                    failed += 1
                     message = f"{time.strftime('%H:%M:%S')} FAILED {spec.name}: {error!r}"
                 print(message, file=log, flush=True)
                 bar.write(message)
                 bar.update(1)
-    summary(argparse.Namespace(out=out))
+    except KeyboardInterrupt:
+        # Ctrl-C or SIGTERM: the runs in flight stop where they are and resume from their checkpoints next time;
+        # a second signal (a scheduler's, the terminal's to the whole group) must not cut the clean-up short
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+        message = f"{time.strftime('%H:%M:%S')} interrupted: started again, the same command resumes the unfinished runs"
+        print(message, file=log, flush=True)
+        print(message, file=sys.stderr)
+        raise SystemExit(130) from None
+    pool.shutdown()
+    if any(name.endswith(".json") for name in os.listdir(out)):
+        summary(argparse.Namespace(out=out))
+    if failed:
+        raise SystemExit(f"{failed} of {len(todo)} runs failed (progress.log says which and why).")
 
 
 def summary(args: argparse.Namespace) -> None:
@@ -515,14 +668,25 @@ def main() -> None:
     )
     p.add_argument("--jobs", type=int, default=2, help="runs side by side, one torch thread each")
     p.add_argument(
-        "--srl-kwargs", type=json.loads, default={}, help="extra SRL arguments as JSON, e.g. '{\"actor_ema_tau\": null}'"
+        "--srl-kwargs", type=json.loads, default={}, help="extra SRL arguments as JSON, e.g. '{\"policy_delay\": 2}'"
     )
     p.add_argument("--candidate", default=None, help="an actor-loss candidate of benchmarks/candidates (SRL runs only)")
+    p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=None,
+        help=f"primitive steps between checkpoints, 0: none (default {DEFAULT_CHECKPOINT_EVERY} for budgets of 100k and more)",
+    )
+    p.add_argument(
+        "--checkpoint-dir", default=None, help="where runs keep their checkpoints (default: the results folder's models/)"
+    )
     p.add_argument("--out", default=None, help="results folder (default: benchmarks/results/ENV)")
     s = sub.add_parser("summary", help="table and plot of the finished runs")
     s.add_argument("--out", required=True)
     args = parser.parse_args()
     if args.command == "run":
+        # Schedulers and `timeout` stop a job with SIGTERM: the same as Ctrl-C
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
         run(args)
     else:
         summary(args)

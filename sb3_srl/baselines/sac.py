@@ -107,6 +107,8 @@ class MixedPrecisionSAC(SAC):
         if "precision" in (kwargs.get("policy_kwargs") or {}):
             raise ValueError("Set the precision with MixedPrecisionSAC's `precision`, not with policy_kwargs['precision'].")
         self.precision = precision
+        # A copy: the precision is written into the policy's keyword arguments, which must not reach the caller's dict
+        kwargs["policy_kwargs"] = dict(kwargs.get("policy_kwargs") or {})
         super().__init__(policy, env, **kwargs)
 
     def _setup_model(self) -> None:
