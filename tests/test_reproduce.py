@@ -1,0 +1,126 @@
+"""The reproduction harness's resumable runs (benchmarks/checkpoints.py) and the configuration its records keep."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch as th
+
+from sb3_srl import SRL
+from sb3_srl.baselines import MixedPrecisionSAC
+from tests.conftest import HANG_TIMEOUT, SMALL
+from tests.envs import CadenceEnv
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import checkpoints  # noqa: E402
+import reproduce  # noqa: E402
+
+
+def trained(steps=60):
+    model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, learning_starts=20, batch_size=8, seed=0, **SMALL)
+    return model.learn(steps)
+
+
+def test_a_checkpoint_resumes_where_training_stopped(tmp_path):
+    model = trained()
+    state = {"primitive_steps": model.num_timesteps, "curve": [{"step": 30, "return_at_j": -1.0}], "best": [-1.0, 30]}
+    (tmp_path / "best_model.zip").write_bytes(b"the best so far")
+    folder = checkpoints.save_checkpoint(str(tmp_path / "ck"), model, state, str(tmp_path / "best_model.zip"))
+    assert os.path.basename(folder) == "step-60"
+    assert (Path(folder) / "best_model.zip").read_bytes() == b"the best so far"
+    path, loaded_state = checkpoints.latest_checkpoint(str(tmp_path / "ck"))
+    assert path == folder and loaded_state == state
+    resumed = SRL.load(os.path.join(path, "model.zip"), env=CadenceEnv())
+    resumed.load_replay_buffer(os.path.join(path, "replay_buffer.pkl"))
+    # The counters, the data and the entropy coefficient are where training stopped
+    assert (resumed.num_timesteps, resumed._n_updates) == (model.num_timesteps, model._n_updates)
+    assert resumed.replay_buffer.size() == model.replay_buffer.size() == 60
+    assert th.equal(resumed.log_ent_coef, model.log_ent_coef)
+    for ours, theirs in zip(resumed.policy.parameters(), model.policy.parameters()):
+        assert th.equal(ours, theirs)
+    # ... and training goes on from there, with the budget counted from the start
+    resumed.learn(90 - resumed.num_timesteps, reset_num_timesteps=False)
+    assert resumed.num_timesteps == 90 and resumed._n_updates == model._n_updates + 30
+    assert resumed.replay_buffer.size() == 90
+
+
+def test_a_checkpoint_cut_mid_write_is_ignored_for_the_previous_one(tmp_path):
+    model = trained()
+    folder = str(tmp_path / "ck")
+    checkpoints.save_checkpoint(folder, model, {"primitive_steps": 60}, None)
+    # A save killed before its rename, and a folder that lost a file (a disk that filled up, a hand edit)
+    (tmp_path / "ck" / "step-80.tmp").mkdir()
+    (tmp_path / "ck" / "step-80.tmp" / "model.zip").write_bytes(b"half a zip")
+    checkpoints.save_checkpoint(folder, model, {"primitive_steps": 70}, None)
+    assert sorted(os.listdir(folder)) == ["step-70"]  # a complete save removes the older ones and leftovers
+    (tmp_path / "ck" / "step-60").mkdir()
+    for name in checkpoints.FILES:
+        (tmp_path / "ck" / "step-60" / name).write_text("{}")
+    os.remove(tmp_path / "ck" / "step-70" / "replay_buffer.pkl")
+    (tmp_path / "ck" / "step-90.tmp").mkdir()
+    with pytest.warns(UserWarning, match=r"Skipping the checkpoint .*step-70 \(files missing\)"):
+        path, state = checkpoints.latest_checkpoint(folder)
+    assert os.path.basename(path) == "step-60" and state == {}
+    assert checkpoints.latest_checkpoint(str(tmp_path / "none")) is None
+
+
+def test_records_keep_the_resolved_configuration():
+    srl = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, **SMALL)  # two action dimensions
+    config = reproduce.resolved_config(srl)
+    json.dumps(config)  # all of it JSON
+    # Every constructor argument, the defaults included, with the value the model holds
+    assert config["termination_model"] is True and config["backprop_through_model"] is False
+    assert config["seq_len"] == 3 and config["target_entropy"] == -2.0 and config["train_freq"] == [1, "step"]
+    assert config["policy"] == "sb3_srl.srl.policies.SequencePolicy" and config["stats_window_size"] == 100
+    assert config["replay_buffer_class"] == "sb3_srl.srl.buffers.SequenceReplayBuffer"
+    sac = MixedPrecisionSAC("MlpPolicy", CadenceEnv(), policy_kwargs=dict(net_arch=[8]))
+    sac_config = reproduce.resolved_config(sac)
+    # The subclass's own argument and all of SB3 SAC's, which it takes through **kwargs
+    assert sac_config["precision"] == "fp32" and sac_config["ent_coef"] == "auto" and sac_config["batch_size"] == 256
+    assert "termination_model" not in sac_config
+    # The summary's rows read it: a record whose command line gave nothing still says which loss it ran
+    record = dict(algo="srl", j=3, srl_kwargs={}, config=config)
+    assert reproduce.run_tag(record) == "-term" and reproduce.label(record) == "SRL-3, termination model"
+    assert reproduce.run_tag(dict(record, config=dict(config, termination_model=False))) == ""
+    assert reproduce.git_commit() is None or len(reproduce.git_commit().removesuffix("-dirty")) == 40
+
+
+@pytest.mark.slow
+def test_a_killed_run_resumes_from_its_checkpoint_and_finishes_the_budget(tmp_path):
+    out, ck = tmp_path / "results", tmp_path / "checkpoints"
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "reproduce.py"), "run", "--env", "Pendulum-v1", "--algos", "srl"]
+    cmd += ["--js", "2", "--seeds", "0", "--budget", "900", "--learning-starts", "100", "--eval-freq", "300"]
+    cmd += ["--eval-episodes", "1", "--fas-episodes", "1", "--jobs", "1", "--out", str(out), "--checkpoint-every", "300"]
+    cmd += ["--checkpoint-dir", str(ck)]
+    run_checkpoints = ck / "srl-2-term-s0" / "checkpoints"
+    first = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + HANG_TIMEOUT
+    while not (
+        run_checkpoints.is_dir() and any(p.name.startswith("step-") and p.suffix != ".tmp" for p in run_checkpoints.iterdir())
+    ):
+        assert first.poll() is None and time.monotonic() < deadline, "the run ended before its first checkpoint"
+        time.sleep(0.2)
+    first.send_signal(signal.SIGTERM)  # what a scheduler sends
+    _, err = first.communicate(timeout=HANG_TIMEOUT)
+    assert first.returncode == 130, err[-2000:]
+    assert "the same command resumes the unfinished runs" in err
+    assert not (out / "srl-2-term-s0.json").exists()
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=HANG_TIMEOUT)
+    assert second.returncode == 0, second.stderr[-3000:]
+    record = json.loads((out / "srl-2-term-s0.json").read_text())
+    # It resumed at a checkpoint, the learning curve goes on from there, and the budget is the full one
+    assert len(record["resumed_at"]) == 1 and record["resumed_at"][0] in (300, 600)
+    assert [point["step"] for point in record["curve"]] == [300, 600, 900]
+    assert [sitting["from_step"] for sitting in record["sittings"]] == [0, record["resumed_at"][0]]
+    assert record["config"]["termination_model"] is True and record["checkpoint_every"] == 300
+    final = SRL.load(out / "models" / "srl-2-term-s0" / "final_model.zip")
+    assert final.num_timesteps == 900
+    assert (out / "models" / "srl-2-term-s0" / "best_model.zip").is_file()
+    assert not (ck / "srl-2-term-s0" / "checkpoints").exists()  # deleted once the run finished
