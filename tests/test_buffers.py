@@ -121,3 +121,17 @@ def test_sac_replay_buffer_is_refused_and_the_current_one_kept(tmp_path):
     model.save_replay_buffer(tmp_path / "srl_buffer.pkl")
     model.load_replay_buffer(tmp_path / "srl_buffer.pkl")
     assert model.replay_buffer.size() == 30
+
+
+def test_a_buffer_of_other_spaces_is_refused_and_the_current_one_kept(tmp_path):
+    other = SRL("MlpSequencePolicy", CadenceEnv(action_dim=3), seq_len=3, learning_starts=5, **TINY, batch_size=8)
+    other.learn(10)
+    other.save_replay_buffer(tmp_path / "other.pkl")
+    model = SRL("MlpSequencePolicy", CadenceEnv(action_dim=2), seq_len=3, learning_starts=5, **TINY, batch_size=8)
+    model.learn(10)
+    current = model.replay_buffer
+    with pytest.raises(ValueError, match=r"action dimension 3 .* this model has \(3,\), 2 and 1\. The current buffer is kept"):
+        model.load_replay_buffer(tmp_path / "other.pkl")
+    assert model.replay_buffer is current
+    model.learn(10, reset_num_timesteps=False)  # and training goes on with it
+    assert current.size() == 20

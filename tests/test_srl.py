@@ -19,7 +19,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
+from sb3_srl import SRL, MlpSequencePolicy, SequenceVecWrapper, evaluate_fas
 from tests.conftest import HANG_TIMEOUT, SMALL, TINY
 from tests.envs import CadenceEnv, NanEnv
 
@@ -76,10 +76,10 @@ def test_decision_cadence_and_no_leak_across_episodes(seq_len):
     model = SRL("MlpSequencePolicy", env, seq_len=seq_len, learning_starts=0, batch_size=8, seed=1, **SMALL)
     planned = {}  # (env_id, episode, t) -> planned sequence in env units
     calls = []
-    plan = model._plan_for_training  # what exploration consults at each decision
+    plan = model._plan_exploration  # what exploration consults at each decision
 
-    def spy(obs, prev_action, n_actions, deterministic):
-        out = plan(obs, prev_action, n_actions, deterministic)
+    def spy(obs, prev_action):
+        out = plan(obs, prev_action)
         calls.append(len(obs))
         for row, seq, prev in zip(
             obs.cpu().numpy(), model.policy.unscale_action(out.cpu().numpy()), prev_action.cpu().numpy()
@@ -89,7 +89,7 @@ def test_decision_cadence_and_no_leak_across_episodes(seq_len):
             planned[key] = (seq, prev)
         return out
 
-    model._plan_for_training = spy
+    model._plan_exploration = spy
     model.learn(90)
     n_decisions = 0
     for env_id in range(3):
@@ -241,23 +241,31 @@ def test_srl_termination_model_save_load(tmp_path):
         SRL("MlpSequencePolicy", "Pendulum-v1", termination_model="yes")
 
 
-def test_termination_model_is_the_default_and_older_models_load_with_the_papers_loss(tmp_path):
-    """The default saves and loads its classifier; a model saved before the option existed trained without one."""
+def test_termination_model_is_the_default(tmp_path):
+    """The default saves and loads its classifier; the paper's loss saves none."""
     model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, **TINY)
     assert model.termination_model and model.dynamics_trainer.termination is not None
     model.save(tmp_path / "default.zip")
     assert SRL.load(tmp_path / "default.zip").dynamics_trainer.termination is not None
-
     paper = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, termination_model=False, **TINY)
-    # Written as the versions before the option did: no termination_model among the saved attributes
-    paper._excluded_save_params = lambda: [*SRL._excluded_save_params(paper), "termination_model"]  # type: ignore[method-assign]
-    paper.save(tmp_path / "old.zip")
-    loaded = SRL.load(tmp_path / "old.zip")
+    paper.save(tmp_path / "paper.zip")
+    loaded = SRL.load(tmp_path / "paper.zip")
     assert not loaded.termination_model and loaded.dynamics_trainer.termination is None
-    obs = np.zeros(3, np.float32)
-    np.testing.assert_allclose(loaded.predict_sequence(obs), paper.predict_sequence(obs))
     with pytest.raises(ValueError, match=r"saved with termination_model=False.*cannot switch"):
-        SRL.load(tmp_path / "old.zip", termination_model=True)
+        SRL.load(tmp_path / "paper.zip", termination_model=True)
+
+
+def test_a_model_saved_with_training_kernels_loads_and_ignores_it(tmp_path):
+    """Versions with C++ training kernels saved the choice; it never changed the maths."""
+    model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, **TINY)
+    model.training_kernels = "fused"
+    model.save(tmp_path / "kernels.zip")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        loaded = SRL.load(tmp_path / "kernels.zip")
+    assert not hasattr(loaded, "training_kernels")
+    obs = np.zeros(3, np.float32)
+    np.testing.assert_array_equal(loaded.predict_sequence(obs), model.predict_sequence(obs))
 
 
 def test_adam_is_fused_unless_the_optimizer_is_chosen():
@@ -338,8 +346,15 @@ def test_unsupported_options():
         SRL("MlpSequencePolicy", CadenceEnv(), policy_kwargs=dict(gru_hidden_size=0))
     with pytest.raises(ValueError, match="`backprop_through_model` must be True or False"):
         SRL("MlpSequencePolicy", CadenceEnv(), backprop_through_model="yes")
-    with pytest.raises(TypeError, match="actor_ema_tau"):
-        SRL("MlpSequencePolicy", CadenceEnv(), actor_ema_tau=0.01)
+    with pytest.raises(ValueError, match="`batch_size` must be an integer >= 1, got 0"):
+        SRL("MlpSequencePolicy", CadenceEnv(), batch_size=0)
+
+
+def test_mlp_policy_is_an_alias_of_the_sequence_policy():
+    """As in sb3-contrib (TQC's "MlpPolicy" is its own policy): SAC code that names "MlpPolicy" runs SRL unchanged."""
+    model = SRL("MlpPolicy", CadenceEnv(), seq_len=3, **TINY)
+    assert type(model.policy) is MlpSequencePolicy
+    assert model.predict_sequence(np.zeros(3, np.float32)).shape == (3, 2)
 
 
 def test_bad_prediction_state_and_n_actions():
@@ -347,6 +362,15 @@ def test_bad_prediction_state_and_n_actions():
     _, state = model.predict(np.zeros((2, 3), np.float32))
     with pytest.raises(ValueError, match="state"):
         model.predict(np.zeros((3, 3), np.float32), state=state)
+    for junk in ("junk", (1, 2), (np.zeros(3),) * 3):
+        with pytest.raises(ValueError, match=r"`state` (must be the state returned|holds arrays of shapes)"):
+            model.predict(np.zeros((2, 3), np.float32), state=junk)
+    with pytest.raises(ValueError, match="`episode_start` has 3 entries for 2 observation"):
+        model.predict(np.zeros((2, 3), np.float32), state=state, episode_start=np.ones(3, dtype=bool))
+    # The caller's state is never modified
+    before = [part.copy() for part in state]
+    model.predict(np.zeros((2, 3), np.float32), state=state)
+    assert all(np.array_equal(a, b) for a, b in zip(before, state))
     with pytest.raises(ValueError, match="n_actions"):
         model.predict_sequence(np.zeros(3, np.float32), n_actions=0)
 
@@ -406,39 +430,11 @@ def test_load_overrides_are_checked_and_a_new_seq_len_is_announced():
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the saved seq_len, given again: no warning
         assert SRL.load(buffer, seq_len=4).seq_len == 4
-    buffer.seek(0)
-    with pytest.raises(ValueError, match="`actor_ema_tau` is no longer an SRL option"):
-        SRL.load(buffer, actor_ema_tau=0.01)
-
-
-@pytest.mark.parametrize(
-    "saved, loads",
-    [
-        (dict(train_seq_len=None, actor_ema_tau=None, deterministic_loss_weight=0.0), True),
-        (dict(policy_kwargs_actor_ema=False), True),
-        (dict(train_seq_len=32), False),
-        (dict(actor_ema_tau=0.05, policy_kwargs_actor_ema=True), False),
-        (dict(deterministic_loss_weight=1.0), False),
-    ],
-)
-def test_models_saved_with_a_removed_option(tmp_path, saved, loads):
-    """Earlier versions' options that were measured negative: saved off, the model loads; saved on, a clear error."""
-    model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, **TINY)
-    for name, value in saved.items():
-        if name == "policy_kwargs_actor_ema":
-            model.policy_kwargs["actor_ema"] = value
-        else:
-            setattr(model, name, value)
-    model.save(tmp_path / "old.zip")
-    if loads:
-        loaded = SRL.load(tmp_path / "old.zip")
-        np.testing.assert_allclose(
-            loaded.predict_sequence(np.zeros(3, np.float32)), model.predict_sequence(np.zeros(3, np.float32))
-        )
-        return
-    option = next(name for name in saved if name != "policy_kwargs_actor_ema")
-    with pytest.raises(ValueError, match=f"saved with {option}=.*an option SRL no longer has.*train the model again"):
-        SRL.load(tmp_path / "old.zip")
+    # custom_objects replace saved attributes too: checked the same way, before anything is loaded
+    for name, value in [("seq_len", 0), ("batch_size", 0), ("termination_model", "yes")]:
+        buffer.seek(0)
+        with pytest.raises(ValueError, match=f"`{name}` must be"):
+            SRL.load(buffer, custom_objects={name: value})
 
 
 def test_loading_a_model_of_another_algorithm_says_what_it_is(tmp_path):
@@ -519,3 +515,12 @@ def test_a_missing_physics_engine_names_the_install_command(monkeypatch):
     monkeypatch.setattr(gymnasium, "make", no_box2d)
     with pytest.raises(ImportError, match=r"needs a physics engine that is not installed.*pip install \"sb3-srl\[box2d\]\""):
         SRL("MlpSequencePolicy", "LunarLanderContinuous-v3")
+
+
+def test_a_run_that_never_reaches_learning_starts_says_it_is_untrained():
+    model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, learning_starts=50, **TINY)
+    with pytest.warns(UserWarning, match=r"learn\(\) ended at 20 steps, before learning_starts=50: no gradient step"):
+        model.learn(20)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model.learn(60, reset_num_timesteps=False, log_interval=1000)  # it trains now: no warning

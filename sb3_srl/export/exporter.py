@@ -13,7 +13,7 @@ import torch as th
 
 from sb3_srl.common.utils import check_positive_int
 from sb3_srl.export.graphs import FirstStepGraph, NextStepGraph, SequenceGraph, _ActorGraph
-from sb3_srl.srl.srl import MAX_SEQ_LEN
+from sb3_srl.srl.checks import MAX_SEQ_LEN
 
 FORMATS = ("onnx", "torchscript")
 

@@ -2,200 +2,35 @@
 
 import contextlib
 import io
-import os
 import pathlib
 import warnings
-import zipfile
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any, ClassVar, TypeVar
 
-import gymnasium as gym
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3 import SAC
-from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ProgressBarCallback
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import is_image_space
-from stable_baselines3.common.save_util import json_to_data, open_path
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
-from sb3_srl.common.precision import PRECISIONS, matmul_precision, resolve_precision
-from sb3_srl.common.utils import check_finite_input, is_positive_int
+from sb3_srl.common.precision import matmul_precision, resolve_precision
+from sb3_srl.common.progress import close_progress_bars
+from sb3_srl.common.utils import check_finite_input
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
+from sb3_srl.srl.checks import check_finite_transition, check_load, check_spaces, check_srl_args, make_env_or_explain
 from sb3_srl.srl.dynamics import DynamicsModelTrainer
 from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
+from sb3_srl.srl.sequence_state import SequenceState
 
 SelfSRL = TypeVar("SelfSRL", bound="SRL")
 
-#: The longest sequence SRL plans per decision: a decision costs seq_len GRU steps, and a training step 2 x seq_len
-MAX_SEQ_LEN = 1024
-
-# SRL's own arguments (beside the dynamics model's, which DynamicsModelTrainer checks): what each takes
-_SRL_ARGS: dict[str, tuple[Callable[[Any], bool], str]] = {
-    "seq_len": (lambda v: is_positive_int(v) and v <= MAX_SEQ_LEN, f"an integer in [1, {MAX_SEQ_LEN}]"),
-    "policy_delay": (is_positive_int, "an integer >= 1"),
-    "actor_micro_batch_size": (lambda v: v is None or is_positive_int(v), "None or an integer >= 1"),
-    "backprop_through_model": (lambda v: isinstance(v, (bool, np.bool_)), "True or False"),
-    "termination_model": (lambda v: isinstance(v, (bool, np.bool_)), "True or False"),
-    "precision": (lambda v: v in PRECISIONS, f"one of {PRECISIONS}"),
-}
-#: Options of earlier development versions, with the value that meant "off": a model saved with another fails to load
-_REMOVED_ARGS = {"train_seq_len": None, "actor_ema_tau": None, "deterministic_loss_weight": 0.0}
-# A model's rollout state and its callbacks are rebuilt, never saved
-_NOT_SAVED = ["dynamics_trainer", "_rollout_state", "_learn_callback"]
-
-
-def _progress_bars(callback: BaseCallback | None) -> list[ProgressBarCallback]:
-    if isinstance(callback, ProgressBarCallback):
-        return [callback]
-    if isinstance(callback, CallbackList):
-        return [bar for child in callback.callbacks for bar in _progress_bars(child)]
-    return []
-
-
-# Rollout/prediction state: (queued scaled actions (n, J, d), index of the next one (n,), previous scaled action (n, d))
-SequenceState = tuple[np.ndarray, np.ndarray, np.ndarray]
-
-
-def check_srl_args(**kwargs: Any) -> None:
-    """
-    Check SRL's own arguments (any subset, by name), as the constructor and :meth:`SRL.load` take them.
-
-    :param kwargs: any of SRL's own arguments (the keys of ``_SRL_ARGS``), by name
-    :raises ValueError: naming the argument, what it got and what it takes
-    """
-    for name, value in kwargs.items():
-        if name in _REMOVED_ARGS:
-            raise ValueError(f"`{name}` is no longer an SRL option: its measured effect was negative (docs/srl.md).")
-        valid, takes = _SRL_ARGS[name]
-        if not valid(value):
-            raise ValueError(f"`{name}` must be {takes}, got {value!r}.")
-
-
-#: The package extra that installs what a family of Gymnasium envs needs, by the word its error names
-_ENV_EXTRAS = {"box2d": "box2d", "mujoco": "mujoco"}
-
-
-def make_env_or_explain(env: GymEnv | str, verbose: int = 0) -> GymEnv:
-    """
-    :param env: An env, or the Gymnasium id of one
-    :param verbose: SB3's verbosity
-    :return: SB3's ``maybe_make_env(env)``
-    :raises ImportError: where the env's physics engine is not installed, with the command that installs it
-    """
-    try:
-        return maybe_make_env(env, verbose)
-    except gym.error.DependencyNotInstalled as error:
-        extra = next((extra for word, extra in _ENV_EXTRAS.items() if word in str(error).lower()), None)
-        fix = f'pip install "sb3-srl[{extra}]"' if extra else "install the package the message names"
-        raise ImportError(f"{env!r} needs a physics engine that is not installed ({error}). Install it: {fix}.") from error
-
-
-def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
-    """
-    Raise a clear error for spaces SRL does not support.
-
-    :param observation_space: Observation space of the env
-    :param action_space: Action space of the env
-    """
-    if not isinstance(action_space, spaces.Box):
-        raise TypeError(
-            f"SRL needs a continuous (Box) action space, got {action_space}. "
-            "For discrete actions use a discrete-action algorithm such as DQN or PPO."
-        )
-    if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
-        raise ValueError(
-            f"SRL needs a bounded action space (it squashes actions with tanh into [low, high]), got {action_space}. "
-            "Give the env finite action bounds, e.g. with gymnasium.wrappers.ClipAction or RescaleAction."
-        )
-    dims = np.flatnonzero(action_space.high.ravel() <= action_space.low.ravel()).tolist()
-    if dims:
-        raise ValueError(
-            f"SRL needs every action dimension to have low < high (it scales actions into [low, high]); dimension(s) "
-            f"{dims} of {action_space} have none. Remove the dimension from the action space, or give it a range."
-        )
-    if isinstance(observation_space, spaces.Dict):
-        raise TypeError(
-            "SRL does not support Dict observation spaces yet (its dynamics model predicts a flat state). "
-            "Flatten them with gymnasium.wrappers.FlattenObservation."
-        )
-    if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1 or is_image_space(observation_space):
-        raise TypeError(
-            f"SRL supports flat (1-d) Box observations only, got {observation_space}; image observations are not "
-            "supported yet. Use a flat state vector or flatten the observation (gymnasium.wrappers.FlattenObservation)."
-        )
-
-
-def _read_saved_model(
-    path: str | pathlib.Path | io.BufferedIOBase, custom_objects: dict[str, Any] | None
-) -> tuple[dict[str, Any], dict[str, Any]]:
-    """
-    What :meth:`SRL.load` checks before SB3 loads the file: its attributes and the names of its members, without
-    reading the weights (SB3's own ``open_path`` and ``json_to_data``, as ``load_from_zip_file`` uses them).
-
-    :param path: The saved model (``.zip`` added where missing, as SB3 does), or a file-like, left at its start
-    :param custom_objects: Replacements for saved attributes, as for SB3's ``load``
-    :return: The saved attributes, and the custom objects SB3's ``load`` should use (the caller's, plus what a
-        removed option needs)
-    :raises ValueError: for a file that is not a zip, a model of another algorithm, one whose dynamics model is
-        missing, or one saved with an option SRL no longer has; each message says what to do
-    """
-    file = open_path(path, "r", suffix="zip")
-    try:
-        with zipfile.ZipFile(file) as archive:
-            names = {os.path.splitext(name)[0] for name in archive.namelist()}
-            data = json_to_data(archive.read("data").decode(), custom_objects) if "data" in names else {}
-    except zipfile.BadZipFile as error:
-        raise ValueError(f"{path} is not a saved model (not a zip file, or corrupt).") from error
-    finally:
-        if isinstance(path, (str, pathlib.Path)):
-            file.close()
-        else:
-            path.seek(0)
-    _check_saved_model(data, names, path)
-    if "actor_ema" in data.get("policy_kwargs", {}):
-        # Written (as False) by the versions that had the actor average; the policy no longer takes it
-        policy_kwargs = {k: v for k, v in data["policy_kwargs"].items() if k != "actor_ema"}
-        return data, {**(custom_objects or {}), "policy_kwargs": policy_kwargs}
-    return data, custom_objects or {}
-
-
-def _check_saved_model(data: dict[str, Any], members: set[str], path: Any) -> None:
-    """
-    :param data: The saved model's attributes
-    :param members: The names of its saved state dicts (zip members without ``.pth``)
-    :param path: Where it was read from, for the messages
-    :raises ValueError: for a model of another algorithm, one whose dynamics model is missing, or one saved with an
-        option SRL no longer has; each message says what to do
-    """
-    policy_class = data.get("policy_class")
-    if not (isinstance(policy_class, type) and issubclass(policy_class, SequencePolicy)):
-        name = getattr(policy_class, "__name__", repr(policy_class))
-        raise ValueError(
-            f"{path} is not an SRL model: its policy is {name} (a SAC model has SACPolicy). Load it with its own class "
-            "(e.g. stable_baselines3.SAC.load); sb3_srl's FAS and export CLIs take a SAC model as sac:PATH."
-        )
-    missing = [name for name in ("dynamics_trainer.dynamics", "dynamics_trainer.dynamics_target") if name not in members]
-    if missing:
-        raise ValueError(
-            f"{path} has SRL's policy but not its dynamics model ({', '.join(missing)} missing): the file was not "
-            "written by SRL.save, or it was cut short. Save the model again with SRL.save."
-        )
-    removed = {name: data[name] for name, off in _REMOVED_ARGS.items() if name in data and data[name] != off}
-    if data.get("policy_kwargs", {}).get("actor_ema"):
-        removed["actor_ema_tau"] = data.get("actor_ema_tau")
-    if removed:
-        settings = ", ".join(f"{name}={value!r}" for name, value in removed.items())
-        raise ValueError(
-            f"{path} was saved with {settings}, an option SRL no longer has (its measured effect was negative, "
-            "docs/srl.md): train the model again with this version."
-        )
+# A model's dynamics trainer is saved as its state dicts; its rollout state and callbacks are rebuilt, never saved
+_NOT_SAVED = ["dynamics_trainer", "_sequence_state", "_learn_callback"]
 
 
 class SRL(SAC):
@@ -213,7 +48,7 @@ class SRL(SAC):
     Every argument shared with SB3's ``SAC`` has SAC's meaning and default; ``num_timesteps``,
     ``learning_starts``, ``train_freq`` and ``gradient_steps`` count primitive env steps.
 
-    :param policy: The policy model to use (``"MlpSequencePolicy"``)
+    :param policy: The policy model to use: ``"MlpSequencePolicy"`` (or ``"MlpPolicy"``, its alias)
     :param env: The environment to learn from (if registered in Gym, can be str)
     :param learning_rate: learning rate for adam optimizer of actor, critics and entropy coefficient,
         it can be a function of the current progress remaining (from 1 to 0)
@@ -273,8 +108,10 @@ class SRL(SAC):
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
+    # "MlpPolicy" as in sb3-contrib, whose algorithms name their own policies so: SRL is a drop-in for SAC
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {  # type: ignore[assignment]
         "MlpSequencePolicy": MlpSequencePolicy,
+        "MlpPolicy": MlpSequencePolicy,
     }
     policy: SequencePolicy  # type: ignore[assignment]
     actor: SequenceActor  # type: ignore[assignment]
@@ -325,6 +162,7 @@ class SRL(SAC):
         check_srl_args(
             seq_len=seq_len,
             policy_delay=policy_delay,
+            batch_size=batch_size,
             actor_micro_batch_size=actor_micro_batch_size,
             backprop_through_model=backprop_through_model,
             termination_model=termination_model,
@@ -354,7 +192,7 @@ class SRL(SAC):
         self.backprop_through_model = bool(backprop_through_model)
         self.termination_model = bool(termination_model)
         self.precision = precision
-        self._rollout_state: SequenceState | None = None
+        self._sequence_state: SequenceState | None = None
 
         super().__init__(
             policy,  # type: ignore[arg-type]
@@ -590,50 +428,23 @@ class SRL(SAC):
         :param deterministic: Whether or not to return deterministic actions.
         :return: the action(s) in env units and the next state
         """
-        return self._act(observation, state, episode_start, deterministic, self.policy.plan)
-
-    def _act(
-        self,
-        observation: np.ndarray,
-        state: SequenceState | None,
-        episode_start: np.ndarray | None,
-        deterministic: bool,
-        plan: Callable[[th.Tensor, th.Tensor, int, bool], th.Tensor],
-    ) -> tuple[np.ndarray, SequenceState]:
-        """:meth:`predict`, with the sequences planned by ``plan(obs, prev_action, n_actions, deterministic)``."""
         self.policy.set_training_mode(False)
         check_finite_input("observation", observation)
         obs_tensor, vectorized = self.policy.obs_to_tensor(observation)
         n_envs = obs_tensor.shape[0]  # type: ignore[union-attr]
-        action_dim = self.actor.action_dim
-        if state is None:
-            queue = np.zeros((n_envs, self.seq_len, action_dim), dtype=np.float32)
-            step = np.full(n_envs, self.seq_len, dtype=np.int64)
-            prev = np.zeros((n_envs, action_dim), dtype=np.float32)
-        else:
-            # Copies: the caller's state is never modified
-            queue, step, prev = (np.array(part) for part in state)
-            if queue.shape != (n_envs, self.seq_len, action_dim):
-                raise ValueError(
-                    f"`state` holds sequences of shape {queue.shape}, expected {(n_envs, self.seq_len, action_dim)}: "
-                    "pass the state returned by the previous predict() call of this model (or None)."
-                )
+        state = SequenceState.resume(state, n_envs, self.seq_len, self.actor.action_dim)
         if episode_start is not None:
-            starts = np.asarray(episode_start, dtype=bool).reshape(n_envs)
-            step[starts] = self.seq_len
-            prev[starts] = 0.0
-        replan = np.flatnonzero(step >= self.seq_len)
-        if len(replan) > 0:
-            prev_tensor = th.as_tensor(prev[replan], device=self.device)
-            queue[replan] = plan(obs_tensor[replan], prev_tensor, self.seq_len, deterministic).cpu().numpy()  # type: ignore[index]
-            step[replan] = 0
-        scaled_action = queue[np.arange(n_envs), step]
-        step += 1
-        prev = scaled_action.copy()
-        actions = self.policy.unscale_action(scaled_action.reshape((-1, *self.action_space.shape)))  # type: ignore[misc, arg-type]
-        if not vectorized:
-            actions = actions.squeeze(axis=0)
-        return actions, (queue, step, prev)
+            starts = np.asarray(episode_start, dtype=bool)
+            if starts.size != n_envs:
+                raise ValueError(f"`episode_start` has {starts.size} entries for {n_envs} observation(s): give one per env.")
+            state.restart(starts.reshape(n_envs))
+
+        def plan(envs: np.ndarray, prev_action: np.ndarray) -> np.ndarray:
+            prev = th.as_tensor(prev_action, device=self.device)
+            return self.policy.plan(obs_tensor[envs], prev, self.seq_len, deterministic).cpu().numpy()  # type: ignore[index]
+
+        actions = self.policy.unscale_action(state.next_actions(plan).reshape((-1, *self.action_space.shape)))  # type: ignore[misc, arg-type]
+        return (actions if vectorized else actions.squeeze(axis=0)), state
 
     def predict_sequence(
         self,
@@ -665,19 +476,24 @@ class SRL(SAC):
             # Warm-up: uniform random primitive actions, the policy is not consulted
             scaled_action = self.policy.scale_action(np.array([self.action_space.sample() for _ in range(n_envs)]))
         else:
-            assert self._rollout_state is not None
-            # Exploration samples its sequences as training does (in the training precision)
-            _, self._rollout_state = self._act(self._last_obs, self._rollout_state, None, False, self._plan_for_training)  # type: ignore[arg-type]
+            assert self._sequence_state is not None
+            self.policy.set_training_mode(False)
+            obs_tensor = self.policy.obs_to_tensor(self._last_obs)[0]  # type: ignore[arg-type]
+
+            def plan(envs: np.ndarray, prev_action: np.ndarray) -> np.ndarray:
+                prev = th.as_tensor(prev_action, device=self.device)
+                return self._plan_exploration(obs_tensor[envs], prev).cpu().numpy()  # type: ignore[index]
+
             # The queue is flat (n_envs, action_dim); SB3's noise, bounds and buffer take the env's action shape
-            scaled_action = self._rollout_state[2].reshape((n_envs, *self.action_space.shape))  # type: ignore[misc, arg-type]
+            scaled_action = self._sequence_state.next_actions(plan).reshape((n_envs, *self.action_space.shape))  # type: ignore[misc, arg-type]
         if action_noise is not None:
             scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
         return self.policy.unscale_action(scaled_action), scaled_action
 
     @th.no_grad()
-    def _plan_for_training(self, obs: th.Tensor, prev_action: th.Tensor, n_actions: int, deterministic: bool) -> th.Tensor:
-        assert not deterministic
-        return self._sample_sequences(obs, prev_action, n_actions)[0]
+    def _plan_exploration(self, observations: th.Tensor, prev_actions: th.Tensor) -> th.Tensor:
+        """:return: The sequences exploration executes, sampled as training samples them (in the training precision)"""
+        return self._sample_sequences(observations, prev_actions, self.seq_len)[0]
 
     def _store_transition(
         self,
@@ -688,31 +504,12 @@ class SRL(SAC):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        self._check_finite(new_obs, reward, dones, infos)  # type: ignore[arg-type]
+        check_finite_transition(new_obs, reward, dones, infos, self.num_timesteps)  # type: ignore[arg-type]
         # The buffer derives the previous action of each transition from its own previous row
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         # What the GRU is fed at the next decision: the action executed (with its noise), none after an episode end
-        assert self._rollout_state is not None
-        queue, step, _ = self._rollout_state
-        prev = np.array(buffer_action, dtype=np.float32).reshape(len(dones), -1)
-        prev[dones] = 0.0
-        step[dones] = self.seq_len
-        self._rollout_state = (queue, step, prev)
-
-    def _check_finite(self, new_obs: np.ndarray, reward: np.ndarray, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
-        bad = [("reward", i) for i in np.flatnonzero(~np.isfinite(reward))]
-        bad += [("observation", i) for i in np.flatnonzero(~np.isfinite(new_obs.reshape(len(reward), -1)).all(axis=1))]
-        for i in np.flatnonzero(dones):
-            terminal = infos[i].get("terminal_observation")
-            if terminal is not None and not np.all(np.isfinite(terminal)):
-                bad.append(("terminal observation", i))
-        if bad:
-            what, env_idx = bad[0]
-            raise ValueError(
-                f"The env returned a non-finite (NaN or inf) {what} in env {env_idx} at step {self.num_timesteps}. "
-                "Nothing of this step was written to the replay buffer. Fix the environment "
-                "(VecCheckNan from stable_baselines3.common.vec_env finds the action that caused it)."
-            )
+        assert self._sequence_state is not None
+        self._sequence_state.executed(buffer_action, dones)
 
     def _setup_learn(
         self,
@@ -724,16 +521,12 @@ class SRL(SAC):
     ) -> tuple[int, BaseCallback]:
         env_reset = reset_num_timesteps or self._last_obs is None
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        if env_reset or self._rollout_state is None:
+        if env_reset or self._sequence_state is None:
             # The env was reset: every env starts with an empty sequence and a zero previous action
-            n_envs, action_dim = self.n_envs, self.actor.action_dim
-            self._rollout_state = (
-                np.zeros((n_envs, self.seq_len, action_dim), dtype=np.float32),
-                np.full(n_envs, self.seq_len, dtype=np.int64),
-                np.zeros((n_envs, action_dim), dtype=np.float32),
-            )
+            n_envs = self.n_envs
+            self._sequence_state = SequenceState.start(n_envs, self.seq_len, self.actor.action_dim)
             self.replay_buffer.start_episodes()
-            self._check_finite(self._last_obs, np.zeros(n_envs), np.zeros(n_envs, dtype=bool), [{}] * n_envs)  # type: ignore[arg-type]
+            check_finite_transition(self._last_obs, np.zeros(n_envs), np.zeros(n_envs, dtype=bool), [{}] * n_envs, 0)  # type: ignore[arg-type]
         return result
 
     def learn(
@@ -745,8 +538,8 @@ class SRL(SAC):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfSRL:
-        try:
-            return super().learn(
+        with close_progress_bars(lambda: getattr(self, "_learn_callback", None)):
+            super().learn(
                 total_timesteps=total_timesteps,
                 callback=callback,
                 log_interval=log_interval,
@@ -754,13 +547,13 @@ class SRL(SAC):
                 reset_num_timesteps=reset_num_timesteps,
                 progress_bar=progress_bar,
             )
-        except BaseException:
-            # SB3 closes its progress bar only when training ends normally; a bar left open is closed by its
-            # __del__ at interpreter exit, too late to import what closing needs (e.g. after Ctrl-C)
-            for bar_callback in _progress_bars(getattr(self, "_learn_callback", None)):
-                if bar_callback.pbar is not None:
-                    bar_callback.pbar.close()
-            raise
+        if self._n_updates == 0:
+            warnings.warn(
+                f"learn() ended at {self.num_timesteps} steps, before learning_starts={self.learning_starts}: no "
+                "gradient step was taken and the model is untrained. Give a larger budget or a smaller learning_starts.",
+                stacklevel=2,
+            )
+        return self
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
         self._learn_callback = super()._init_callback(callback, progress_bar)
@@ -778,9 +571,10 @@ class SRL(SAC):
         **kwargs: Any,
     ) -> SelfSRL:
         """
-        SB3's ``load``, with SRL's overrides in ``kwargs`` checked as the constructor checks them, and a clear error
-        for a file that is not an SRL model. A ``seq_len`` other than the saved one is allowed, with a warning (the
-        GRU rolls any length; training on is a different run); ``termination_model`` cannot change.
+        SB3's ``load``, with SRL's overrides (in ``kwargs`` or ``custom_objects``) checked as the constructor checks
+        them, and a clear error for a file that is not an SRL model. A ``seq_len`` other than the saved one is
+        allowed, with a warning (the GRU rolls any length; training on is a different run); ``termination_model``
+        cannot change.
 
         :param path: path to the file (or a file-like) where to load the agent from
         :param env: the new environment to run the loaded model on (can be None if you only need prediction)
@@ -791,30 +585,16 @@ class SRL(SAC):
         :param kwargs: extra arguments to change the model when loading
         :return: new model instance with loaded parameters
         """
-        check_srl_args(**{name: value for name, value in kwargs.items() if name in _SRL_ARGS or name in _REMOVED_ARGS})
-        saved, custom_objects = _read_saved_model(path, custom_objects)
-        if "seq_len" in kwargs and int(kwargs["seq_len"]) != saved.get("seq_len"):
-            warnings.warn(
-                f"Loading an SRL model trained with seq_len={saved.get('seq_len')} as seq_len={kwargs['seq_len']}: it now "
-                f"plans {kwargs['seq_len']} actions per decision with networks trained for {saved.get('seq_len')}, and "
-                f"training on trains SRL-{kwargs['seq_len']} from these weights (a different run). Leave seq_len "
-                "out to keep the saved one.",
-                stacklevel=2,
-            )
-        # Models saved before the option existed trained the paper's loss, whatever the default is now
-        saved_termination = bool(saved.get("termination_model", False))
-        if "termination_model" in kwargs and bool(kwargs["termination_model"]) != saved_termination:
-            raise ValueError(
-                f"This model was saved with termination_model={saved_termination}; a load override cannot "
-                "switch the termination model on or off (the saved networks differ). Leave it out."
-            )
-        kwargs["termination_model"] = saved_termination
-        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        check_load(path, custom_objects, kwargs)
+        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        # Saved by the versions that had C++ training kernels: it never changed the maths
+        model.__dict__.pop("training_kernels", None)
+        return model
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         """
-        Load a replay buffer saved by an SRL model (a :class:`SequenceReplayBuffer`); any other is refused and the
-        current buffer kept.
+        Load a replay buffer saved by an SRL model of this model's spaces (a :class:`SequenceReplayBuffer`); any other
+        is refused and the current buffer kept.
 
         :param path: Path to the pickled replay buffer
         :param truncate_last_traj: Only for HER buffers, as in SB3
@@ -828,6 +608,13 @@ class SRL(SAC):
                 f"{path} holds a {type(loaded).__name__}, not a SequenceReplayBuffer: SRL's actor needs the previous "
                 "action of every transition, which other buffers do not store. The current buffer is kept; collect new "
                 "data with SRL (or load a buffer saved by an SRL model)."
+            )
+        if (loaded.obs_shape, loaded.action_dim, loaded.n_envs) != (current.obs_shape, current.action_dim, current.n_envs):
+            self.replay_buffer = current
+            raise ValueError(
+                f"{path} holds transitions of observation shape {loaded.obs_shape}, action dimension {loaded.action_dim} "
+                f"and {loaded.n_envs} env(s); this model has {current.obs_shape}, {current.action_dim} and "
+                f"{current.n_envs}. The current buffer is kept; load a buffer saved by a model of this env."
             )
 
     # ------------------------------------------------------------------ save / load

@@ -1,0 +1,194 @@
+"""SRL's checks of its arguments, spaces, transitions and saved files: each bad input gets one clear, early error."""
+
+import io
+import os
+import pathlib
+import warnings
+import zipfile
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.save_util import json_to_data, open_path
+from stable_baselines3.common.type_aliases import GymEnv
+
+from sb3_srl.common.precision import PRECISIONS
+from sb3_srl.common.utils import is_positive_int
+from sb3_srl.srl.policies import SequencePolicy
+
+#: The longest sequence SRL plans per decision: a decision costs seq_len GRU steps, and a training step 2 x seq_len
+MAX_SEQ_LEN = 1024
+
+
+def _is_bool(value: Any) -> bool:
+    return isinstance(value, (bool, np.bool_))
+
+
+# The arguments SRL checks itself (beside the dynamics model's, which DynamicsModelTrainer checks): what each takes
+SRL_ARGS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "seq_len": (lambda v: is_positive_int(v) and v <= MAX_SEQ_LEN, f"an integer in [1, {MAX_SEQ_LEN}]"),
+    "policy_delay": (is_positive_int, "an integer >= 1"),
+    "batch_size": (is_positive_int, "an integer >= 1"),
+    "actor_micro_batch_size": (lambda v: v is None or is_positive_int(v), "None or an integer >= 1"),
+    "backprop_through_model": (_is_bool, "True or False"),
+    "termination_model": (_is_bool, "True or False"),
+    "precision": (lambda v: v in PRECISIONS, f"one of {PRECISIONS}"),
+}
+
+
+def check_srl_args(**kwargs: Any) -> None:
+    """
+    Check SRL's arguments (any subset, by name), as the constructor and :meth:`SRL.load` take them.
+
+    :param kwargs: any of the arguments in ``SRL_ARGS``, by name; other names are ignored
+    :raises ValueError: naming the argument, what it got and what it takes
+    """
+    for name, value in kwargs.items():
+        if name in SRL_ARGS:
+            valid, takes = SRL_ARGS[name]
+            if not valid(value):
+                raise ValueError(f"`{name}` must be {takes}, got {value!r}.")
+
+
+#: The package extra that installs what a family of Gymnasium envs needs, by the word its error names
+_ENV_EXTRAS = {"box2d": "box2d", "mujoco": "mujoco"}
+
+
+def make_env_or_explain(env: GymEnv | str, verbose: int = 0) -> GymEnv:
+    """
+    :param env: An env, or the Gymnasium id of one
+    :param verbose: SB3's verbosity
+    :return: SB3's ``maybe_make_env(env)``
+    :raises ImportError: where the env's physics engine is not installed, with the command that installs it
+    :raises ValueError: for an env id Gymnasium does not know
+    """
+    try:
+        return maybe_make_env(env, verbose)
+    except gym.error.DependencyNotInstalled as error:
+        extra = next((extra for word, extra in _ENV_EXTRAS.items() if word in str(error).lower()), None)
+        fix = f'pip install "sb3-srl[{extra}]"' if extra else "install the package the message names"
+        raise ImportError(f"{env!r} needs a physics engine that is not installed ({error}). Install it: {fix}.") from error
+    except gym.error.Error as error:
+        # NameNotFound, VersionNotFound, ...: Gymnasium's message already suggests the ids it knows
+        raise ValueError(f"Cannot make the env {env!r}: {error}") from error
+
+
+def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
+    """
+    Raise a clear error for spaces SRL does not support.
+
+    :param observation_space: Observation space of the env
+    :param action_space: Action space of the env
+    """
+    if not isinstance(action_space, spaces.Box):
+        raise TypeError(
+            f"SRL needs a continuous (Box) action space, got {action_space}. "
+            "For discrete actions use a discrete-action algorithm such as DQN or PPO."
+        )
+    if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
+        raise ValueError(
+            f"SRL needs a bounded action space (it squashes actions with tanh into [low, high]), got {action_space}. "
+            "Give the env finite action bounds, e.g. with gymnasium.wrappers.ClipAction or RescaleAction."
+        )
+    dims = np.flatnonzero(action_space.high.ravel() <= action_space.low.ravel()).tolist()
+    if dims:
+        raise ValueError(
+            f"SRL needs every action dimension to have low < high (it scales actions into [low, high]); dimension(s) "
+            f"{dims} of {action_space} have none. Remove the dimension from the action space, or give it a range."
+        )
+    if isinstance(observation_space, spaces.Dict):
+        raise TypeError(
+            "SRL does not support Dict observation spaces yet (its dynamics model predicts a flat state). "
+            "Flatten them with gymnasium.wrappers.FlattenObservation."
+        )
+    if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1 or is_image_space(observation_space):
+        raise TypeError(
+            f"SRL supports flat (1-d) Box observations only, got {observation_space}; image observations are not "
+            "supported yet. Use a flat state vector or flatten the observation (gymnasium.wrappers.FlattenObservation)."
+        )
+
+
+def check_finite_transition(
+    new_obs: np.ndarray, reward: np.ndarray, dones: np.ndarray, infos: list[dict[str, Any]], step: int
+) -> None:
+    """
+    :param new_obs: The env's observations after a step, shape (n_envs, ...)
+    :param reward: Its rewards, shape (n_envs,)
+    :param dones: Its episode ends, shape (n_envs,)
+    :param infos: Its infos (the terminal observations of the envs that ended)
+    :param step: The model's ``num_timesteps``, for the message
+    :raises ValueError: naming the first non-finite value and the env, before anything of the step is stored
+    """
+    bad = [("reward", i) for i in np.flatnonzero(~np.isfinite(reward))]
+    bad += [("observation", i) for i in np.flatnonzero(~np.isfinite(new_obs.reshape(len(reward), -1)).all(axis=1))]
+    for i in np.flatnonzero(dones):
+        terminal = infos[i].get("terminal_observation")
+        if terminal is not None and not np.all(np.isfinite(terminal)):
+            bad.append(("terminal observation", i))
+    if bad:
+        what, env_idx = bad[0]
+        raise ValueError(
+            f"The env returned a non-finite (NaN or inf) {what} in env {env_idx} at step {step}. "
+            "Nothing of this step was written to the replay buffer. Fix the environment "
+            "(VecCheckNan from stable_baselines3.common.vec_env finds the action that caused it)."
+        )
+
+
+def check_load(
+    path: str | pathlib.Path | io.BufferedIOBase, custom_objects: dict[str, Any] | None, kwargs: dict[str, Any]
+) -> None:
+    """
+    What :meth:`SRL.load` checks before SB3 loads the file: the file is an SRL model, and the overrides (``kwargs``
+    and ``custom_objects``) are valid SRL arguments; it reads the attributes and the members' names, not the weights.
+
+    :param path: The saved model (``.zip`` added where missing, as SB3 does), or a file-like, left at its start
+    :param custom_objects: Replacements for saved attributes, as for SB3's ``load``
+    :param kwargs: The load-time overrides
+    :raises ValueError: for a bad override, a file that is not a zip, a model of another algorithm, one whose dynamics
+        model is missing, or an override that switches the termination model; each message says what to do
+    """
+    overrides = {**(custom_objects or {}), **kwargs}
+    check_srl_args(**overrides)
+    file = open_path(path, "r", suffix="zip")
+    try:
+        with zipfile.ZipFile(file) as archive:
+            members = {os.path.splitext(name)[0] for name in archive.namelist()}
+            data = json_to_data(archive.read("data").decode(), custom_objects) if "data" in members else {}
+    except zipfile.BadZipFile as error:
+        raise ValueError(f"{path} is not a saved model (not a zip file, or corrupt).") from error
+    finally:
+        if isinstance(path, (str, pathlib.Path)):
+            file.close()
+        else:
+            path.seek(0)
+    policy_class = data.get("policy_class")
+    if not (isinstance(policy_class, type) and issubclass(policy_class, SequencePolicy)):
+        name = getattr(policy_class, "__name__", repr(policy_class))
+        raise ValueError(
+            f"{path} is not an SRL model: its policy is {name} (a SAC model has SACPolicy). Load it with its own class "
+            "(e.g. stable_baselines3.SAC.load); sb3_srl's FAS and export CLIs take a SAC model as sac:PATH."
+        )
+    missing = [name for name in ("dynamics_trainer.dynamics", "dynamics_trainer.dynamics_target") if name not in members]
+    if missing:
+        raise ValueError(
+            f"{path} has SRL's policy but not its dynamics model ({', '.join(missing)} missing): the file was not "
+            "written by SRL.save, or it was cut short. Save the model again with SRL.save."
+        )
+    saved_termination = data.get("termination_model")
+    if "termination_model" in overrides and bool(overrides["termination_model"]) != saved_termination:
+        raise ValueError(
+            f"This model was saved with termination_model={saved_termination}; a load override cannot switch the "
+            "termination model on or off (the saved networks differ). Leave it out."
+        )
+    if "seq_len" in overrides and int(overrides["seq_len"]) != data.get("seq_len"):
+        warnings.warn(
+            f"Loading an SRL model trained with seq_len={data.get('seq_len')} as seq_len={overrides['seq_len']}: it now "
+            f"plans {overrides['seq_len']} actions per decision with networks trained for {data.get('seq_len')}, and "
+            f"training on trains SRL-{overrides['seq_len']} from these weights (a different run). Leave seq_len out to "
+            "keep the saved one.",
+            stacklevel=3,
+        )
