@@ -125,7 +125,7 @@ def test_bad_input(model, tmp_path, capsys):
     for argv, message in [
         ([str(tmp_path / "sac.zip")], "is not an SRL model"),
         ([str(tmp_path / "junk.zip")], "is not a saved model"),
-        ([str(tmp_path / "sac.zip"), "--n-actions", "0"], "--n-actions must be >= 1"),
+        ([str(tmp_path / "sac.zip"), "--n-actions", "0"], "`n_actions` must be an integer >= 1"),
     ]:
         assert export_main([*argv, "--out", str(tmp_path / "x.onnx")]) == 2
         assert message in capsys.readouterr().err
@@ -155,6 +155,33 @@ def test_bad_input(model, tmp_path, capsys):
     # A folder as the output: said, before anything is written
     assert export_main([str(tmp_path / "srl.zip"), "--out", str(tmp_path)]) == 2
     assert "is a folder: give the file to write" in capsys.readouterr().err
+    (tmp_path / "junk.pkl").write_bytes(b"junk")
+    srl, onnx = str(tmp_path / "srl.zip"), str(tmp_path / "a.onnx")
+    for argv, message in [
+        ([srl, "--out", "/proc/a.onnx"], "cannot be written"),
+        (
+            [srl, "--out", str(tmp_path / "a.onnx"), "--vecnormalize", str(tmp_path / "missing.pkl")],
+            "Cannot read the VecNormalize",
+        ),
+        (
+            [srl, "--out", str(tmp_path / "a.onnx"), "--vecnormalize", str(tmp_path / "junk.pkl")],
+            "is not a saved VecNormalize",
+        ),
+        ([srl, "--out", str(tmp_path / "actor.txt"), "--format", "onnx"], "An ONNX graph goes to a .onnx file"),
+        ([srl, "--out", onnx, "--format", "torchscript"], "names an ONNX file"),
+    ]:
+        assert export_main(argv) == 2, argv
+        assert message in capsys.readouterr().err, message
+    # K out of range is refused before the long trace is announced
+    assert export_main([srl, "--out", str(tmp_path / "x.onnx"), "--n-actions", "5000"]) == 2
+    assert "Tracing" not in capsys.readouterr().out
+    # The one-step graphs are not the sequence graph the runner takes
+    export_actor(model, str(tmp_path / "steps.onnx"), steps=True)
+    with pytest.raises(ValueError, match=r"is a one-step graph \(its outputs are \['action', 'hidden'\]"):
+        OnnxSequenceActor(str(tmp_path / "steps_first.onnx"))
+    # Without --format, the file name decides: .pt is TorchScript
+    assert export_main([srl, "--out", str(tmp_path / "actor.pt")]) == 0
+    assert (tmp_path / "actor.pt").read_bytes()[:2] == b"PK"  # TorchScript's zip, not an ONNX protobuf
 
 
 def test_import_sb3_srl_does_not_import_the_exporters():

@@ -5,6 +5,7 @@ import json
 import math
 import os
 import shutil
+import warnings
 
 import numpy as np
 import pytest
@@ -30,31 +31,53 @@ def test_worked_example():
 
 
 def test_fas_by_hand_with_offset():
-    asls = [1, 2, 4, 6]
-    returns = [-150.0, -300.0, -600.0, -900.0]
-    # Pendulum: offset 1550, max 1350; trapezoids of widths 1, 2, 2
-    shifted = [1400.0, 1250.0, 950.0, 650.0]
-    area = 1 * (1400 + 1250) / 2 + 2 * (1250 + 950) / 2 + 2 * (950 + 650) / 2
-    assert area == sum(w * (a + b) / 2 for w, a, b in zip([1, 2, 2], shifted, shifted[1:]))
-    assert fas(returns, asls, env_id="Pendulum-v1") == pytest.approx(area / (1350 * 30))
+    asls = [1, 2, 4, 6, 30]
+    returns = [-150.0, -300.0, -600.0, -900.0, -1500.0]
+    # Pendulum: offset 1550, max 1350; trapezoids of widths 1, 2, 2, 24
+    shifted = [1400.0, 1250.0, 950.0, 650.0, 50.0]
+    area = 1 * (1400 + 1250) / 2 + 2 * (1250 + 950) / 2 + 2 * (950 + 650) / 2 + 24 * (650 + 50) / 2
+    assert area == sum(w * (a + b) / 2 for w, a, b in zip([1, 2, 2, 24], shifted, shifted[1:]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # ASLs that span 1..30: the paper's scale, no warning
+        assert fas(returns, asls, env_id="Pendulum-v1") == pytest.approx(area / (1350 * 30))
 
 
 def test_fas_by_hand_without_offset_and_custom_constants():
-    asls = [1, 2, 10]
+    asls = [1, 2, 30]
     returns = [3000.0, 1500.0, 200.0]
-    area = 1 * (3000 + 1500) / 2 + 8 * (1500 + 200) / 2
+    area = 1 * (3000 + 1500) / 2 + 28 * (1500 + 200) / 2
     assert fas(returns, asls, env_id="Hopper-v5") == pytest.approx(area / (3600 * 30))
     assert fas(returns, asls, env_id="Hopper-v5", max_reward=1000) == pytest.approx(area / (1000 * 30))
     # Reacher's offset of +65
-    assert fas([-5.0, -10.0], [1, 2], env_id="Reacher-v5") == pytest.approx(1 * (60 + 55) / 2 / (60 * 30))
-    assert fas([10.0, 20.0], [1, 3], offset=5.0, max_reward=100.0) == pytest.approx(2 * (15 + 25) / 2 / 3000)
-    assert fas([-100.0], [4], env_id="Pendulum-v1") == pytest.approx(1450 / 1350)
+    assert fas([-5.0, -30.0], [1, 30], env_id="Reacher-v5") == pytest.approx(29 * (60 + 35) / 2 / (60 * 30))
+
+
+def test_fas_over_fewer_asls_is_normalised_by_their_span_and_says_so():
+    """One rule: the area divided by max_reward x (last - first + 1), which is 30 on the paper's ASLs."""
+    with pytest.warns(UserWarning, match=r"FAS over ASLs \[1, 3\] is normalised by their own span \(3 steps\).*not the paper"):
+        assert fas([10.0, 20.0], [1, 3], offset=5.0, max_reward=100.0) == pytest.approx(2 * (15 + 25) / 2 / 300)
+    # A policy that scores its best at every ASL gets the same best on any span: (span - 1) / span
+    with pytest.warns(UserWarning):
+        assert fas([1350 - 1550] * 3, [1, 4, 8], env_id="Pendulum-v1") == pytest.approx(7 / 8)
+    assert fas([1350 - 1550] * 16, env_id="Pendulum-v1") == pytest.approx(29 / 30)
+    # Never above the best possible: a single ASL has no area and is refused
+    with pytest.raises(ValueError, match="at least two action-sequence lengths"):
+        fas([-100.0], [1], env_id="Pendulum-v1")
+
+
+@pytest.mark.parametrize(
+    "offset, max_reward", [(float("nan"), 100.0), (float("inf"), 100.0), (0.0, float("nan")), (0.0, float("inf"))]
+)
+def test_non_finite_fas_constants_are_refused(offset, max_reward):
+    with pytest.raises(ValueError, match="must be a finite number"):
+        fas([1.0, 2.0], [1, 30], offset=offset, max_reward=max_reward)
 
 
 @pytest.mark.parametrize(
     "asls, match",
     [
-        ([], "empty"),
+        ([], "at least two"),
+        ([1], "at least two"),
         ([1, 4, 2], "strictly increasing"),
         ([1, 1, 2], "strictly increasing"),
         ([0, 1], "positive integers"),
@@ -107,8 +130,8 @@ def test_evaluate_fas_sac_repeats_actions(sac_model):
     mean, _ = evaluate_policy(sac_model, make_vec_env("Pendulum-v1", n_envs=1, seed=5), n_eval_episodes=1)
     assert result.decisions_per_episode == [200, 25]
     assert np.isfinite(result.fas)
-    single = evaluate_fas(sac_model, "Pendulum-v1", asls=(1,), n_eval_episodes=1, seed=5)
-    assert single.mean_returns[0] == pytest.approx(mean, rel=1e-4)
+    first = evaluate_fas(sac_model, "Pendulum-v1", asls=(1, 2), n_eval_episodes=1, seed=5)
+    assert first.mean_returns[0] == pytest.approx(mean, rel=1e-4)
 
 
 def test_evaluate_fas_bad_input(srl_model):
@@ -136,6 +159,14 @@ def test_callback_in_training(tmp_path):
     assert SRL.load(tmp_path / "best_fas_model.zip").seq_len == 4
 
 
+def test_a_callback_that_never_evaluated_says_so(tmp_path):
+    callback = FASEvalCallback("Pendulum-v1", eval_freq=5000, n_eval_episodes=1, save_path=str(tmp_path), verbose=0)
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=50, batch_size=16, **SMALL)
+    with pytest.warns(UserWarning, match=r"never evaluated: training ended after 100 steps, fewer than eval_freq=5000"):
+        model.learn(100, callback=callback)
+    assert not (tmp_path / "best_fas_model.zip").exists()
+
+
 def test_callback_from_kwargs_only(tmp_path):
     from stable_baselines3.common.logger import configure
 
@@ -160,7 +191,7 @@ def test_callback_bad_input():
         FASEvalCallback(eval_freq=0)
     with pytest.raises(ValueError, match="No FAS constants"):
         FASEvalCallback(env_id="MountainCarContinuous-v0")
-    with pytest.raises(ValueError, match="empty"):
+    with pytest.raises(ValueError, match="at least two"):
         FASEvalCallback(asls=[])
 
 
@@ -226,6 +257,13 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
         ([str(path), "--env", "Pendulum-v1", "--asls", "1", "1000"], "FAS is defined on ASLs 1..30"),
         ([str(path), str(path), "--env", "Pendulum-v1", "--labels", "onlyone"], "Got 1 labels for 2 models"),
         ([str(tmp_path / "sac.zip"), "--env", "Pendulum-v1"], "not an SRL model: its policy is SACPolicy"),
+        (
+            [f"sac:{path}", "--env", "Pendulum-v1"],
+            f"is an SRL model (its policy is SequencePolicy): evaluate it as srl:{path}",
+        ),
+        ([f"chunked:{tmp_path / 'sac.zip'}", "--env", "Pendulum-v1"], "so it is a plain SAC model: evaluate it as sac:"),
+        ([str(path), "--env", "Pendulum-v1", "--max-reward", "nan"], "`max_reward` must be a finite number"),
+        ([str(path), "--env", "Pendulum-v1", "--offset", "inf"], "`offset` must be a finite number"),
     ]
     SAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8])).save(tmp_path / "sac.zip")
     for argv, message in cases:

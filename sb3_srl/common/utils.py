@@ -2,6 +2,8 @@
 
 import argparse
 import os
+import signal
+import threading
 from typing import Any
 
 import numpy as np
@@ -37,6 +39,15 @@ def check_finite_input(name: str, value: Any) -> None:
             f"`{name}` holds NaN or inf values: {np.array2string(array, threshold=20)}. "
             "Check the env or the observation pipeline."
         )
+
+
+def sigterm_as_interrupt() -> None:
+    """
+    Make SIGTERM what Ctrl-C is (a ``KeyboardInterrupt``), so that a CLI stopped by a scheduler or ``timeout`` keeps
+    what it did as it does for Ctrl-C. Python can set handlers only in the main thread; elsewhere this does nothing.
+    """
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
 
 
 def _int_arg(text: str, minimum: int) -> int:

@@ -6,8 +6,10 @@ The graph maps ``(observation, prev_action)`` to the decision's K actions in env
 ``--steps`` also writes the one-step graphs ``*_first`` and ``*_next`` for a controller that emits one
 action per tick from the GRU state. Examples::
 
-    python -m sb3_srl.export srl_pendulum.zip --out actor.onnx
-    python -m sb3_srl.export srl_pendulum.zip --out actor.pt --format torchscript --n-actions 30
+    python -m sb3_srl --save srl.zip && python -m sb3_srl.export srl.zip --out actor.onnx
+    python -m sb3_srl.export srl.zip --out actor.pt --n-actions 30   # TorchScript, from the file name
+
+K is at most 1024 (the graph holds one GRU step per action).
 """
 
 import argparse
@@ -23,16 +25,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("model", help="a saved SRL model (.zip)")
     parser.add_argument("--out", required=True, help="output file (actor.onnx, or actor.pt for TorchScript)")
     parser.add_argument("--n-actions", type=int, default=None, help="K, actions per call (default: the model's seq_len)")
-    parser.add_argument("--format", choices=["onnx", "torchscript"], default="onnx")
+    parser.add_argument(
+        "--format",
+        choices=["onnx", "torchscript"],
+        default=None,
+        help="default: from --out's name, onnx for .onnx and torchscript for any other",
+    )
     parser.add_argument("--steps", action="store_true", help="also write the one-step graphs *_first and *_next")
     parser.add_argument("--vecnormalize", default=None, help="VecNormalize pickle the model was trained with, to bake in")
     args = parser.parse_args(argv)
     from sb3_srl import SRL
     from sb3_srl.export import export_actor
+    from sb3_srl.export.exporter import check_export_args
 
+    fmt = args.format or ("onnx" if os.path.splitext(args.out)[1].lower() == ".onnx" else "torchscript")
     try:
-        if args.n_actions is not None and args.n_actions < 1:
-            raise ValueError(f"--n-actions must be >= 1, got {args.n_actions}.")
+        # The output and K first: nothing is loaded or traced for a command that cannot succeed
+        check_export_args(args.out, args.n_actions, fmt, seq_len=1)
         if not os.path.isfile(args.model) or not zipfile.is_zipfile(args.model):
             raise ValueError(f"{args.model} is not a saved model (.zip).")
         beside = [
@@ -54,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         n_actions = model.seq_len if args.n_actions is None else args.n_actions
         if n_actions >= 100:
             print(f"Tracing the {n_actions}-action graph (one GRU step per action; this can take a while)...", flush=True)
-        written = export_actor(model, args.out, args.n_actions, args.format, args.vecnormalize, args.steps)
+        written = export_actor(model, args.out, args.n_actions, fmt, args.vecnormalize, args.steps)
     except (ValueError, TypeError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from sb3_srl.common.utils import check_positive_int
+from sb3_srl.common.utils import check_positive_int, check_writable_folder
 from sb3_srl.export.graphs import FirstStepGraph, NextStepGraph, SequenceGraph, _ActorGraph
 from sb3_srl.srl.checks import MAX_SEQ_LEN
 
@@ -26,8 +26,16 @@ def _vec_normalize_stats(vec_normalize: Any) -> dict[str, Any]:
     if vec_normalize is None:
         return {}
     if isinstance(vec_normalize, (str, pathlib.Path)):
-        with open(vec_normalize, "rb") as f:
-            vec_normalize = pickle.load(f)
+        path = vec_normalize
+        try:
+            with open(path, "rb") as f:
+                vec_normalize = pickle.load(f)
+        except OSError as error:
+            raise ValueError(f"Cannot read the VecNormalize file {str(path)!r} ({error.strerror}).") from None
+        except Exception as error:  # unpickling raises whatever the bytes make it raise
+            raise ValueError(
+                f"{str(path)!r} is not a saved VecNormalize (VecNormalize.save writes one): {type(error).__name__}: {error}"
+            ) from None
     if not hasattr(vec_normalize, "obs_rms"):
         raise TypeError(
             f"`vec_normalize` must be a VecNormalize or the path of its saved pickle, got {type(vec_normalize).__name__}."
@@ -40,6 +48,37 @@ def _vec_normalize_stats(vec_normalize: Any) -> dict[str, Any]:
         clip_obs=vec_normalize.clip_obs,
         epsilon=vec_normalize.epsilon,
     )
+
+
+def check_export_args(path: str, n_actions: int | None, fmt: str, seq_len: int) -> int:
+    """
+    The checks of :func:`export_actor`'s arguments, before anything is traced or written.
+
+    :param path: The output file
+    :param n_actions: K, or None for ``seq_len``
+    :param fmt: ``"onnx"`` or ``"torchscript"``
+    :param seq_len: The model's seq_len
+    :return: K
+    :raises ValueError: for an unknown format, a file name of the other format, a K out of range, or a folder that
+        cannot be written
+    """
+    if fmt not in FORMATS:
+        raise ValueError(f"Unknown format {fmt!r}: use one of {FORMATS}.")
+    is_onnx = os.path.splitext(path)[1].lower() == ".onnx"
+    if fmt == "onnx" and not is_onnx:
+        raise ValueError(f"An ONNX graph goes to a .onnx file, got {path!r}: name it so, or export as torchscript.")
+    if fmt == "torchscript" and is_onnx:
+        raise ValueError(f"{path!r} names an ONNX file, but the format is torchscript: name it .pt, or export as onnx.")
+    n_actions = seq_len if n_actions is None else check_positive_int("n_actions", n_actions)
+    if n_actions > MAX_SEQ_LEN:
+        raise ValueError(
+            f"`n_actions` must be at most {MAX_SEQ_LEN} (the graph holds one GRU step per action), got {n_actions}."
+        )
+    if os.path.isdir(path):
+        example = os.path.join(path, "actor.onnx" if fmt == "onnx" else "actor.pt")
+        raise ValueError(f"{path} is a folder: give the file to write, e.g. {example}.")
+    check_writable_folder(os.path.dirname(os.path.abspath(path)), "the output")
+    return n_actions
 
 
 def _check_model(model: Any) -> None:
@@ -66,10 +105,6 @@ def _write(
     metadata: dict[str, Any],
 ) -> str:
     graph.eval()
-    if os.path.isdir(path):
-        example = os.path.join(path, "actor.onnx" if fmt == "onnx" else "actor.pt")
-        raise ValueError(f"{path} is a folder: give the file to write, e.g. {example}.")
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     if fmt == "torchscript":
         module = th.jit.trace(graph, inputs)
         th.jit.save(module, path, _extra_files={"sb3_srl.json": json.dumps(metadata)})
@@ -116,13 +151,7 @@ def export_actor(
     :return: The files written
     """
     _check_model(model)
-    if fmt not in FORMATS:
-        raise ValueError(f"Unknown format {fmt!r}: use one of {FORMATS}.")
-    n_actions = model.seq_len if n_actions is None else check_positive_int("n_actions", n_actions)
-    if n_actions > MAX_SEQ_LEN:
-        raise ValueError(
-            f"`n_actions` must be at most {MAX_SEQ_LEN} (the graph holds one GRU step per action), got {n_actions}."
-        )
+    n_actions = check_export_args(path, n_actions, fmt, model.seq_len)
     # For inference: outputs that carry no autograd graph (TorchScript's would otherwise require grad)
     actor = copy.deepcopy(model.policy.actor).cpu().float().requires_grad_(False)
     stats = _vec_normalize_stats(vec_normalize)

@@ -27,6 +27,12 @@ class OnnxSequenceActor:
         meta = {key: json.loads(value) for key, value in self.session.get_modelmeta().custom_metadata_map.items()}
         if "obs_dim" not in meta:
             raise ValueError(f"{path} was not written by sb3_srl.export (it carries no sb3_srl metadata).")
+        outputs = [output.name for output in self.session.get_outputs()]
+        if outputs != ["actions"]:
+            raise ValueError(
+                f"{path} is a one-step graph (its outputs are {outputs}, written by --steps as *_first and *_next): "
+                "OnnxSequenceActor runs the sequence graph, the file --out named."
+            )
         self.n_actions: int = meta["n_actions"]
         self.obs_dim: int = meta["obs_dim"]
         self.action_shape: tuple[int, ...] = tuple(meta["action_shape"])

@@ -4,7 +4,8 @@ a table, write JSON and CSV, and plot performance against ASL with the Frequency
 
 Examples::
 
-    python -m sb3_srl.fas srl_pendulum.zip sac:sac_pendulum.zip --env Pendulum-v1
+    python -m sb3_srl --save srl.zip && python -m sb3_srl.fas srl.zip --env Pendulum-v1
+    python -m sb3_srl.fas srl.zip sac:sac.zip --env Pendulum-v1 --labels SRL-4 SAC
     python -m sb3_srl.fas logs/ --algo srl --env Pendulum-v1 --stochastic
 """
 
@@ -13,6 +14,7 @@ import csv
 import glob
 import json
 import os
+import re
 import sys
 import zipfile
 from dataclasses import dataclass
@@ -21,7 +23,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from sb3_srl.common.utils import check_writable_folder, positive_int_arg
+from sb3_srl.common.utils import check_writable_folder, non_negative_int_arg, positive_int_arg, sigterm_as_interrupt
 from sb3_srl.fas.evaluation import evaluate_fas, make_eval_env, run_episodes
 from sb3_srl.fas.plotting import Curve, plot_fas_curves
 from sb3_srl.fas.score import DEFAULT_ASLS, FAS_CONSTANTS, check_asls, fas_constants
@@ -144,10 +146,15 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> Any:
     cls = algorithm_classes()[WRAPPED.get(spec.algo, spec.algo)]
     if not zipfile.is_zipfile(spec.path):
         raise ValueError(f"{spec.path} is not a saved SB3 model (not a zip file, or corrupt).")
+    saved_policy = saved_policy_name(spec.path)
+    if cls.__name__ != "SRL" and saved_policy is not None and saved_policy.endswith("SequencePolicy"):
+        raise ValueError(f"{spec.path} is an SRL model (its policy is SequencePolicy): use srl:{spec.path}.")
     try:
         model = cls.load(spec.path, device=device)
     except Exception as error:
-        raise ValueError(f"Could not load {spec.path} as a {spec.algo} model: {error}") from error
+        raise ValueError(
+            f"Could not load {spec.path} as a {spec.algo} model (its policy is {saved_policy or 'unknown'}): {error}"
+        ) from error
     if spec.algo == "planning":
         return OnlinePlanningPolicy(model)
     if spec.algo == "chunked":
@@ -157,8 +164,31 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> Any:
         action_space = env.action_space
         env.close()
         assert isinstance(action_space, gym.spaces.Box), "chunked SAC acts in a Box action space"
+        if model.action_space.shape == action_space.shape:
+            raise ValueError(
+                f"chunked:{spec.path} takes a chunked-SAC model, whose action is a chunk of several of {env_id}'s actions; "
+                f"this model's action space is {env_id}'s own, so it is a plain SAC model: evaluate it as sac:{spec.path}."
+            )
         return ChunkedPolicy(model, action_space)
     return model
+
+
+def saved_policy_name(path: str) -> str | None:
+    """:return: The class name of the policy a saved SB3 model holds, read from its ``data`` (None where unreadable)"""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            policy = json.loads(archive.read("data")).get("policy_class", {})
+    except (KeyError, OSError, ValueError, zipfile.BadZipFile):
+        return None
+    # SB3 writes a class's members as text; its constructor's reads "<function SequencePolicy.__init__ at ...>"
+    match = re.match(r"<function (\w+)\.__init__", str(policy.get("__init__", "")))
+    return match.group(1) if match else None
+    # SB3 writes a class as {":type:": "<class 'abc.ABCMeta'>", "__module__": ..., ...}; its name is in the repr
+    text = policy.get(":serialized:") and policy.get("__module__") and str(policy)
+    for word in ("SequencePolicy", "SACPolicy", "TD3Policy", "ActorCriticPolicy", "TQCPolicy", "CrossQPolicy"):
+        if text and word in text:
+            return word
+    return None
 
 
 def plot(results: list[dict[str, Any]], env_id: str, path: str) -> None:
@@ -233,7 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--n-eval-episodes", type=positive_int_arg, default=10, help="episodes per ASL (default: 10)")
     parser.add_argument("--n-envs", type=positive_int_arg, default=1, help="parallel eval envs (default: 1)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the eval envs (default: 0)")
+    parser.add_argument("--seed", type=non_negative_int_arg, default=0, help="seed of the eval envs (default: 0)")
     parser.add_argument(
         "--stochastic",
         action="store_true",
@@ -241,7 +271,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--offset", type=float, default=None, help="FAS offset (default: the env's known constant)")
     parser.add_argument("--max-reward", type=float, default=None, help="FAS normaliser (default: the env's known constant)")
-    parser.add_argument("--out", default="fas_results", help="output folder for results.json, results.csv, fas.png")
+    parser.add_argument(
+        "--out", default="fas_results", help="output folder for results.json, results.csv, fas.png (default: fas_results)"
+    )
     parser.add_argument("--device", default="cpu", help="torch device for the models (default: cpu)")
     parser.add_argument("--no-plot", action="store_true", help="skip the PNG plot")
     parser.epilog = "Known FAS constants (offset, max_reward): " + ", ".join(f"{k} {v}" for k, v in FAS_CONSTANTS.items())
@@ -252,6 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from tqdm.auto import tqdm
 
+    sigterm_as_interrupt()
     try:
         check_env_id(args.env)
         asls = check_asls(args.asls)

@@ -1,6 +1,7 @@
 """FASEvalCallback: periodic FAS evaluation during training."""
 
 import os
+import warnings
 from collections.abc import Callable, Sequence
 
 import gymnasium as gym
@@ -158,3 +159,12 @@ class FASEvalCallback(EventCallback):
                 continue_training = self.callback.on_step()
         self.logger.dump(self.num_timesteps)
         return continue_training
+
+    def _on_training_end(self) -> None:
+        if not self.evaluations_fas:
+            warnings.warn(
+                f"FASEvalCallback never evaluated: training ended after {self.num_timesteps - self._last_eval_timesteps} "
+                f"steps, fewer than eval_freq={self.eval_freq}, so no FAS was measured and no best_fas_model.zip was "
+                "written. Give a smaller eval_freq or a larger budget.",
+                stacklevel=2,
+            )

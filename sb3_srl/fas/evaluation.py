@@ -159,6 +159,7 @@ def evaluate_fas(
     """
     asls = check_asls(asls)
     check_positive_int("n_eval_episodes", n_eval_episodes)
+    check_positive_int("n_envs", n_envs)
     if env_id is None and isinstance(env, str):
         env_id = env
     if env_id is not None:

@@ -1,6 +1,8 @@
 """The Frequency-Averaged Score itself: its constants, the ASL list and the trapezoid."""
 
 import itertools
+import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -11,7 +13,8 @@ from sb3_srl.common.utils import is_positive_int
 
 #: 1 and the even numbers to 30
 DEFAULT_ASLS: tuple[int, ...] = (1, *range(2, 31, 2))
-#: The FAS divisor uses 30 although the ASL span is 29 (so the best possible FAS is 29/30)
+#: The paper's FAS divides by 30 although its ASLs span 29 steps (so the best possible FAS is 29/30); other ASL
+#: lists are divided by their own span counted the same way, last - first + 1
 FAS_SPAN = 30
 
 #: (offset, max_reward) per env, the paper's constants on current Gymnasium ids
@@ -33,12 +36,15 @@ FAS_CONSTANTS: dict[str, tuple[float, float]] = {
 def check_asls(asls: Sequence[int]) -> tuple[int, ...]:
     """
     :param asls: Action-sequence lengths
-    :return: The ASLs as a tuple of ints, after checking they are non-empty, positive integers, strictly increasing
-        and at most ``FAS_SPAN`` (the score is defined on ASLs 1..30: beyond, it would exceed its scale)
+    :return: The ASLs as a tuple of ints, after checking there are at least two (FAS is an area), positive integers,
+        strictly increasing and at most ``FAS_SPAN`` (the score is defined on ASLs 1..30)
     """
     values = tuple(asls)
-    if len(values) == 0:
-        raise ValueError("The ASL list is empty: give at least one action-sequence length, e.g. (1, 2, 4, ..., 30).")
+    if len(values) < 2:
+        raise ValueError(
+            f"FAS is the area under the return-vs-ASL curve: give at least two action-sequence lengths, got {list(values)} "
+            "(the paper's: 1, 2, 4, ..., 30). For the return at one ASL, use sb3_srl.fas.run_episodes."
+        )
     for k in values:
         if not is_positive_int(k):
             raise ValueError(f"ASLs must be positive integers, got {k!r} in {list(values)}.")
@@ -74,8 +80,10 @@ def fas_constants(
             )
         offset = known[0] if offset is None else offset
         max_reward = known[1] if max_reward is None else max_reward
-    if max_reward <= 0:
-        raise ValueError(f"`max_reward` must be > 0, got {max_reward}.")
+    if not math.isfinite(offset):
+        raise ValueError(f"`offset` must be a finite number, got {offset}.")
+    if not (math.isfinite(max_reward) and max_reward > 0):
+        raise ValueError(f"`max_reward` must be a finite number > 0, got {max_reward}.")
     return float(offset), float(max_reward)
 
 
@@ -87,10 +95,13 @@ def fas(
     max_reward: float | None = None,
 ) -> float:
     """
-    Frequency-Averaged Score: trapezoid(mean_return(k) + offset, x = k) / (max_reward * 30).
+    Frequency-Averaged Score: trapezoid(mean_return(k) + offset, x = k) / (max_reward * span), with span = last ASL -
+    first ASL + 1: 30 on the paper's ASLs 1..30, which makes this the paper's FAS (best possible 29/30). On a list
+    that spans less (e.g. ``(1, 4, 8)``, for a cheaper evaluation) it is the same average over that span, which is
+    not the paper's FAS and not comparable to it: a warning says so.
 
     :param mean_returns: Mean undiscounted return at each ASL
-    :param asls: The ASLs, same length as ``mean_returns``
+    :param asls: The ASLs (at least two), same length as ``mean_returns``
     :param env_id: Env id, for the paper's constants (see :data:`FAS_CONSTANTS`)
     :param offset: Offset added to the returns (overrides the env's)
     :param max_reward: Normaliser (overrides the env's)
@@ -101,10 +112,14 @@ def fas(
     if returns.shape != (len(asls),):
         raise ValueError(f"Got {returns.size} mean returns for {len(asls)} ASLs.")
     offset, max_reward = fas_constants(env_id, offset, max_reward)
-    if len(asls) == 1:
-        # No area to integrate: the normalised score at that ASL, on the same scale
-        return float((returns[0] + offset) / max_reward)
-    return float(np.trapezoid(returns + offset, x=np.asarray(asls, dtype=np.float64)) / (max_reward * FAS_SPAN))
+    span = asls[-1] - asls[0] + 1
+    if span != FAS_SPAN:
+        warnings.warn(
+            f"FAS over ASLs {list(asls)} is normalised by their own span ({span} steps), not the paper's 1..{FAS_SPAN}: "
+            "it is not the paper's FAS; compare it only with FAS over the same ASLs.",
+            stacklevel=2,
+        )
+    return float(np.trapezoid(returns + offset, x=np.asarray(asls, dtype=np.float64)) / (max_reward * span))
 
 
 @dataclass
