@@ -259,7 +259,7 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
         ([str(tmp_path / "sac.zip"), "--env", "Pendulum-v1"], "not an SRL model: its policy is SACPolicy"),
         (
             [f"sac:{path}", "--env", "Pendulum-v1"],
-            f"is an SRL model (its policy is SequencePolicy): evaluate it as srl:{path}",
+            f"is an SRL model (its policy is SequencePolicy): use srl:{path}",
         ),
         ([f"chunked:{tmp_path / 'sac.zip'}", "--env", "Pendulum-v1"], "so it is a plain SAC model: evaluate it as sac:"),
         ([str(path), "--env", "Pendulum-v1", "--max-reward", "nan"], "`max_reward` must be a finite number"),
