@@ -1,5 +1,6 @@
 """The performance-vs-ASL plot (matplotlib, PNG), shared by the FAS CLI and the benchmarks."""
 
+import textwrap
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -51,7 +52,9 @@ def plot_fas_curves(curves: Sequence[Curve], title: str, path: str) -> None:
         )
     ax.set_xlabel("action-sequence length (primitive steps per observation)")
     ax.set_ylabel("mean episode return")
-    ax.set_title(title)
+    # Wrapped to the axes' width: with the legend outside they are narrower than the figure, and a long title
+    # centred on them would run off its left edge
+    ax.set_title("\n".join(textwrap.wrap(title, 55 if len(curves) > 6 else 80)))
     ax.grid(alpha=0.3)
     if len(curves) > 6:
         ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
