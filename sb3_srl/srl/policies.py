@@ -103,7 +103,31 @@ class SequenceActor(BasePolicy):
             ``precision="bf16"``)
         :return: Scaled actions, shape (batch, n_actions, action_dim), and log-probs (batch, n_actions) or None
         """
-        h = self.encoder(self.extract_features(obs, self.features_extractor))
+        features = self.extract_features(obs, self.features_extractor)
+        return self.rollout_from_features(features, prev_action, n_actions, deterministic, with_log_prob, bf16)  # type: ignore[arg-type]
+
+    def rollout_from_features(
+        self,
+        features: th.Tensor,
+        prev_action: th.Tensor,
+        n_actions: int,
+        deterministic: bool = False,
+        with_log_prob: bool = False,
+        bf16: bool = False,
+    ) -> tuple[th.Tensor, th.Tensor | None]:
+        """
+        :meth:`rollout` from the features extractor's output: what training uses, where the states are already
+        encoded (the flat observations, or a latent policy's latents).
+
+        :param features: The features extractor's output, shape (batch, features_dim)
+        :param prev_action: Scaled action executed before the decision, shape (batch, action_dim)
+        :param n_actions: Number of actions to produce
+        :param deterministic: Use the mean actions (fed back as such) instead of sampling
+        :param with_log_prob: Also return the log-probability of each action
+        :param bf16: The rollout's hidden-side products in bfloat16
+        :return: As :meth:`rollout`
+        """
+        h = self.encoder(features)
         action = prev_action.to(h.dtype)
         if deterministic and not th.is_grad_enabled() and not with_log_prob:
             # Acting: the same maths as the node with zero noise, in the fewer kernel calls of nn.GRUCell, which
@@ -258,6 +282,20 @@ class SequencePolicy(BasePolicy):
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> ContinuousCritic:
         critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
         return ContinuousCritic(**critic_kwargs).to(self.device)
+
+    @property
+    def state_space(self) -> spaces.Box:
+        """The space training works in, the critic's and the dynamics model's: here the (flat) observations."""
+        return self.observation_space  # type: ignore[return-value]
+
+    def encode(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        :param obs: Observations, batch first
+        :return: The states training works in: here the flat observations, as the actor's features extractor
+            gives them (the critic's and the model's inputs, and the actor's through
+            :meth:`SequenceActor.rollout_from_features`)
+        """
+        return self.actor.extract_features(obs, self.actor.features_extractor)
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)

@@ -297,15 +297,17 @@ class SRL(SAC):
     def _critic_step(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> th.Tensor:
         """Model-free SAC critic update; the bootstrap action is the first action of a fresh sequence from s'."""
         with th.no_grad():
+            next_states = self.policy.encode(replay_data.next_observations)
             # The previous action of the fresh sequence at s' is a_t itself
-            next_actions, next_log_prob = self._sample_sequences(replay_data.next_observations, replay_data.actions, 1)
+            next_actions, next_log_prob = self._sample_sequences(next_states, replay_data.actions, 1)
             with self._matmul_precision():
-                next_q_values = th.cat(self.critic_target(replay_data.next_observations, next_actions[:, 0]), dim=1)
+                next_q_values = th.cat(self.critic_target(next_states, next_actions[:, 0]), dim=1)
             next_q_values, _ = th.min(next_q_values.float(), dim=1, keepdim=True)
             next_q_values = next_q_values - ent_coef * next_log_prob  # type: ignore[operator]
             target_q_values = replay_data.rewards + (1 - replay_data.dones) * self.gamma * next_q_values
+        states = self.policy.encode(replay_data.observations)
         with self._matmul_precision():
-            current_q_values = self.critic(replay_data.observations, replay_data.actions)
+            current_q_values = self.critic(states, replay_data.actions)
         critic_loss = 0.5 * sum(F.mse_loss(current_q.float(), target_q_values) for current_q in current_q_values)
         assert isinstance(critic_loss, th.Tensor)
         self.critic.optimizer.zero_grad()
@@ -326,16 +328,16 @@ class SRL(SAC):
         :param ent_coef: Current entropy coefficient (detached)
         :return: The actor loss and the log-probs of the sampled sequence, shape (batch, J)
         """
-        actions, log_prob = self._sample_sequences(replay_data.observations, replay_data.prev_actions, self.seq_len)
-        assert log_prob is not None
-        q_values, alive = self._sequence_min_q(replay_data.observations, actions)
+        states = self.policy.encode(replay_data.observations)
+        actions, log_prob = self._sample_sequences(states, replay_data.prev_actions, self.seq_len)
+        q_values, alive = self._sequence_min_q(states, actions)
         # Mean over the batch, sum over the sequence: no discount over j, no division by J
         loss = (alive * (ent_coef * log_prob - q_values)).mean(dim=0).sum()
         return loss, log_prob
 
     def _sequence_min_q(self, observations: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
-        :param observations: The states the sequences start from, shape (batch, *obs_shape)
+        :param observations: The states the sequences start from (``policy.encode``'s), shape (batch, state_dim)
         :param actions: Scaled action sequences, shape (batch, J, action_dim)
         :return: min over the critics of Q(s~_j, a_j), with s~_j the target model's states, and the predicted
             probability that the episode is still running at s~_j (ones without ``termination_model``), both
@@ -352,19 +354,17 @@ class SRL(SAC):
         min_q = th.min(q_values.float(), dim=1).values.view(actions.shape[0], actions.shape[1])
         return min_q, self.dynamics_trainer.survival(sequence_states.detach())
 
-    def _sample_sequences(
-        self, observations: th.Tensor, prev_actions: th.Tensor, n_actions: int
-    ) -> tuple[th.Tensor, th.Tensor]:
+    def _sample_sequences(self, states: th.Tensor, prev_actions: th.Tensor, n_actions: int) -> tuple[th.Tensor, th.Tensor]:
         """
         The actor's sampled rollout of training and exploration, differentiable, in the training precision.
 
-        :param observations: Observations, batch first
+        :param states: The states the sequences start from (``policy.encode``'s), batch first
         :param prev_actions: Scaled actions executed before the decision, shape (batch, action_dim)
         :param n_actions: Number of actions
         :return: Scaled actions (batch, n_actions, action_dim) and their log-probs (batch, n_actions)
         """
-        actions, log_prob = self.actor.rollout(
-            observations, prev_actions, n_actions, with_log_prob=True, bf16=self.precision == "bf16"
+        actions, log_prob = self.actor.rollout_from_features(
+            states, prev_actions, n_actions, with_log_prob=True, bf16=self.precision == "bf16"
         )
         assert log_prob is not None
         return actions, log_prob
@@ -493,7 +493,7 @@ class SRL(SAC):
     @th.no_grad()
     def _plan_exploration(self, observations: th.Tensor, prev_actions: th.Tensor) -> th.Tensor:
         """:return: The sequences exploration executes, sampled as training samples them (in the training precision)"""
-        return self._sample_sequences(observations, prev_actions, self.seq_len)[0]
+        return self._sample_sequences(self.policy.encode(observations), prev_actions, self.seq_len)[0]
 
     def _store_transition(
         self,
