@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
+from sb3_srl import SRL
 from sb3_srl.fas import FAS_CONSTANTS
 from tests.conftest import HANG_TIMEOUT
 
@@ -205,6 +206,18 @@ def test_sac_drop_in_and_sac_j(tmp_path):
     # SAC-J: 100 decisions of 4 primitive steps each, Monitor counts the primitive steps
     monitor = (tmp_path / "logs" / "sac" / "Pendulum-v1_2" / "0.monitor.csv").read_text().splitlines()[2:]
     assert [int(float(line.split(",")[1])) for line in monitor] == [200, 200]
+
+
+@pytest.mark.slow
+def test_latent_srl_through_the_zoo(tmp_path):
+    """-conf hyperparams/srl_latent.yml from any folder (the packaged file), trained and enjoyed as any SRL model."""
+    run(
+        ["--algo", "srl", "--env", "Pendulum-v1", "-n", "200", "-f", "logs", "-conf", "hyperparams/srl_latent.yml", *FAST],
+        tmp_path,
+    )
+    model = SRL.load(tmp_path / "logs" / "srl" / "Pendulum-v1_1" / "Pendulum-v1.zip")
+    assert type(model.policy).__name__ == "LatentSequencePolicy" and model.policy.latent_dim == 50 and model.seq_len == 16
+    run(["--algo", "srl", "--env", "Pendulum-v1", "-f", "logs", "--no-render", "-n", "50"], tmp_path, module="rl_zoo3.enjoy")
 
 
 @pytest.mark.slow

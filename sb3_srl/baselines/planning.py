@@ -41,11 +41,12 @@ class OnlinePlanningPolicy:
         obs, _ = policy.obs_to_tensor(observation)
         batch = obs.shape[0]
         prev = policy.prev_action_tensor(prev_action, batch)
-        state = obs.float()
+        # The state the model predicts: the observation, or a latent policy's latent
+        state = policy.encode(obs)
         target_model = self.model.dynamics_trainer.dynamics_target
         actions = []
         for _ in range(n_actions):
-            action = policy.plan(state, prev, 1, deterministic)[:, 0]
+            action = policy.actor.rollout_from_features(state, prev, 1, deterministic)[0][:, 0]
             actions.append(action)
             state, prev = target_model(state, action), action
         scaled_actions = th.stack(actions, dim=1).cpu().numpy()

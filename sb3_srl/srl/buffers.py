@@ -1,6 +1,6 @@
 """Replay buffer that also records the action executed before each transition."""
 
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 import torch as th
@@ -21,6 +21,21 @@ class SequenceReplayBufferSamples(NamedTuple):
     rewards: th.Tensor
     prev_actions: th.Tensor
     discounts: th.Tensor | None = None
+
+
+class SequenceWindowSamples(NamedTuple):
+    """
+    Windows of H consecutive transitions of one env each, for a model trained over several steps.
+
+    :param observations: o_t .. o_{t+H}, shape (batch, H + 1, *obs_shape): o_t, then each transition's next
+        observation (the terminal one where an episode ended)
+    :param actions: a_t .. a_{t+H-1}, shape (batch, H, action_dim), scaled
+    :param mask: 1 where o_{t+h} belongs to o_t's episode, else 0, shape (batch, H + 1); the first column is 1
+    """
+
+    observations: th.Tensor
+    actions: th.Tensor
+    mask: th.Tensor
 
 
 def split_samples(samples: SequenceReplayBufferSamples, rows: int) -> list[SequenceReplayBufferSamples]:
@@ -78,6 +93,8 @@ class SequenceReplayBuffer(ReplayBuffer):
         )
         # np.zeros like SB3's own columns, so that memory is committed only as rows are written
         self.prev_actions = np.zeros(self.actions.shape, dtype=self.actions.dtype)
+        # Which rows start an episode: after an episode end, and after an env reset that ended none (a new learn())
+        self.starts = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
         self.episode_starts = np.ones(self.n_envs, dtype=bool)
 
     def start_episodes(self) -> None:
@@ -101,6 +118,7 @@ class SequenceReplayBuffer(ReplayBuffer):
         prev_action = self.actions[(self.pos - 1) % self.buffer_size].copy()
         prev_action[self.episode_starts] = 0.0
         self.prev_actions[self.pos] = prev_action
+        self.starts[self.pos] = self.episode_starts
         super().add(obs, next_obs, action, reward, done, infos)
         self.episode_starts = np.asarray(done, dtype=bool).reshape(self.n_envs).copy()
 
@@ -109,3 +127,34 @@ class SequenceReplayBuffer(ReplayBuffer):
     ) -> SequenceReplayBufferSamples:
         data = sample_columns(self, batch_inds, [self.prev_actions], env)
         return SequenceReplayBufferSamples(*tuple(map(self.to_torch, data)))
+
+    def sample_windows(self, batch_size: int, horizon: int, env: VecNormalize | None = None) -> SequenceWindowSamples:
+        """
+        Windows of ``horizon`` consecutive transitions, each of one env, starting anywhere in the buffer. A window
+        never mixes episodes or envs: the steps after an episode end (termination or truncation), after an env
+        reset, and past the newest transition are masked out.
+
+        :param batch_size: Number of windows
+        :param horizon: H, transitions per window
+        :param env: VecNormalize to normalize the observations with
+        :return: The windows
+        """
+        upper = self.buffer_size if self.full else self.pos
+        start = np.random.randint(0, upper, size=batch_size)
+        env_indices = np.random.randint(0, high=self.n_envs, size=(batch_size,))
+        rows = (start[:, None] + np.arange(horizon)) % self.buffer_size
+        envs = env_indices[:, None]
+        if self.optimize_memory_usage:
+            next_obs = self.observations[(rows + 1) % self.buffer_size, envs]
+        else:
+            next_obs = self.next_observations[rows, envs]
+        # Transition k of a window is newer than its start (no wrap past the newest row, pos - 1) and of its episode
+        written = np.arange(horizon) <= ((self.pos - 1 - start) % self.buffer_size)[:, None]
+        new_episode = np.cumsum(self.starts[rows, envs] * (np.arange(horizon) > 0), axis=1) > 0
+        dones = self.dones[rows, envs]
+        ended = np.cumsum(dones, axis=1) - dones > 0  # an episode end among the transitions before k
+        valid = written & ~new_episode & ~ended
+        first = cast(np.ndarray, self._normalize_obs(self.observations[start, env_indices], env))
+        observations = np.concatenate([first[:, None], cast(np.ndarray, self._normalize_obs(next_obs, env))], axis=1)
+        mask = np.concatenate([np.ones((batch_size, 1)), valid], axis=1).astype(np.float32)
+        return SequenceWindowSamples(self.to_torch(observations), self.to_torch(self.actions[rows, envs]), self.to_torch(mask))

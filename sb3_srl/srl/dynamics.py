@@ -9,12 +9,14 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.preprocessing import get_action_dim, get_flattened_obs_dim
 from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.utils import get_device, polyak_update
+from stable_baselines3.common.vec_env import VecNormalize
 from torch import nn
 from torch.nn import functional as F
 
@@ -201,14 +203,38 @@ class DynamicsModelTrainer:
         loss.backward()
         self.optimizer.step()
         polyak_update(self.dynamics.parameters(), self.dynamics_target.parameters(), self.tau)
-        if self.termination is not None and self.termination_optimizer is not None:
-            with matmul_precision(self.precision, self.device):
-                logits = self.termination(replay_data.next_observations)
-            termination_loss = F.binary_cross_entropy_with_logits(logits.float(), replay_data.dones.flatten().float())
-            self.termination_optimizer.zero_grad()
-            termination_loss.backward()
-            self.termination_optimizer.step()
+        self.termination_step(replay_data.next_observations, replay_data.dones)
         return loss.detach()
+
+    def update(
+        self, replay_buffer: ReplayBuffer, replay_data: ReplayBufferSamples, env: VecNormalize | None = None
+    ) -> th.Tensor:
+        """
+        SRL's model step of one gradient step: here :meth:`train_step` on ``replay_data`` (a latent model draws
+        windows from the buffer instead).
+
+        :param replay_buffer: The replay buffer
+        :param replay_data: The minibatch the actor is trained on
+        :param env: VecNormalize of the observations
+        :return: The model loss (detached)
+        """
+        return self.train_step(replay_data)
+
+    def termination_step(self, next_states: th.Tensor, dones: th.Tensor) -> None:
+        """
+        One cross-entropy step of the termination model, if there is one.
+
+        :param next_states: The states the transitions arrived at, shape (batch, *state_shape)
+        :param dones: Their terminations (SB3's ``dones``, time-limit truncations excluded), shape (batch, 1)
+        """
+        if self.termination is None or self.termination_optimizer is None:
+            return
+        with matmul_precision(self.precision, self.device):
+            logits = self.termination(next_states)
+        termination_loss = F.binary_cross_entropy_with_logits(logits.float(), dones.flatten().float())
+        self.termination_optimizer.zero_grad()
+        termination_loss.backward()
+        self.termination_optimizer.step()
 
     def survival(self, states: th.Tensor) -> th.Tensor:
         """

@@ -24,6 +24,7 @@ from sb3_srl.common.utils import check_finite_input
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
 from sb3_srl.srl.checks import check_finite_transition, check_load, check_spaces, check_srl_args, make_env_or_explain
 from sb3_srl.srl.dynamics import DynamicsModelTrainer
+from sb3_srl.srl.latent import LatentDynamicsTrainer, LatentSequencePolicy
 from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
 from sb3_srl.srl.sequence_state import SequenceState
 
@@ -112,6 +113,7 @@ class SRL(SAC):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {  # type: ignore[assignment]
         "MlpSequencePolicy": MlpSequencePolicy,
         "MlpPolicy": MlpSequencePolicy,
+        "LatentMlpSequencePolicy": LatentSequencePolicy,
     }
     policy: SequencePolicy  # type: ignore[assignment]
     actor: SequenceActor  # type: ignore[assignment]
@@ -232,16 +234,21 @@ class SRL(SAC):
         self.policy_kwargs.pop("use_sde", None)
         super()._setup_model()
         self.precision = resolve_precision(self.precision, self.device)
-        self.dynamics_trainer = DynamicsModelTrainer(
-            self.observation_space,
-            self.action_space,
-            self.dynamics_net_arch,
-            self.dynamics_learning_rate,
-            self.dynamics_tau,
-            self.device,
-            termination=self.termination_model,
-            precision=self.precision,
-        )
+        model_args = (self.dynamics_net_arch, self.dynamics_learning_rate, self.dynamics_tau, self.device)
+        if isinstance(self.policy, LatentSequencePolicy):
+            # Latent SRL: the model predicts the encoder's latents, and trains the encoder
+            self.dynamics_trainer = LatentDynamicsTrainer(
+                self.policy.encoder,
+                self.action_space,  # type: ignore[arg-type]
+                *model_args,
+                self.termination_model,
+                self.precision,
+                gamma=self.gamma,
+            )
+        else:
+            self.dynamics_trainer = DynamicsModelTrainer(
+                self.observation_space, self.action_space, *model_args, self.termination_model, self.precision
+            )
 
     @property
     def dynamics(self) -> th.nn.Module:
@@ -265,7 +272,7 @@ class SRL(SAC):
             critic_losses.append(self._critic_step(replay_data, ent_coef))  # type: ignore[arg-type]
             # The model and the actor share a second, independent minibatch (as in the authors' code)
             model_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            dynamics_losses.append(self.dynamics_trainer.train_step(model_data))
+            dynamics_losses.append(self.dynamics_trainer.update(self.replay_buffer, model_data, self._vec_normalize_env))
             if self._n_updates % self.policy_delay == 0:
                 actor_loss, ent_coef_loss = self._actor_step(model_data, ent_coef)  # type: ignore[arg-type]
                 actor_losses.append(actor_loss)
@@ -631,4 +638,6 @@ class SRL(SAC):
         ]
         if self.dynamics_trainer.termination is not None:
             state_dicts += ["dynamics_trainer.termination", "dynamics_trainer.termination_optimizer"]
+        if isinstance(self.dynamics_trainer, LatentDynamicsTrainer):
+            state_dicts += ["dynamics_trainer.encoder_target"]
         return state_dicts, variables
