@@ -17,9 +17,10 @@ from their checkpoints) and the command exits with status 130.
     python benchmarks/reproduce.py run --env Pendulum-v1 --algos chunked --js 16 --planning-js 16 --seeds 0 1 2
     python benchmarks/reproduce.py summary --out benchmarks/results/Pendulum-v1
 
-Algorithms: ``srl`` (SRL-J), ``sac`` (SAC-J: SAC with its action repeated J times; J=1 is SAC), ``sacr``
-(SAC-R-J: SAC trained with each action held for a number of steps drawn uniformly from 1..J per decision,
-evaluated like SAC-J), ``chunked`` (SB3 SAC whose action is the whole J-action chunk, open loop).
+Algorithms: ``srl`` (SRL-J), ``latent`` (latent SRL-J, the policy ``"LatentMlpSequencePolicy"``), ``sac`` (SAC-J:
+SAC with its action repeated J times; J=1 is SAC), ``sacr`` (SAC-R-J: SAC trained with each action held for a number
+of steps drawn uniformly from 1..J per decision, evaluated like SAC-J), ``chunked`` (SB3 SAC whose action is the
+whole J-action chunk, open loop).
 ``--planning-js``: after an SRL-J run, also evaluate online planning with that run's own model. In the
 background: ``nohup python benchmarks/reproduce.py run ... > run.log 2>&1 &`` (progress in ``--out``/progress.log).
 """
@@ -62,11 +63,21 @@ BUDGETS = {
     "HalfCheetah-v5": 5_000_000,
     "Humanoid-v5": 10_000_000,
 }
-ALGOS = ("srl", "sac", "sacr", "chunked")
+ALGOS = ("srl", "latent", "sac", "sacr", "chunked")
+#: The algorithms that are SRL, by their policy
+SRL_POLICIES = {"srl": "MlpSequencePolicy", "latent": "LatentMlpSequencePolicy"}
 #: Primitive steps between the checkpoints of runs of 100k steps and more (``--checkpoint-every``)
 DEFAULT_CHECKPOINT_EVERY = 20_000
-LABELS = {"srl": "SRL", "sac": "SAC", "sacr": "SAC-R", "chunked": "chunked SAC", "planning": "online planning"}
-ORDER = ["srl-trained", "srl", "sac", "sacr", "chunked", "planning-trained", "planning"]
+LABELS = {
+    "srl": "SRL",
+    "latent": "latent SRL",
+    "sac": "SAC",
+    "sacr": "SAC-R",
+    "chunked": "chunked SAC",
+    "planning": "online planning",
+    "latent-planning": "online planning, latent SRL",
+}
+ORDER = ["srl-trained", "srl", "latent", "sac", "sacr", "chunked", "planning-trained", "planning", "latent-planning"]
 
 
 @dataclass(frozen=True)
@@ -89,6 +100,11 @@ class RunSpec:
     candidate: str | None = None
     checkpoint_every: int = 0
     checkpoint_dir: str | None = None
+
+    @property
+    def planning_algo(self) -> str:
+        """The name of the online-planning rows of an SRL run."""
+        return "planning" if self.algo == "srl" else f"{self.algo}-planning"
 
     @property
     def checkpoints(self) -> str:
@@ -325,12 +341,12 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
     # SAC-J and chunked SAC take one VecEnv step per decision: their counters run in decisions; SAC-R's decisions
     # span 1..J steps, so its callback counts them (and stops the run at the budget)
     per_decision: int | None = {"sac": spec.j, "chunked": spec.j, "sacr": None}.get(spec.algo, 1)
-    if spec.algo == "srl":
+    if spec.algo in SRL_POLICIES:
         from candidates import CANDIDATES
 
         srl_class, candidate_kwargs = CANDIDATES[spec.candidate] if spec.candidate else (SRL, {})
         model = srl_class(
-            "MlpSequencePolicy",
+            SRL_POLICIES[spec.algo],
             env,
             seq_len=spec.j,
             learning_starts=spec.learning_starts,
@@ -385,7 +401,7 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
     assert curve.best is not None
     best = type(model).load(os.path.join(run_dir, "best_model.zip"), device="cpu")
     written = []
-    for algo, planning in [(spec.algo, False)] + ([("planning", True)] if spec.planning else []):
+    for algo, planning in [(spec.algo, False)] + ([(spec.planning_algo, True)] if spec.planning else []):
         start = time.perf_counter()
         final, best_result = fas_of(model, planning), fas_of(best, planning)
         record = {
@@ -476,7 +492,7 @@ def run(args: argparse.Namespace) -> None:
     srl_kwargs = args.srl_kwargs if args.candidate else {"termination_model": default_termination, **args.srl_kwargs}
     for algo in args.algos:
         for j in args.js:
-            if algo in ("srl", "sacr", "chunked") and j == 1:
+            if algo in ("srl", "latent", "sacr", "chunked") and j == 1:
                 continue  # as in the paper: SRL-J and chunks for J >= 2
             for seed in args.seeds:
                 specs.append(
@@ -490,18 +506,18 @@ def run(args: argparse.Namespace) -> None:
                         eval_freq,
                         args.eval_episodes,
                         args.fas_episodes,
-                        algo == "srl" and j in args.planning_js,
+                        algo in SRL_POLICIES and j in args.planning_js,
                         out,
-                        srl_kwargs if algo == "srl" else {},
+                        srl_kwargs if algo in SRL_POLICIES else {},
                         args.precision,
-                        args.candidate if algo == "srl" else None,
+                        args.candidate if algo in SRL_POLICIES else None,
                         checkpoint_every,
                         args.checkpoint_dir,
                     )
                 )
-    todo = [s for s in specs if not (os.path.isfile(s.path()) and (not s.planning or os.path.isfile(s.path("planning"))))]
+    todo = [s for s in specs if not (os.path.isfile(s.path()) and (not s.planning or os.path.isfile(s.path(s.planning_algo))))]
     # Longest first (SRL with long sequences), so that parallel jobs finish together
-    todo.sort(key=lambda s: (s.algo != "srl", -s.j if s.algo == "srl" else s.j))
+    todo.sort(key=lambda s: (s.algo not in SRL_POLICIES, -s.j if s.algo in SRL_POLICIES else s.j))
     print(f"{len(specs)} runs, {len(specs) - len(todo)} already finished, {len(todo)} to do, {args.jobs} at a time -> {out}")
     log = open(os.path.join(out, "progress.log"), "a")
     for key, value in MALLOC_TUNING.items():
@@ -628,7 +644,7 @@ def plot_curves(groups: dict, order: list, env_id: str, path: str) -> None:
 
     curves = []
     for key in order:
-        if key[0].startswith("planning"):
+        if "planning" in key[0]:
             continue  # online planning is evaluated only at the end
         rs = groups[key]
         n = min(len(r["curve"]) for r in rs)
