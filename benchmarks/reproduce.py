@@ -63,7 +63,7 @@ BUDGETS = {
     "HalfCheetah-v5": 5_000_000,
     "Humanoid-v5": 10_000_000,
 }
-ALGOS = ("srl", "latent", "sac", "sacr", "chunked")
+ALGOS = ("srl", "latent", "sac", "sacr", "chunked", "temporl")
 #: The algorithms that are SRL, by their policy
 SRL_POLICIES = {"srl": "MlpSequencePolicy", "latent": "LatentMlpSequencePolicy"}
 #: Primitive steps between the checkpoints of runs of 100k steps and more (``--checkpoint-every``)
@@ -76,8 +76,20 @@ LABELS = {
     "chunked": "chunked SAC",
     "planning": "online planning",
     "latent-planning": "online planning, latent SRL",
+    "temporl": "TempoRL",
 }
-ORDER = ["srl-trained", "srl", "latent", "sac", "sacr", "chunked", "planning-trained", "planning", "latent-planning"]
+ORDER = [
+    "srl-trained",
+    "srl",
+    "latent",
+    "sac",
+    "sacr",
+    "chunked",
+    "temporl",
+    "planning-trained",
+    "planning",
+    "latent-planning",
+]
 
 
 @dataclass(frozen=True)
@@ -324,7 +336,16 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
     import torch as th
 
     from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
-    from sb3_srl.baselines import ChunkedPolicy, ChunkReplayBuffer, MixedPrecisionSAC, OnlinePlanningPolicy, RandomFrameSkip
+    from sb3_srl.baselines import (
+        ChunkedPolicy,
+        ChunkReplayBuffer,
+        ForcedRepeatPolicy,
+        MixedPrecisionSAC,
+        OnlinePlanningPolicy,
+        RandomFrameSkip,
+        TempoRL,
+        evaluate_own_repeats,
+    )
 
     th.set_num_threads(1)
     run_dir = os.path.join(spec.out, "models", spec.name)
@@ -355,6 +376,9 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
             **candidate_kwargs,
             **spec.srl_kwargs,
         )
+    elif spec.algo == "temporl":
+        # J is TempoRL's longest repeat; it acts on every primitive step (fp32: it has no precision option)
+        model = TempoRL("MlpPolicy", env, max_skip=spec.j, learning_starts=spec.learning_starts, seed=spec.seed)
     else:
         kwargs: dict[str, Any] = {}
         if spec.algo == "chunked":
@@ -372,6 +396,8 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
         )
 
     def as_policy(m: Any) -> Any:
+        if spec.algo == "temporl":
+            return ForcedRepeatPolicy(m)  # at ASL k the action chosen at each observation is held for k steps
         return ChunkedPolicy(m, venv.action_space) if spec.algo == "chunked" else m
 
     config = resolved_config(model)
@@ -400,6 +426,16 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
 
     assert curve.best is not None
     best = type(model).load(os.path.join(run_dir, "best_model.zip"), device="cpu")
+
+    def own_repeats(final: Any, best: Any) -> dict[str, Any]:
+        """TempoRL with its own repeat lengths (the paper's table A.13), final model and best checkpoint."""
+        results = {}
+        for name, m in (("final", final), ("best", best)):
+            eval_env = make_vec_env(spec.env_id, n_envs=1, seed=1000 + spec.seed)
+            results[f"own_repeats_{name}"] = evaluate_own_repeats(m, eval_env, spec.fas_episodes)
+            eval_env.close()
+        return results
+
     written = []
     for algo, planning in [(spec.algo, False)] + ([(spec.planning_algo, True)] if spec.planning else []):
         start = time.perf_counter()
@@ -423,6 +459,7 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
             "train_wall_clock_s": train_time,
             "train_primitive_steps_per_s": spec.budget / train_time,
             "fas_eval_wall_clock_s": time.perf_counter() - start,
+            **(own_repeats(model, best) if spec.algo == "temporl" else {}),
             "torch_threads": th.get_num_threads(),
             "resumed_at": [sitting["from_step"] for sitting in curve.sittings[1:]],
             "sittings": curve.sittings,
@@ -456,6 +493,8 @@ def label(record: dict) -> str:
     horizon = srl_kwargs.get("train_seq_len")
     precision = record.get("precision", "fp32")
     name = "SAC" if (algo, j) == ("sac", 1) else f"{LABELS[algo.removesuffix('-trained')]}-{j}"
+    if algo == "temporl":
+        name = f"TempoRL (repeats up to {j}), forced ASL"
     return (
         name
         + ("" if record.get("candidate") is None else f", candidate {record['candidate']}")

@@ -221,6 +221,22 @@ def test_latent_srl_through_the_zoo(tmp_path):
 
 
 @pytest.mark.slow
+def test_temporl_through_the_zoo_and_the_fas_cli(tmp_path):
+    """--algo temporl with the packaged hyperparams/temporl.yml (found without -conf), then the FAS CLI at forced ASLs."""
+    run(["--algo", "temporl", "--env", "Pendulum-v1", "-n", "300", "-f", "logs", *FAST], tmp_path)
+    path = tmp_path / "logs" / "temporl" / "Pendulum-v1_1" / "Pendulum-v1.zip"
+    from sb3_srl.baselines import TempoRL
+
+    assert TempoRL.load(path).max_skip == 6  # the paper's for Pendulum
+    out = run(
+        [f"temporl:{path}", "--env", "Pendulum-v1", "--asls", "1", "2", "--n-eval-episodes", "1", "--no-plot"],
+        tmp_path,
+        module="sb3_srl.fas",
+    )
+    assert "Frequency-Averaged Score" in out
+
+
+@pytest.mark.slow
 def test_optimize(tmp_path):
     out = run(
         [

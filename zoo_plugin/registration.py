@@ -30,10 +30,12 @@ def packaged_config(config: str | None) -> str | None:
 
 
 def patch_utils(module: ModuleType) -> None:
-    """Add SRL to ``rl_zoo3.utils.ALGOS`` (the dict train, enjoy and the experiment manager share)."""
+    """Add SRL and the TempoRL baseline to ``rl_zoo3.utils.ALGOS`` (the dict train, enjoy and the experiment manager share)."""
     from sb3_srl import SRL
+    from sb3_srl.baselines import TempoRL
 
     module.ALGOS.setdefault(ALGO, SRL)
+    module.ALGOS.setdefault("temporl", TempoRL)
 
 
 def patch_hyperparams_opt(module: ModuleType) -> None:

@@ -9,18 +9,24 @@ and ``python -m sb3_srl.fas`` take:
 SAC-J needs no code of its own: SB3 SAC trained through ``SequenceVecWrapper(venv, steps_per_decision=J, mode="repeat")``;
 SAC-R (randomized frame-skipping) is SB3 SAC trained through :class:`RandomFrameSkip`.
 :class:`MixedPrecisionSAC` is SB3 SAC with SRL's ``precision`` option, for comparisons at equal precision.
+:class:`TempoRL` is SAC that also learns how many steps to hold each action (Biedenkapp et al., ICML 2021).
 """
 
 from sb3_srl.baselines.chunked import ChunkedPolicy, ChunkReplayBuffer
 from sb3_srl.baselines.frame_skip import RandomFrameSkip
 from sb3_srl.baselines.planning import OnlinePlanningPolicy
 from sb3_srl.baselines.sac import MixedPrecisionSAC, MixedPrecisionSACPolicy
+from sb3_srl.baselines.temporl import ForcedRepeatPolicy, SkipReplayBuffer, TempoRL, evaluate_own_repeats
 
 __all__ = [
     "ChunkReplayBuffer",
     "ChunkedPolicy",
+    "ForcedRepeatPolicy",
     "MixedPrecisionSAC",
     "MixedPrecisionSACPolicy",
     "OnlinePlanningPolicy",
     "RandomFrameSkip",
+    "SkipReplayBuffer",
+    "TempoRL",
+    "evaluate_own_repeats",
 ]

@@ -36,9 +36,11 @@ def algorithm_classes() -> dict[str, type[BaseAlgorithm]]:
     from stable_baselines3 import A2C, DDPG, PPO, SAC, TD3
 
     from sb3_srl import SRL
+    from sb3_srl.baselines import TempoRL
 
     return {
         "srl": SRL,
+        "temporl": TempoRL,
         "sac": SAC,
         "td3": TD3,
         "ddpg": DDPG,
@@ -157,6 +159,10 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> Any:
         ) from error
     if spec.algo == "planning":
         return OnlinePlanningPolicy(model)
+    if spec.algo == "temporl":
+        from sb3_srl.baselines import ForcedRepeatPolicy
+
+        return ForcedRepeatPolicy(model)  # type: ignore[arg-type]  # at ASL k, each observation's action held k steps
     if spec.algo == "chunked":
         import gymnasium as gym
 

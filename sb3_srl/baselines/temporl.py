@@ -1,0 +1,414 @@
+"""
+TempoRL (Biedenkapp et al., "TempoRL: Learning When to Act", ICML 2021) on SB3's SAC: beside its action, the
+agent learns how many primitive steps to hold it.
+"""
+
+from typing import Any, ClassVar, NamedTuple, cast
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_action_dim, get_flattened_obs_dim
+from stable_baselines3.common.torch_layers import create_mlp
+from stable_baselines3.common.type_aliases import MaybeCallback
+from stable_baselines3.common.vec_env import VecNormalize
+from stable_baselines3.sac.policies import SACPolicy
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_srl.common.utils import check_positive_int
+
+
+class SkipSamples(NamedTuple):
+    """A minibatch of the skip buffer: a repetition's sub-segment (s_k, a, length, s', discounted reward, terminated)."""
+
+    observations: th.Tensor
+    actions: th.Tensor
+    lengths: th.Tensor
+    next_observations: th.Tensor
+    rewards: th.Tensor
+    terminated: th.Tensor
+
+
+class SkipReplayBuffer:
+    """
+    The skip network's data: after each primitive step of a repetition of action a, every sub-segment that ends
+    there, (s_k, a, n - k, s', sum_{i>=k} gamma^(i-k) r_i, terminated) for each step k of the repetition so far,
+    so a repetition of n steps gives n (n + 1) / 2 entries. A ring buffer of ``buffer_size`` entries.
+
+    :param buffer_size: Number of entries kept
+    :param observation_space: Observation space (flat Box)
+    :param action_space: Action space (Box)
+    :param device: Torch device of the samples
+    """
+
+    def __init__(self, buffer_size: int, observation_space: spaces.Space, action_space: spaces.Space, device: th.device):
+        obs_dim, action_dim = get_flattened_obs_dim(observation_space), get_action_dim(action_space)
+        self.buffer_size = buffer_size
+        self.observations = np.zeros((buffer_size, obs_dim), dtype=np.float32)
+        self.next_observations = np.zeros((buffer_size, obs_dim), dtype=np.float32)
+        self.actions = np.zeros((buffer_size, action_dim), dtype=np.float32)
+        self.lengths = np.zeros(buffer_size, dtype=np.int64)
+        self.rewards = np.zeros(buffer_size, dtype=np.float32)
+        self.terminated = np.zeros(buffer_size, dtype=np.float32)
+        self.pos, self.full, self.device = 0, False, device
+
+    def size(self) -> int:
+        """:return: The number of entries stored"""
+        return self.buffer_size if self.full else self.pos
+
+    def add(
+        self, obs: np.ndarray, action: np.ndarray, length: int, next_obs: np.ndarray, reward: float, terminated: bool
+    ) -> None:
+        """
+        :param obs: s_k, where the sub-segment starts
+        :param action: The action held (scaled)
+        :param length: Primitive steps of the sub-segment, 1..max_skip
+        :param next_obs: s', where it ends (the terminal observation at an episode end)
+        :param reward: Its discounted reward sum
+        :param terminated: Whether s' is a termination (not a time-limit truncation)
+        """
+        self.observations[self.pos] = np.asarray(obs).ravel()
+        self.actions[self.pos] = np.asarray(action).ravel()
+        self.lengths[self.pos] = length
+        self.next_observations[self.pos] = np.asarray(next_obs).ravel()
+        self.rewards[self.pos] = reward
+        self.terminated[self.pos] = float(terminated)
+        self.pos = (self.pos + 1) % self.buffer_size
+        self.full = self.full or self.pos == 0
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> SkipSamples:
+        """
+        :param batch_size: Number of entries, drawn uniformly
+        :param env: VecNormalize to normalize observations and rewards with, as SB3's buffers do at sampling
+        :return: The entries
+        """
+        index = np.random.randint(0, self.size(), size=batch_size)
+        obs, next_obs, rewards = self.observations[index], self.next_observations[index], self.rewards[index]
+        if env is not None:
+            obs, next_obs = cast(np.ndarray, env.normalize_obs(obs)), cast(np.ndarray, env.normalize_obs(next_obs))
+            rewards = env.normalize_reward(rewards).astype(np.float32)
+        columns = (obs, self.actions[index], self.lengths[index], next_obs, rewards, self.terminated[index])
+        return SkipSamples(*(th.as_tensor(column, device=self.device) for column in columns))
+
+
+class SkipNetwork(nn.Module):
+    """
+    Q_skip(s, a): one value per repeat length 1..max_skip, an MLP on [s, a].
+
+    :param observation_space: Observation space (flat Box)
+    :param action_space: Action space (Box)
+    :param max_skip: The longest repeat
+    :param net_arch: Hidden layers
+    """
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, max_skip: int, net_arch: list[int]):
+        super().__init__()
+        inputs = get_flattened_obs_dim(observation_space) + get_action_dim(action_space)
+        self.net = nn.Sequential(*create_mlp(inputs, max_skip, net_arch))
+
+    def forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """:return: Q-values of the repeat lengths 1..max_skip, shape (batch, max_skip)"""
+        return self.net(th.cat([obs.flatten(1).float(), actions.flatten(1).float()], dim=1))
+
+
+class RepeatState(NamedTuple):
+    """What :meth:`TempoRL.predict` carries between calls: per env, the action held (env units) and the steps left."""
+
+    actions: np.ndarray
+    remaining: np.ndarray
+
+
+class TempoRL(SAC):
+    """
+    TempoRL (Biedenkapp et al., ICML 2021, https://arxiv.org/abs/2106.05262) on SB3's SAC: at each decision the agent
+    picks its action a ~ pi(s) and a repeat length j = argmax_j Q_skip(s, a) (epsilon-greedy in training, uniform
+    before ``learning_starts``), and the action is held for j primitive steps. SAC itself is unchanged: it trains on
+    every primitive transition, one update per primitive step; ``num_timesteps``, budgets, callbacks and Monitor
+    count primitive steps.
+
+    The skip network Q_skip(s, a) has one output per length 1..``max_skip`` and learns from a second buffer that
+    receives, after each primitive step of a repetition, every sub-segment ending there (n (n + 1) / 2 entries for a
+    repeat of n), with the target y = R_{0..j} + (1 - terminated) gamma^j V(s'), V(s') = min Q_target(s', a') -
+    alpha log pi(a'|s'), a' ~ pi(s'): SAC's soft value where the authors' DDPG has Q_target(s', mu_target(s')). One
+    skip update per SAC update, on its own Adam.
+
+    Where this differs from the authors' code (automl/TempoRL, ``DDPG/TempoRL.py``): the base agent is SAC, not
+    DDPG, so exploration of the action is SAC's sampling instead of Gaussian noise, and the skip target uses SAC's
+    soft value; time-limit truncations are told apart from terminations (their code stores a timeout as terminal),
+    so a truncated repetition bootstraps; the skip network has SAC's critic size and the training learning rate.
+    Like theirs it has no target network of its own: its target comes from SAC's target critics.
+
+    :param policy: The policy model to use (``"MlpPolicy"``: SAC's)
+    :param env: The environment to learn from (if registered in Gym, can be str)
+    :param max_skip: The longest repeat, in primitive steps (the paper's table A.13: 6 on Pendulum, 10 on
+        InvertedPendulum, 9 on Hopper)
+    :param skip_exploration: Probability of a uniformly random repeat at a decision during training (the authors' 0.1)
+    :param skip_net_arch: Hidden layers of the skip network (default: the critic's, 256-256)
+    :param kwargs: SB3 SAC's arguments
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": SACPolicy}  # type: ignore[assignment]
+
+    def __init__(
+        self,
+        policy: str | type[SACPolicy],
+        env: Any,
+        max_skip: int = 10,
+        skip_exploration: float = 0.1,
+        skip_net_arch: list[int] | None = None,
+        **kwargs: Any,
+    ):
+        self.max_skip = check_positive_int("max_skip", max_skip, "the longest repeat, in primitive steps")
+        if not (isinstance(skip_exploration, (int, float)) and 0.0 <= skip_exploration <= 1.0):
+            raise ValueError(f"`skip_exploration` must be a probability in [0, 1], got {skip_exploration!r}.")
+        self.skip_exploration = float(skip_exploration)
+        self.skip_net_arch = list(skip_net_arch) if skip_net_arch is not None else [256, 256]
+        self._repeat: RepeatState | None = None
+        super().__init__(policy, env, **kwargs)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.skip_net = SkipNetwork(self.observation_space, self.action_space, self.max_skip, self.skip_net_arch).to(
+            self.device
+        )
+        self.skip_optimizer = th.optim.Adam(self.skip_net.parameters(), lr=self.lr_schedule(1))
+        self.skip_buffer = SkipReplayBuffer(self.buffer_size, self.observation_space, self.action_space, self.device)
+        # Per env, the repetition in progress: its start observations and rewards so far
+        self._segments: list[list[tuple[np.ndarray, float]]] = [[] for _ in range(self.n_envs)]
+
+    # ------------------------------------------------------------------ acting
+
+    @th.no_grad()
+    def _choose_repeat(self, obs: np.ndarray, scaled_actions: np.ndarray) -> np.ndarray:
+        """:return: argmax_j Q_skip(s, a) + 1 per row"""
+        obs_tensor, _ = self.policy.obs_to_tensor(obs)
+        actions = th.as_tensor(scaled_actions, device=self.device, dtype=th.float32)
+        return self.skip_net(obs_tensor, actions).argmax(dim=1).cpu().numpy() + 1  # type: ignore[arg-type]
+
+    def predict_skip(self, observation: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """
+        :param observation: Observation(s)
+        :param deterministic: SAC's mean action instead of a sample
+        :return: The action (env units) and the greedy repeat length in primitive steps, per observation
+        """
+        actions, _ = super().predict(observation, deterministic=deterministic)
+        batch_actions = actions.reshape(-1, *self.action_space.shape)  # type: ignore[misc]
+        obs = np.asarray(observation).reshape(len(batch_actions), -1)
+        repeats = self._choose_repeat(obs, self.policy.scale_action(batch_actions))
+        return actions, repeats if np.asarray(observation).ndim > 1 else repeats[0]
+
+    def predict(  # type: ignore[override]
+        self,
+        observation: np.ndarray,
+        state: RepeatState | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, RepeatState]:
+        """
+        One primitive action per call, choosing a new action and its repeat length when the last one has been held
+        for its length and at every episode start; the held action and the steps left travel in ``state``. Works
+        with SB3's ``evaluate_policy``. (FAS evaluation calls it without a state: the action chosen at each
+        observation, held for the forced ASL.)
+
+        :param observation: The input observation(s)
+        :param state: The state returned by the previous call (None at the start)
+        :param episode_start: Which envs start a new episode
+        :param deterministic: SAC's mean action instead of a sample
+        :return: The action(s) in env units and the next state
+        """
+        obs = np.asarray(observation)
+        vectorized = obs.ndim > 1
+        obs = obs.reshape(-1, *self.observation_space.shape)  # type: ignore[misc]
+        n_envs = len(obs)
+        if state is None:
+            state = RepeatState(np.zeros((n_envs, *self.action_space.shape), np.float32), np.zeros(n_envs, np.int64))  # type: ignore[misc]
+        elif not (isinstance(state, tuple) and len(state) == 2 and np.shape(state[1]) == (n_envs,)):
+            raise ValueError("`state` must be the state returned by the previous predict() call of this model (or None).")
+        actions, remaining = np.array(state[0]), np.array(state[1])
+        if episode_start is not None:
+            remaining[np.asarray(episode_start, dtype=bool).reshape(n_envs)] = 0
+        due = np.flatnonzero(remaining <= 0)
+        if len(due) > 0:
+            new_actions, repeats = self.predict_skip(obs[due], deterministic)
+            actions[due], remaining[due] = new_actions, repeats
+        remaining -= 1
+        return (actions if vectorized else actions[0]), RepeatState(actions, remaining)
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        if self._repeat is None:
+            self._repeat = RepeatState(
+                np.zeros((n_envs, get_action_dim(self.action_space)), np.float32), np.zeros(n_envs, np.int64)
+            )
+        held, remaining = self._repeat
+        due = np.flatnonzero(remaining <= 0)
+        if len(due) > 0:
+            _, scaled = super()._sample_action(learning_starts, action_noise, n_envs)
+            scaled = scaled.reshape(n_envs, -1)
+            if self.num_timesteps < learning_starts:
+                repeats = np.random.randint(1, self.max_skip + 1, size=n_envs)
+            else:
+                repeats = self._choose_repeat(self._last_obs, scaled)  # type: ignore[arg-type]
+                explore = np.random.random(n_envs) < self.skip_exploration
+                repeats[explore] = np.random.randint(1, self.max_skip + 1, size=int(explore.sum()))
+            held[due], remaining[due] = scaled[due], repeats[due]
+            for i in due:
+                self._segments[i] = []
+        remaining -= 1
+        buffer_actions = held.reshape(n_envs, *self.action_space.shape).copy()  # type: ignore[misc]
+        return self.policy.unscale_action(buffer_actions), buffer_actions
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        # The skip buffer takes the unnormalized observations and rewards, as SB3's buffer does
+        if self._vec_normalize_env is not None:
+            last_obs, next_obs = self._last_original_obs, self._vec_normalize_env.get_original_obs()
+            rewards = self._vec_normalize_env.get_original_reward()
+        else:
+            last_obs, next_obs, rewards = self._last_obs, new_obs, reward
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        assert self._repeat is not None
+        for i in range(len(dones)):
+            segment = self._segments[i]
+            segment.append((np.array(last_obs[i]), float(rewards[i])))  # type: ignore[index]
+            real_next = infos[i]["terminal_observation"] if dones[i] and "terminal_observation" in infos[i] else next_obs[i]  # type: ignore[index]
+            if self._vec_normalize_env is not None and dones[i] and "terminal_observation" in infos[i]:
+                real_next = self._vec_normalize_env.unnormalize_obs(real_next)
+            terminated = bool(dones[i]) and not infos[i].get("TimeLimit.truncated", False)
+            # Every sub-segment of the repetition that ends at this step, with its discounted reward
+            discounted = 0.0
+            for k in range(len(segment) - 1, -1, -1):
+                discounted = segment[k][1] + self.gamma * discounted
+                self.skip_buffer.add(segment[k][0], buffer_action[i], len(segment) - k, real_next, discounted, terminated)
+            if dones[i]:
+                # The episode ended inside the repetition: the next step starts a new decision
+                self._repeat.remaining[i] = 0
+                self._segments[i] = []
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        if reset_num_timesteps or self._last_obs is None:
+            # The envs are reset: no repetition is in progress
+            self._repeat = None
+            self._segments = [[] for _ in range(self.n_envs)]
+        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+
+    # ------------------------------------------------------------------ training
+
+    def skip_loss(self, samples: SkipSamples) -> th.Tensor:
+        """
+        :param samples: A minibatch of the skip buffer
+        :return: MSE of Q_skip(s, a)[j - 1] against R + (1 - terminated) gamma^j (min Q_target(s', a') - alpha log pi(a'|s'))
+        """
+        with th.no_grad():
+            next_actions, next_log_prob = self.actor.action_log_prob(samples.next_observations)
+            next_q = th.min(th.cat(self.critic_target(samples.next_observations, next_actions), dim=1), dim=1).values
+            ent_coef = th.exp(self.log_ent_coef.detach()) if self.log_ent_coef is not None else self.ent_coef_tensor
+            value = next_q - ent_coef.flatten() * next_log_prob.flatten()
+            discount = self.gamma ** samples.lengths.float()
+            target = samples.rewards + (1.0 - samples.terminated) * discount * value
+        q_skip = self.skip_net(samples.observations, samples.actions).gather(1, (samples.lengths - 1).unsqueeze(1)).squeeze(1)
+        return F.mse_loss(q_skip, target)
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        super().train(gradient_steps, batch_size)
+        losses = []
+        for _ in range(gradient_steps):
+            loss = self.skip_loss(self.skip_buffer.sample(batch_size, self._vec_normalize_env))
+            self.skip_optimizer.zero_grad()
+            loss.backward()
+            self.skip_optimizer.step()
+            losses.append(loss.item())
+        self.logger.record("train/skip_loss", float(np.mean(losses)))
+
+    # ------------------------------------------------------------------ save / load
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "skip_buffer", "_segments", "_repeat"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        return [*state_dicts, "skip_net", "skip_optimizer"], variables
+
+
+class ForcedRepeatPolicy:
+    """
+    A TempoRL model at a forced decision interval, for :func:`~sb3_srl.fas.evaluate_fas` and ``python -m sb3_srl.fas``:
+    at each observation it picks its action as usual and ignores its own repeat length, so that FAS evaluation holds
+    the action for the ASL being evaluated. (The paper does not give TempoRL a FAS, since it picks its own
+    durations; this puts it in the FAS tables, named as such.)
+
+    :param model: A trained :class:`TempoRL`
+    """
+
+    def __init__(self, model: TempoRL):
+        if not isinstance(model, TempoRL):
+            raise TypeError(f"ForcedRepeatPolicy takes a TempoRL model, got {type(model).__name__}.")
+        self.model = model
+        self.observation_space = model.observation_space
+        self.action_space = model.action_space
+
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, None]:
+        """:return: The action the model chooses at each observation (env units), and no state"""
+        return self.model.predict_skip(observation, deterministic)[0], None
+
+
+def evaluate_own_repeats(model: TempoRL, env: Any, n_eval_episodes: int = 10) -> dict[str, float]:
+    """
+    What the paper's table A.13 reports for TempoRL: the deterministic policy with its own repeat lengths.
+
+    :param model: A trained :class:`TempoRL`
+    :param env: A VecEnv of one env (its ``dt`` attribute, where it has one, gives the durations in ms)
+    :param n_eval_episodes: Episodes
+    :return: ``mean_return``, ``std_return``, ``mean_repeat`` (primitive steps per decision), ``mean_repeat_ms``
+        (nan without ``dt``) and ``decisions_per_episode``
+    """
+    check_positive_int("n_eval_episodes", n_eval_episodes)
+    returns: list[float] = []
+    decisions: list[int] = []
+    repeats: list[int] = []
+    obs = env.reset()
+    episode_return, episode_decisions = 0.0, 0
+    while len(returns) < n_eval_episodes:
+        action, repeat = model.predict_skip(obs, deterministic=True)
+        repeats.append(int(repeat[0]))
+        episode_decisions += 1
+        for _ in range(int(repeat[0])):
+            obs, reward, done, _ = env.step(action)
+            episode_return += float(reward[0])
+            if done[0]:
+                break
+        if done[0]:
+            returns.append(episode_return)
+            decisions.append(episode_decisions)
+            episode_return, episode_decisions = 0.0, 0
+    dt = env.get_attr("dt")[0] if env.has_attr("dt") else float("nan")
+    return {
+        "mean_return": float(np.mean(returns)),
+        "std_return": float(np.std(returns)),
+        "mean_repeat": float(np.mean(repeats)),
+        "mean_repeat_ms": float(np.mean(repeats) * dt * 1000),
+        "decisions_per_episode": float(np.mean(decisions)),
+    }

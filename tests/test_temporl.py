@@ -1,0 +1,163 @@
+"""TempoRL on SAC: the skip buffer's sub-segments, the skip target, held actions, budgets, save/load, bad input."""
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_srl.baselines import TempoRL
+from sb3_srl.baselines.temporl import SkipSamples
+from tests.envs import CadenceEnv
+
+TINY = dict(policy_kwargs=dict(net_arch=[16]), skip_net_arch=[16], batch_size=16)
+
+
+def always_repeat(model, n):
+    """Every decision picks repeat n (no exploration), so that a repetition's entries can be counted by hand."""
+    model._choose_repeat = lambda obs, actions: np.full(len(obs), n)
+    model.skip_exploration = 0.0
+    return model
+
+
+def test_the_skip_buffer_holds_every_sub_segment_of_each_repetition():
+    """Repeats of 3 inside episodes of 3-8 steps, cut short by a termination (even episodes) or a truncation (odd)."""
+    env = CadenceEnv()
+    model = always_repeat(
+        TempoRL("MlpPolicy", DummyVecEnv([lambda: env]), max_skip=3, learning_starts=0, gamma=0.9, **TINY), 3
+    )
+    model.learn(40)
+    log = env.log  # (episode, t, action) of every primitive step
+    expected = []
+    for index, (episode, t, _) in enumerate(log):
+        length = env.episode_length(episode)
+        start = t - t % 3  # the repetition this step belongs to: decisions at t = 0, 3, 6, ... of each episode
+        ended = t + 1 == length
+        for k in range(t, start - 1, -1):  # newest sub-segment first, as they are added
+            rewards = [-np.sum(np.square(log[index - t + i][2])) for i in range(k, t + 1)]
+            discounted = sum(0.9**i * r for i, r in enumerate(rewards))
+            expected.append((episode, k, t + 1 - k, t + 1, discounted, ended and episode % 2 == 0))
+    buffer = model.skip_buffer
+    assert buffer.size() == len(expected)
+    stored = [
+        (
+            int(buffer.observations[i, 2]),
+            int(buffer.observations[i, 1]),
+            int(buffer.lengths[i]),
+            int(buffer.next_observations[i, 1]),
+        )
+        for i in range(buffer.size())
+    ]
+    assert stored == [entry[:4] for entry in expected]
+    np.testing.assert_allclose(buffer.rewards[: buffer.size()], [entry[4] for entry in expected], rtol=1e-5)
+    # Terminations are terminal, truncations (odd episodes) are not: they bootstrap
+    np.testing.assert_array_equal(buffer.terminated[: buffer.size()], [float(entry[5]) for entry in expected])
+    assert any(entry[5] for entry in expected) and any(e[3] == env.episode_length(e[0]) and not e[5] for e in expected)
+    # n (n + 1) / 2 entries per repetition of n steps: the full repeats of 3 give 6
+    full = [entry for entry in expected if entry[0] == 1 and entry[3] <= 3]
+    assert len(full) == 6
+
+
+def test_the_action_is_held_for_the_chosen_repeat_and_the_budget_counts_primitive_steps():
+    env = CadenceEnv()
+    model = always_repeat(TempoRL("MlpPolicy", DummyVecEnv([lambda: env]), max_skip=4, learning_starts=0, **TINY), 4)
+    model.learn(37)
+    assert model.num_timesteps == 37 and model.replay_buffer.size() == 37 and len(env.log) == 37
+    for episode in {e for e, _, _ in env.log}:
+        actions = [a for e, _, a in env.log if e == episode]
+        for start in range(0, len(actions), 4):
+            block = actions[start : start + 4]
+            assert all(np.array_equal(a, block[0]) for a in block)  # held for 4 steps, or until the episode ends
+            if start + 4 < len(actions):
+                assert not np.array_equal(actions[start + 4], block[0])  # a new decision after them
+
+
+def test_the_skip_target_is_the_discounted_segment_reward_plus_sac_s_soft_value():
+    model = TempoRL("MlpPolicy", CadenceEnv(), max_skip=3, learning_starts=0, gamma=0.9, **TINY)
+    model.learn(30)
+    samples = SkipSamples(
+        observations=th.tensor([[0.0, 1.0, 0.0], [0.0, 2.0, 1.0]]),
+        actions=th.tensor([[0.1, -0.2], [0.5, 0.5]]),
+        lengths=th.tensor([2, 3]),
+        next_observations=th.tensor([[0.0, 3.0, 0.0], [0.0, 5.0, 1.0]]),
+        rewards=th.tensor([-1.0, -2.0]),
+        terminated=th.tensor([0.0, 1.0]),
+    )
+    th.manual_seed(0)
+    loss = model.skip_loss(samples)
+    th.manual_seed(0)
+    with th.no_grad():
+        next_actions, log_prob = model.actor.action_log_prob(samples.next_observations)
+        q = th.min(th.cat(model.critic_target(samples.next_observations, next_actions), dim=1), dim=1).values
+        value = q - th.exp(model.log_ent_coef).flatten() * log_prob
+        target = th.stack([-1.0 + 0.9**2 * value[0], th.tensor(-2.0)])  # the second terminated: no bootstrap
+        predicted = model.skip_net(samples.observations, samples.actions)
+    th.testing.assert_close(loss, ((th.stack([predicted[0, 1], predicted[1, 2]]) - target) ** 2).mean())
+
+
+def test_predict_holds_its_actions_and_save_load_keeps_the_skip_network(tmp_path):
+    model = TempoRL("MlpPolicy", CadenceEnv(), max_skip=5, learning_starts=0, **TINY)
+    model.learn(40)
+    obs = np.array([[0.0, 1.0, 0.0], [1.0, 2.0, 3.0]], np.float32)
+    action, repeat = model.predict_skip(obs)
+    assert action.shape == (2, 2) and repeat.shape == (2,) and set(repeat.tolist()) <= set(range(1, 6))
+    # predict re-decides only once the repeat has run out (or at an episode start)
+    first, state = model.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(first, action)
+    for _ in range(int(repeat.min()) - 1):
+        again, state = model.predict(obs * 0 + 7.0, state=state, deterministic=True)
+        np.testing.assert_array_equal(again, action)
+    np.testing.assert_array_equal(state.remaining, repeat - repeat.min())
+    model.save(tmp_path / "temporl.zip")
+    loaded = TempoRL.load(tmp_path / "temporl.zip")
+    assert loaded.max_skip == 5
+    for ours, theirs in zip(loaded.skip_net.parameters(), model.skip_net.parameters()):
+        assert th.equal(ours, theirs)
+    loaded_action, loaded_repeat = loaded.predict_skip(obs)
+    np.testing.assert_array_equal(loaded_action, action)
+    np.testing.assert_array_equal(loaded_repeat, repeat)
+    mean, _ = evaluate_policy(model, make_vec_env(lambda: CadenceEnv(), n_envs=1), n_eval_episodes=2)
+    assert np.isfinite(mean)
+    with pytest.raises(ValueError, match="`state` must be the state returned"):
+        model.predict(obs, state="junk")
+
+
+@pytest.mark.parametrize("max_skip", [0, -3, 2.5, True])
+def test_bad_max_skip(max_skip):
+    with pytest.raises(ValueError, match=r"`max_skip` must be an integer >= 1 \(the longest repeat"):
+        TempoRL("MlpPolicy", CadenceEnv(), max_skip=max_skip)
+    with pytest.raises(ValueError, match="`skip_exploration` must be a probability"):
+        TempoRL("MlpPolicy", CadenceEnv(), skip_exploration=1.5)
+
+
+@pytest.mark.slow
+def test_temporl_learns_pendulum():
+    """SAC's threshold for SRL-4 (tests/test_learning.py): a mean return above -700 over 10 episodes, random about -1200."""
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    try:
+        model = TempoRL("MlpPolicy", "Pendulum-v1", max_skip=6, learning_starts=1000, seed=0)
+        model.learn(5000)
+        mean, _ = evaluate_policy(model, make_vec_env("Pendulum-v1", n_envs=1, seed=100), n_eval_episodes=10)
+    finally:
+        th.set_num_threads(threads)
+    assert mean > -700, f"TempoRL mean return {mean:.0f}"
+
+
+def test_evaluation_with_its_own_repeats_and_at_forced_intervals():
+    from sb3_srl import evaluate_fas
+    from sb3_srl.baselines import ForcedRepeatPolicy, evaluate_own_repeats
+
+    model = always_repeat(TempoRL("MlpPolicy", CadenceEnv(), max_skip=3, learning_starts=0, **TINY), 3)
+    model.learn(30)
+    env = make_vec_env(lambda: CadenceEnv(), n_envs=1)
+    result = evaluate_own_repeats(model, env, n_eval_episodes=4)
+    # CadenceEnv's first four episodes last 3, 4, 5 and 6 steps: 1, 2, 2 and 2 decisions of 3 steps each
+    assert result["decisions_per_episode"] == pytest.approx(7 / 4) and result["mean_repeat"] == 3.0
+    assert np.isnan(result["mean_repeat_ms"])  # CadenceEnv has no dt
+    forced = ForcedRepeatPolicy(model)
+    fas = evaluate_fas(forced, CadenceEnv(), asls=(1, 2, 4), n_eval_episodes=2, offset=100.0, max_reward=100.0)
+    assert fas.decisions_per_episode[0] > fas.decisions_per_episode[2]  # one decision per forced interval
+    with pytest.raises(TypeError, match="takes a TempoRL model"):
+        ForcedRepeatPolicy(object())
