@@ -143,6 +143,8 @@ def test_evaluate_fas_bad_input(srl_model):
         evaluate_fas(srl_model, "Pendulum-v1", asls=(2, 1))
     with pytest.raises(ValueError, match="n_eval_episodes"):
         evaluate_fas(srl_model, "Pendulum-v1", n_eval_episodes=0)
+    with pytest.raises(ValueError, match="`n_envs` must be an integer >= 1, got 0"):
+        evaluate_fas(srl_model, "Pendulum-v1", n_envs=0)
 
 
 def test_callback_in_training(tmp_path):
@@ -378,3 +380,12 @@ def test_cli_counts_below_one_are_usage_errors(option, capsys):
     with pytest.raises(SystemExit) as exit_info:
         fas_main(["m.zip", "--env", "Pendulum-v1", option, "0"])
     assert exit_info.value.code == 2 and f"{option}: expected an integer >= 1, got 0" in capsys.readouterr().err
+
+
+def test_cli_negative_seed_and_the_output_default_in_help(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        fas_main(["m.zip", "--env", "Pendulum-v1", "--seed", "-1"])
+    assert exit_info.value.code == 2 and "--seed: expected an integer >= 0, got -1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        fas_main(["--help"])
+    assert "(default: fas_results)" in capsys.readouterr().out

@@ -7,8 +7,6 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch.nn import functional as F
@@ -215,20 +213,6 @@ def test_online_planning_plans_in_latent_space():
     assert planned.shape == (2, 4, 2)
     # its first action is the actor's own
     np.testing.assert_allclose(planned[:, 0], model.predict_sequence(obs, n_actions=1)[:, 0], rtol=1e-5, atol=1e-6)
-
-
-@pytest.mark.slow
-def test_latent_srl4_beats_random_on_pendulum():
-    """Threshold as for SRL-4 (tests/test_learning.py): mean return over 10 episodes above -700, random about -1200."""
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    try:
-        model = SRL("LatentMlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=1000, seed=0)
-        model.learn(5000)
-        mean, _ = evaluate_policy(model, make_vec_env("Pendulum-v1", n_envs=1, seed=100), n_eval_episodes=10)
-    finally:
-        th.set_num_threads(threads)
-    assert mean > -700, f"latent SRL-4 mean return {mean:.0f}"
 
 
 def test_the_latent_policy_round_trips_through_a_buffer():

@@ -1,9 +1,9 @@
-"""SRL-4 learns Pendulum-v1 with a modest budget.
+"""SRL-4, latent SRL-4 and TempoRL learn Pendulum-v1 with a modest budget.
 
 Threshold: mean deterministic return over 10 episodes > -700, where a uniform random policy scores
-about -1200 (measured in the test). Observed when the test was written (5,000 steps, 1 torch thread):
-seed 0 -218 +- 125 and seed 1 -235 +- 157, i.e. a margin of about 470 over the threshold; with the termination
-model on by default, seed 0 -221.
+about -1200 (measured in the test). Observed when the tests were written (5,000 steps, 1 torch thread):
+SRL-4 seed 0 -218 +- 125 and seed 1 -235 +- 157, i.e. a margin of about 470 over the threshold (with the
+termination model on by default, seed 0 -221); latent SRL-4 seed 0 -234 +- 152.
 """
 
 import numpy as np
@@ -13,6 +13,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_srl import SRL
+from sb3_srl.baselines import TempoRL
 from sb3_srl.common.precision import bf16_supported
 
 THRESHOLD = -700.0
@@ -49,3 +50,22 @@ def test_srl4_beats_random_on_pendulum(precision):
     print(f"SRL-4 ({precision}) {srl_mean:.0f}, random {random_mean:.0f}")
     assert random_mean < -900
     assert srl_mean > THRESHOLD, f"SRL-4 mean return {srl_mean:.0f} <= {THRESHOLD} (random policy: {random_mean:.0f})"
+
+
+@pytest.mark.parametrize(
+    "name, make",
+    [
+        ("latent SRL-4", lambda: SRL("LatentMlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=1000, seed=0)),
+        ("TempoRL", lambda: TempoRL("MlpPolicy", "Pendulum-v1", max_skip=6, learning_starts=1000, seed=0)),
+    ],
+)
+@pytest.mark.slow
+def test_the_other_systems_beat_random_on_pendulum(name, make):
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    try:
+        model = make().learn(5000)
+        mean, _ = evaluate_policy(model, make_vec_env("Pendulum-v1", n_envs=1, seed=100), n_eval_episodes=10)
+    finally:
+        th.set_num_threads(threads)
+    assert mean > THRESHOLD, f"{name} mean return {mean:.0f} <= {THRESHOLD}"

@@ -180,3 +180,13 @@ def test_model_rollout_is_the_autocast_loop(dtype):
     assert all(th.equal(a, b) for a, b in zip(rolled, states[1:]))
     grad_loop, grad_rolled = (th.autograd.grad(th.stack(s).sum(), actions)[0] for s in (states[1:], rolled))
     assert th.equal(grad_rolled, grad_loop)
+
+
+def test_mixed_precision_sac_leaves_the_callers_policy_kwargs_alone(tmp_path):
+    """A dict shared with SB3's SAC stays SB3's: MixedPrecisionSAC writes its precision into a copy."""
+    shared = dict(net_arch=[32])
+    MixedPrecisionSAC("MlpPolicy", "Pendulum-v1", policy_kwargs=shared)
+    assert shared == dict(net_arch=[32])
+    SAC("MlpPolicy", "Pendulum-v1", policy_kwargs=shared).save(tmp_path / "s.zip")
+    assert "precision" not in SAC.load(tmp_path / "s.zip").policy_kwargs  # it loads: no stray precision
+    assert MixedPrecisionSAC("MlpPolicy", "Pendulum-v1", policy_kwargs=shared).precision == "fp32"  # and again

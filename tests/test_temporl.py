@@ -131,20 +131,6 @@ def test_bad_max_skip(max_skip):
         TempoRL("MlpPolicy", CadenceEnv(), skip_exploration=1.5)
 
 
-@pytest.mark.slow
-def test_temporl_learns_pendulum():
-    """SAC's threshold for SRL-4 (tests/test_learning.py): a mean return above -700 over 10 episodes, random about -1200."""
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    try:
-        model = TempoRL("MlpPolicy", "Pendulum-v1", max_skip=6, learning_starts=1000, seed=0)
-        model.learn(5000)
-        mean, _ = evaluate_policy(model, make_vec_env("Pendulum-v1", n_envs=1, seed=100), n_eval_episodes=10)
-    finally:
-        th.set_num_threads(threads)
-    assert mean > -700, f"TempoRL mean return {mean:.0f}"
-
-
 def test_evaluation_with_its_own_repeats_and_at_forced_intervals():
     from sb3_srl import evaluate_fas
     from sb3_srl.baselines import ForcedRepeatPolicy, evaluate_own_repeats
