@@ -18,6 +18,7 @@ from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_srl.common.precision import PRECISIONS
 from sb3_srl.common.utils import is_positive_int
+from sb3_srl.srl.buffers import SequenceReplayBuffer
 from sb3_srl.srl.policies import SequencePolicy
 
 #: The longest sequence SRL plans per decision: a decision costs seq_len GRU steps, and a training step 2 x seq_len
@@ -52,6 +53,25 @@ def check_srl_args(**kwargs: Any) -> None:
             valid, takes = SRL_ARGS[name]
             if not valid(value):
                 raise ValueError(f"`{name}` must be {takes}, got {value!r}.")
+
+
+def check_sac_args(use_sde: bool, n_steps: int, replay_buffer_class: type | None) -> None:
+    """
+    :param use_sde: SAC's gSDE flag
+    :param n_steps: SAC's n-step returns
+    :param replay_buffer_class: The replay buffer class asked for, or None
+    :raises ValueError: for gSDE or n_steps > 1, which SRL does not support
+    :raises TypeError: for a replay buffer that does not store previous actions
+    """
+    if use_sde:
+        raise ValueError("SRL does not support gSDE (`use_sde=True`): its exploration noise is sampled per action.")
+    if n_steps != 1:
+        raise ValueError(f"SRL supports only `n_steps=1` (got {n_steps}): the critic learns from single transitions.")
+    if replay_buffer_class is not None and not issubclass(replay_buffer_class, SequenceReplayBuffer):
+        raise TypeError(
+            f"SRL needs a replay buffer that stores previous actions; `replay_buffer_class` must be "
+            f"SequenceReplayBuffer or a subclass of it, got {replay_buffer_class.__name__}."
+        )
 
 
 #: The package extra that installs what a family of Gymnasium envs needs, by the word its error names
@@ -135,6 +155,28 @@ def check_finite_transition(
             f"The env returned a non-finite (NaN or inf) {what} in env {env_idx} at step {step}. "
             "Nothing of this step was written to the replay buffer. Fix the environment "
             "(VecCheckNan from stable_baselines3.common.vec_env finds the action that caused it)."
+        )
+
+
+def check_replay_buffer(loaded: Any, current: Any, path: Any) -> None:
+    """
+    :param loaded: The replay buffer :meth:`SRL.load_replay_buffer` read
+    :param current: The model's buffer, which it replaces
+    :param path: Where it was read from, for the messages
+    :raises TypeError: for a buffer that does not store previous actions (SAC's)
+    :raises ValueError: for a buffer of other observation or action shapes, or of another number of envs
+    """
+    if not isinstance(loaded, SequenceReplayBuffer):
+        raise TypeError(
+            f"{path} holds a {type(loaded).__name__}, not a SequenceReplayBuffer: SRL's actor needs the previous "
+            "action of every transition, which other buffers do not store. The current buffer is kept; collect new "
+            "data with SRL (or load a buffer saved by an SRL model)."
+        )
+    if (loaded.obs_shape, loaded.action_dim, loaded.n_envs) != (current.obs_shape, current.action_dim, current.n_envs):
+        raise ValueError(
+            f"{path} holds transitions of observation shape {loaded.obs_shape}, action dimension {loaded.action_dim} "
+            f"and {loaded.n_envs} env(s); this model has {current.obs_shape}, {current.action_dim} and "
+            f"{current.n_envs}. The current buffer is kept; load a buffer saved by a model of this env."
         )
 
 

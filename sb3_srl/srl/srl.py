@@ -22,7 +22,15 @@ from sb3_srl.common.precision import matmul_precision, resolve_precision
 from sb3_srl.common.progress import close_progress_bars
 from sb3_srl.common.utils import check_finite_input
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
-from sb3_srl.srl.checks import check_finite_transition, check_load, check_spaces, check_srl_args, make_env_or_explain
+from sb3_srl.srl.checks import (
+    check_finite_transition,
+    check_load,
+    check_replay_buffer,
+    check_sac_args,
+    check_spaces,
+    check_srl_args,
+    make_env_or_explain,
+)
 from sb3_srl.srl.dynamics import DynamicsModelTrainer
 from sb3_srl.srl.latent import LatentDynamicsTrainer, LatentSequencePolicy
 from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
@@ -172,15 +180,7 @@ class SRL(SAC):
         )
         # A copy: SB3 writes into the policy's keyword arguments, which must not reach a dict the caller shares
         policy_kwargs = dict(policy_kwargs or {})
-        if use_sde:
-            raise ValueError("SRL does not support gSDE (`use_sde=True`): its exploration noise is sampled per action.")
-        if n_steps != 1:
-            raise ValueError(f"SRL supports only `n_steps=1` (got {n_steps}): the critic learns from single transitions.")
-        if replay_buffer_class is not None and not issubclass(replay_buffer_class, SequenceReplayBuffer):
-            raise TypeError(
-                f"SRL needs a replay buffer that stores previous actions; `replay_buffer_class` must be "
-                f"SequenceReplayBuffer or a subclass of it, got {replay_buffer_class.__name__}."
-            )
+        check_sac_args(use_sde, n_steps, replay_buffer_class)
         if env is not None:
             # SB3's base class would only assert on the action space: check every space here, with the fix
             env = make_env_or_explain(env, verbose)
@@ -608,21 +608,9 @@ class SRL(SAC):
         """
         current = self.replay_buffer
         super().load_replay_buffer(path, truncate_last_traj)
-        loaded = self.replay_buffer
-        if not isinstance(loaded, SequenceReplayBuffer):
-            self.replay_buffer = current
-            raise TypeError(
-                f"{path} holds a {type(loaded).__name__}, not a SequenceReplayBuffer: SRL's actor needs the previous "
-                "action of every transition, which other buffers do not store. The current buffer is kept; collect new "
-                "data with SRL (or load a buffer saved by an SRL model)."
-            )
-        if (loaded.obs_shape, loaded.action_dim, loaded.n_envs) != (current.obs_shape, current.action_dim, current.n_envs):
-            self.replay_buffer = current
-            raise ValueError(
-                f"{path} holds transitions of observation shape {loaded.obs_shape}, action dimension {loaded.action_dim} "
-                f"and {loaded.n_envs} env(s); this model has {current.obs_shape}, {current.action_dim} and "
-                f"{current.n_envs}. The current buffer is kept; load a buffer saved by a model of this env."
-            )
+        loaded, self.replay_buffer = self.replay_buffer, current
+        check_replay_buffer(loaded, current, path)
+        self.replay_buffer = loaded
 
     # ------------------------------------------------------------------ save / load
 
