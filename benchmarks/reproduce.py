@@ -36,9 +36,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
-from multiprocessing import get_context
 from typing import Any
 
 import numpy as np
@@ -47,6 +45,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from checkpoints import delete_checkpoints, latest_checkpoint, save_checkpoint
+from grid import GridProgress, import_ray, run_local, run_ray
 from malloc_tuning import MALLOC_TUNING, malloc_setting
 from paper_numbers import PAPER_FAS
 
@@ -326,10 +325,14 @@ class CurveCallback(BaseCallback):
         self.eval_env.close()
 
 
-def train_and_evaluate(spec: RunSpec) -> list[str]:
+def train_and_evaluate(spec: RunSpec, command: str | None = None) -> list[str]:
     """
     Train one run (from its last checkpoint, if it has one); evaluate FAS of the model ``learn()`` returned and of
     the best checkpoint; write its JSONs; delete its checkpoints.
+
+    :param spec: The run
+    :param command: The command line to record (default: this process's)
+    :return: The JSONs written
     """
     import shutil
 
@@ -464,7 +467,7 @@ def train_and_evaluate(spec: RunSpec) -> list[str]:
             "resumed_at": [sitting["from_step"] for sitting in curve.sittings[1:]],
             "sittings": curve.sittings,
             "versions": versions(),
-            "command": " ".join([sys.executable, *sys.argv]),
+            "command": command or " ".join([sys.executable, *sys.argv]),
         }
         path = spec.path(algo)
         with open(path + ".tmp", "w") as f:
@@ -507,7 +510,6 @@ def label(record: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> None:
-    from tqdm.auto import tqdm
 
     budget = args.budget or BUDGETS.get(args.env)
     if budget is None:
@@ -557,44 +559,24 @@ def run(args: argparse.Namespace) -> None:
     todo = [s for s in specs if not (os.path.isfile(s.path()) and (not s.planning or os.path.isfile(s.path(s.planning_algo))))]
     # Longest first (SRL with long sequences), so that parallel jobs finish together
     todo.sort(key=lambda s: (s.algo not in SRL_POLICIES, -s.j if s.algo in SRL_POLICIES else s.j))
-    print(f"{len(specs)} runs, {len(specs) - len(todo)} already finished, {len(todo)} to do, {args.jobs} at a time -> {out}")
-    log = open(os.path.join(out, "progress.log"), "a")
+    where = f"{args.jobs} at a time" if args.ray is None else f"as Ray tasks ({args.ray})"
+    print(f"{len(specs)} runs, {len(specs) - len(todo)} already finished, {len(todo)} to do, {where} -> {out}")
     for key, value in MALLOC_TUNING.items():
         # Unless the caller's environment sets them; the spawned workers are fresh interpreters that read it at start
         os.environ.setdefault(key, value)
-    failed = 0
-    pool = ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn"))
-    try:
-        futures = {pool.submit(train_and_evaluate, spec): spec for spec in todo}
-        with tqdm(total=len(todo), desc=f"{args.env} runs", unit="run") as bar:
-            for future in as_completed(futures):
-                spec = futures[future]
-                try:
-                    written = future.result()
-                    message = f"{time.strftime('%H:%M:%S')} done {spec.name}: {', '.join(map(os.path.basename, written))}"
-                except Exception as error:  # one failed run must not stop the others
-                    failed += 1
-                    message = f"{time.strftime('%H:%M:%S')} FAILED {spec.name}: {error!r}"
-                print(message, file=log, flush=True)
-                bar.write(message)
-                bar.update(1)
-    except KeyboardInterrupt:
-        # Ctrl-C or SIGTERM: the runs in flight stop where they are and resume from their checkpoints next time;
-        # a second signal (a scheduler's, the terminal's to the whole group) must not cut the clean-up short
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        for process in list(getattr(pool, "_processes", {}).values()):
-            process.terminate()
-        pool.shutdown(wait=True, cancel_futures=True)
-        message = f"{time.strftime('%H:%M:%S')} interrupted: started again, the same command resumes the unfinished runs"
-        print(message, file=log, flush=True)
-        print(message, file=sys.stderr)
-        raise SystemExit(130) from None
-    pool.shutdown()
+
+    def progress(slots: int) -> GridProgress:
+        return GridProgress(len(todo), slots, os.path.join(out, "progress.log"), f"{args.env} runs")
+
+    if args.ray is None:
+        failed = run_local(train_and_evaluate, todo, args.jobs, progress(args.jobs))
+    else:
+        failed = run_ray(train_and_evaluate, todo, None if args.ray == "local" else args.ray, progress)
     if any(name.endswith(".json") for name in os.listdir(out)):
         summary(argparse.Namespace(out=out))
     if failed:
-        raise SystemExit(f"{failed} of {len(todo)} runs failed (progress.log says which and why).")
+        print(f"{failed} of {len(todo)} runs failed (progress.log says which and why).", file=sys.stderr)
+        raise SystemExit(min(failed, 100))
 
 
 def summary(args: argparse.Namespace) -> None:
@@ -735,6 +717,14 @@ def main() -> None:
     p.add_argument(
         "--checkpoint-dir", default=None, help="where runs keep their checkpoints (default: the results folder's models/)"
     )
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        default=None,
+        metavar="ADDRESS",
+        help="every run a Ray task: alone, a local Ray instance on this machine's cores; 'auto' or an address, a cluster",
+    )
     p.add_argument("--out", default=None, help="results folder (default: benchmarks/results/ENV)")
     s = sub.add_parser("summary", help="table and plot of the finished runs")
     s.add_argument("--out", required=True)
@@ -742,10 +732,15 @@ def main() -> None:
     if args.command == "run":
         # Schedulers and `timeout` stop a job with SIGTERM: the same as Ctrl-C
         signal.signal(signal.SIGTERM, signal.default_int_handler)
+        if args.ray is not None:
+            import_ray()  # before anything else: without the extra, the install command at once
         run(args)
     else:
         summary(args)
 
 
 if __name__ == "__main__":
-    main()
+    # Through the module by name, so that what is sent to other processes refers to `reproduce`, not to `__main__`
+    import reproduce
+
+    reproduce.main()

@@ -1,0 +1,212 @@
+"""
+Running ``reproduce.py``'s grid of runs: side by side on this machine (a process pool), or as Ray tasks on a local Ray
+instance or a cluster (``--ray``). Either way a run is the same function with the same arguments and writes the same
+JSON; failed runs are reported by name and the others go on; Ctrl-C (or SIGTERM) stops the runs in flight, which
+resume from their checkpoints the next time.
+"""
+
+import os
+import signal
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
+from dataclasses import replace
+from multiprocessing import get_context
+from typing import Any
+
+#: The Ray versions the grid is tested with (setup.cfg's ``ray`` extra)
+RAY_INSTALL = 'pip install "sb3-srl[ray]"'
+
+
+class GridProgress:
+    """
+    One progress bar over the runs of a grid (done / running / failed / left, with tqdm's ETA), and the log.
+
+    :param total: Number of runs to do
+    :param slots: How many run at once (the pool's jobs, the cluster's CPUs)
+    :param log_path: The ``progress.log`` that records each run's end
+    :param desc: The bar's label
+    """
+
+    def __init__(self, total: int, slots: int, log_path: str, desc: str):
+        from tqdm.auto import tqdm
+
+        self.total, self.slots, self.done, self.failed = total, max(1, slots), 0, 0
+        self.log = open(log_path, "a")
+        self.bar = tqdm(total=total, desc=desc, unit="run")
+        self._refresh()
+
+    def _refresh(self) -> None:
+        left = self.total - self.done - self.failed
+        self.bar.set_postfix_str(f"done {self.done}, running {min(self.slots, left)}, failed {self.failed}, left {left}")
+
+    def say(self, message: str) -> None:
+        """:param message: A line for the log and above the bar"""
+        line = f"{time.strftime('%H:%M:%S')} {message}"
+        print(line, file=self.log, flush=True)
+        self.bar.write(line)
+
+    def finished(self, name: str, written: list[str] | None, error: BaseException | None = None) -> None:
+        """
+        :param name: The run
+        :param written: The JSONs it wrote (None if it failed)
+        :param error: Why it failed
+        """
+        if error is None:
+            self.done += 1
+            self.say(f"done {name}: {', '.join(os.path.basename(path) for path in written or [])}")
+        else:
+            self.failed += 1
+            self.say(f"FAILED {name}: {error!r}")
+        self.bar.update(1)
+        self._refresh()
+
+    def close(self) -> None:
+        self.bar.close()
+        self.log.close()
+
+
+@contextmanager
+def interrupts_resume(progress: GridProgress, stop: Callable[[], None]) -> Iterator[None]:
+    """
+    Ctrl-C and SIGTERM: ``stop()`` the runs in flight (they resume from their checkpoints next time), keep what
+    finished, and exit with status 130. A second signal (a scheduler's, the terminal's to the whole group) is ignored
+    while stopping.
+
+    :param progress: The grid's progress
+    :param stop: Stops what is in flight
+    """
+    try:
+        yield
+    except KeyboardInterrupt:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        stop()
+        progress.say("interrupted: started again, the same command resumes the unfinished runs")
+        progress.close()
+        print("interrupted: started again, the same command resumes the unfinished runs", file=sys.stderr)
+        raise SystemExit(130) from None
+
+
+def run_local(train: Callable[..., list[str]], specs: list[Any], jobs: int, progress: GridProgress) -> int:
+    """
+    :param train: The function that trains one run and writes its JSONs
+    :param specs: The runs
+    :param jobs: Runs side by side, each in a fresh process
+    :param progress: Where each run's end is told (closed at the end)
+    :return: How many runs failed
+    """
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"))
+
+    def stop() -> None:
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+
+    with interrupts_resume(progress, stop):
+        futures = {pool.submit(train, spec): spec for spec in specs}
+        for future in as_completed(futures):
+            try:
+                progress.finished(futures[future].name, future.result())
+            except Exception as error:  # one failed run must not stop the others
+                progress.finished(futures[future].name, None, error)
+    pool.shutdown()
+    progress.close()
+    return progress.failed
+
+
+def import_ray() -> Any:
+    """:return: The ray module, or a clear error with the command that installs it"""
+    try:
+        import ray
+    except ImportError:
+        raise SystemExit(f"--ray needs Ray, which is not installed: {RAY_INSTALL}") from None
+    return ray
+
+
+def ray_run(train: Callable[..., list[str]], spec: Any, command: str) -> dict[str, Any]:
+    """
+    One run on a Ray worker: trained in a folder of the worker's own, its results returned to the driver (the JSONs'
+    content and the final model's bytes), so that a cluster needs no shared filesystem for results.
+
+    :param train: reproduce.py's ``train_and_evaluate``
+    :param spec: The run (its ``out`` is the driver's)
+    :param command: The driver's command line, recorded in the JSON as a local run records its own
+    :return: ``{"records": {file name: text}, "models": {path under --out: bytes}}``
+    """
+    with tempfile.TemporaryDirectory(prefix="sb3_srl_run_") as folder:
+        # Checkpoints go where the driver would keep them: on a shared filesystem a run lost with its node resumes
+        checkpoint_dir = spec.checkpoint_dir or os.path.join(spec.out, "models")
+        local = replace(spec, out=folder, checkpoint_dir=checkpoint_dir)
+        written = train(local, command=command)
+        records = {}
+        for path in written:
+            with open(path) as f:
+                records[os.path.basename(path)] = f.read()
+        models = {}
+        for name in ("final_model.zip", "best_model.zip"):
+            path = os.path.join(folder, "models", spec.name, name)
+            if os.path.isfile(path):
+                with open(path, "rb") as f:
+                    models[os.path.join("models", spec.name, name)] = f.read()
+    return {"records": records, "models": models}
+
+
+def run_ray(
+    train: Callable[..., list[str]], specs: list[Any], address: str | None, progress_factory: Callable[[int], GridProgress]
+) -> int:
+    """
+    Every run as one Ray task (one CPU, one torch thread): on a local Ray instance of this machine's cores (``address``
+    None), or on the cluster at ``address`` (``"auto"``: the one this node belongs to). Results come back to the driver,
+    which writes them under each run's ``out`` as they finish. A node lost is retried by Ray (``max_retries``); a run's
+    own exception is not retried.
+
+    :param train: reproduce.py's ``train_and_evaluate``
+    :param specs: The runs
+    :param address: The cluster, or None for a local instance
+    :param progress_factory: Makes the progress bar, given the cluster's CPUs
+    :return: How many runs failed
+    """
+    ray = import_ray()
+    benchmarks = os.path.dirname(os.path.abspath(__file__))
+    # The workers import this folder's modules (reproduce, checkpoints, candidates) as the driver does
+    python_path = os.pathsep.join(filter(None, [benchmarks, os.environ.get("PYTHONPATH")]))
+    ray.init(address=address, runtime_env={"env_vars": {"PYTHONPATH": python_path}}, log_to_driver=False)
+    task = ray.remote(num_cpus=1, max_retries=3, retry_exceptions=False)(ray_run)
+    command = " ".join([sys.executable, *sys.argv])
+    progress = progress_factory(int(ray.cluster_resources().get("CPU", 1)))
+    pending = {task.remote(train, spec, command): spec for spec in specs}
+
+    def stop() -> None:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        ray.shutdown()
+
+    with interrupts_resume(progress, stop):
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=5.0)
+            for ref in ready:
+                spec = pending.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except Exception as error:  # RayTaskError: the run's own exception, by name
+                    progress.finished(spec.name, None, getattr(error, "cause", None) or error)
+                    continue
+                written = []
+                for relative, data in result["models"].items():
+                    os.makedirs(os.path.dirname(os.path.join(spec.out, relative)), exist_ok=True)
+                    with open(os.path.join(spec.out, relative), "wb") as f:
+                        f.write(data)
+                for name, text in result["records"].items():
+                    path = os.path.join(spec.out, name)
+                    with open(path + ".tmp", "w") as f:
+                        f.write(text)
+                    os.replace(path + ".tmp", path)  # a run is finished only once its JSON is complete
+                    written.append(path)
+                progress.finished(spec.name, written)
+    progress.close()
+    ray.shutdown()
+    return progress.failed
