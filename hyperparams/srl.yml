@@ -3,8 +3,8 @@
 # (the project's SRL reference, section 5): hidden 256, lr 3e-4 everywhere, batch 256, buffer 1e6,
 # gamma 0.99, tau 0.005, one update per primitive step, policy_delay 4, dynamics model 400-300.
 # seq_len (J) per task is the one with the best published FAS (reference, section 8); change it with
-# --hyperparams seq_len:8. The actor loss is the package's default, with the termination model (docs/srl.md,
-# "Choosing the actor loss"); --hyperparams termination_model:False gives the paper's.
+# --hyperparams seq_len:8. The actor loss is the package's default, with the termination model (docs/experiments.md);
+# --hyperparams termination_model:False gives the paper's.
 #
 # FASEvalCallback cost. One FAS evaluation is 16 ASLs x n_eval_episodes episodes. Measured with
 # `python benchmarks/fas_eval_cost.py` (2-core CPU, 1 torch thread, SRL-16): a training step costs about

@@ -1,5 +1,5 @@
 """
-Actor-loss candidates screened against SRL's options (docs/srl.md, "Choosing the actor loss"): subclasses of
+Actor-loss candidates screened against SRL's options (docs/experiments.md): subclasses of
 :class:`~sb3_srl.SRL` that change only how the actor loss is computed, so that an idea can be measured with
 ``benchmarks/reproduce.py run --candidate NAME`` before it is allowed into the class.
 """
