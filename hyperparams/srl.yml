@@ -7,7 +7,7 @@
 # --hyperparams termination_model:False gives the paper's.
 #
 # FASEvalCallback cost. One FAS evaluation is 16 ASLs x n_eval_episodes episodes. Measured with
-# `python benchmarks/fas_eval_cost.py` (2-core CPU, 1 torch thread, SRL-16): a training step costs about
+# `python benchmarks/diagnostics/fas_eval_cost.py` (2-core CPU, 1 torch thread, SRL-16): a training step costs about
 # 40 ms, an evaluated primitive step about 0.2-0.35 ms. So a 10-episode FAS evaluation costs about
 # 16 x 10 x 200 x 0.2 ms = 6 s on Pendulum (200-step episodes) and at most 16 x 10 x 1000 x 0.35 ms = 56 s on
 # a MuJoCo task (1000-step episodes), against 40 ms x budget for training. The periods below keep the FAS
