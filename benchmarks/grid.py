@@ -17,7 +17,7 @@ from dataclasses import replace
 from multiprocessing import get_context
 from typing import Any
 
-#: The Ray versions the grid is tested with (setup.cfg's ``ray`` extra)
+#: What installs Ray in the versions the grid is tested with (setup.cfg's ``ray`` extra)
 RAY_INSTALL = 'pip install "sb3-srl[ray]"'
 
 
