@@ -135,3 +135,29 @@ def test_a_buffer_of_other_spaces_is_refused_and_the_current_one_kept(tmp_path):
     assert model.replay_buffer is current
     model.learn(10, reset_num_timesteps=False)  # and training goes on with it
     assert current.size() == 20
+
+
+@pytest.mark.filterwarnings("ignore:learn\\(\\) ended")
+@pytest.mark.parametrize("buffer_size", [1000, 23])
+def test_a_buffer_pickled_before_the_starts_column_derives_it(tmp_path, buffer_size):
+    """sb3-srl 0.1 buffers (checkpoints of long runs) have no ``starts``: loading derives it, windows unchanged."""
+    env = make_cadence_vec_env(2)
+    model = SRL("MlpSequencePolicy", env, seq_len=3, learning_starts=1000, buffer_size=buffer_size, seed=0, **TINY)
+    model.learn(30)
+    model.learn(12)  # the envs are reset mid-episode: only the zero previous actions record it
+    buffer = model.replay_buffer
+    old = SequenceReplayBuffer.__new__(SequenceReplayBuffer)
+    old.__setstate__({key: value for key, value in vars(buffer).items() if key != "starts"})
+    # The oldest row of a full buffer lost its predecessor; no window reads its flag (a window never wraps onto it)
+    rows = np.arange(buffer.buffer_size) != buffer.pos if buffer.full else slice(None)
+    assert buffer.full == (buffer_size == 23) and buffer.starts[rows].any()
+    np.testing.assert_array_equal(old.starts[rows], buffer.starts[rows])
+    np.random.seed(1)
+    expected = buffer.sample_windows(300, 5).mask
+    np.random.seed(1)
+    th.testing.assert_close(old.sample_windows(300, 5).mask, expected)
+    # and through SB3's pickle, as load_replay_buffer reads it
+    del buffer.starts
+    model.save_replay_buffer(tmp_path / "old.pkl")
+    model.load_replay_buffer(tmp_path / "old.pkl")
+    np.testing.assert_array_equal(model.replay_buffer.starts[rows], old.starts[rows])

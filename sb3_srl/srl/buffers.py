@@ -97,6 +97,28 @@ class SequenceReplayBuffer(ReplayBuffer):
         self.starts = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
         self.episode_starts = np.ones(self.n_envs, dtype=bool)
 
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if "starts" not in state:
+            self.starts = self._derive_starts()
+
+    def _derive_starts(self) -> np.ndarray:
+        """
+        The ``starts`` column of a buffer pickled before it was stored (sb3-srl 0.1), from what such a buffer holds:
+        a row starts an episode after a row that ended one, at the first row written, and where its previous action
+        is zeros although its env's previous row acted (an env reset without an episode end, a new ``learn()``).
+
+        :return: One flag per row and env
+        """
+        previous = np.roll(np.arange(self.buffer_size), 1)
+        starts = self.dones[previous].astype(bool)
+        zero_prev = ~self.prev_actions.reshape(self.buffer_size, self.n_envs, -1).any(axis=2)
+        acted = self.actions[previous].reshape(self.buffer_size, self.n_envs, -1).any(axis=2)
+        starts |= zero_prev & acted
+        if not self.full:
+            starts[0], starts[self.pos :] = True, False
+        return starts
+
     def start_episodes(self) -> None:
         """The envs were reset: the next transition of every env has no previous action (zeros)."""
         self.episode_starts[:] = True
