@@ -12,7 +12,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from torch.nn import functional as F
 
 from sb3_srl import SRL, evaluate_fas
-from sb3_srl.srl.buffers import SequenceWindowSamples
+from sb3_srl.common.buffers import WindowSamples
 from sb3_srl.srl.dynamics import DynamicsModel
 from sb3_srl.srl.latent import LatentDynamicsTrainer, LatentEncoder, LatentSequencePolicy, consistency_loss
 from tests.envs import CadenceEnv
@@ -83,6 +83,19 @@ def test_windows_never_mix_episodes_envs_or_the_buffer_wrap(buffer_size):
         env_id, t, episode = obs[i, 1].astype(int)
         executed = next(a for e, tt, a in env.envs[env_id].log if e == episode and tt == t)
         np.testing.assert_allclose(model.policy.unscale_action(actions[i, 1]), executed, rtol=1e-5, atol=1e-5)
+    # Rewards and terminations (not truncations) of the episode's transitions, zeros outside it
+    valid = windows.mask.numpy()[:, 1:]
+    rewards, terminated = windows.rewards.numpy(), windows.terminated.numpy()
+    for i in range(100):
+        for h in range(5):
+            expected = (0.0, 0.0)
+            if valid[i, h]:
+                env_id, t, episode = obs[i, h].astype(int)
+                executed = next(a for e, tt, a in env.envs[env_id].log if e == episode and tt == t)
+                ends = t + 1 == CadenceEnv(env_id).episode_length(episode)
+                expected = (-np.sum(np.square(executed)), float(ends and episode % 2 == 0))
+            np.testing.assert_allclose([rewards[i, h], terminated[i, h]], expected, rtol=1e-5, atol=1e-5)
+    assert terminated.sum() > 0 and (terminated <= valid).all()
 
 
 def test_consistency_loss_matches_a_plain_loop():
@@ -97,7 +110,9 @@ def test_consistency_loss_matches_a_plain_loop():
     observations, actions = th.randn(3, 4, 3), th.rand(3, 3, 2) * 2 - 1
     # row 0: the whole window; row 1: an episode end after o_{t+1}; row 2: the window's start is the newest row
     mask = th.tensor([[1.0, 1, 1, 1], [1, 1, 0, 0], [1, 0, 0, 0]])
-    loss = consistency_loss(encoder, target, model, SequenceWindowSamples(observations, actions, mask), gamma=0.9)
+    loss = consistency_loss(
+        encoder, target, model, WindowSamples(observations, actions, th.zeros(3, 3), th.zeros(3, 3), mask), gamma=0.9
+    )
     total = 0.0
     for i in range(3):
         latent = encoder(observations[i : i + 1, 0])

@@ -1,14 +1,13 @@
-"""Replay buffer that also records the action executed before each transition."""
+"""SRL's replay buffer: SB3's, with the action executed before each transition."""
 
-from typing import Any, NamedTuple, cast
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_srl.common.buffers import sample_columns
+from sb3_srl.common.buffers import EpisodeReplayBuffer, sample_columns
 
 
 class SequenceReplayBufferSamples(NamedTuple):
@@ -21,21 +20,6 @@ class SequenceReplayBufferSamples(NamedTuple):
     rewards: th.Tensor
     prev_actions: th.Tensor
     discounts: th.Tensor | None = None
-
-
-class SequenceWindowSamples(NamedTuple):
-    """
-    Windows of H consecutive transitions of one env each, for a model trained over several steps.
-
-    :param observations: o_t .. o_{t+H}, shape (batch, H + 1, *obs_shape): o_t, then each transition's next
-        observation (the terminal one where an episode ended)
-    :param actions: a_t .. a_{t+H-1}, shape (batch, H, action_dim), scaled
-    :param mask: 1 where o_{t+h} belongs to o_t's episode, else 0, shape (batch, H + 1); the first column is 1
-    """
-
-    observations: th.Tensor
-    actions: th.Tensor
-    mask: th.Tensor
 
 
 def split_samples(samples: SequenceReplayBufferSamples, rows: int) -> list[SequenceReplayBufferSamples]:
@@ -52,9 +36,10 @@ def split_samples(samples: SequenceReplayBufferSamples, rows: int) -> list[Seque
     ]
 
 
-class SequenceReplayBuffer(ReplayBuffer):
+class SequenceReplayBuffer(EpisodeReplayBuffer):
     """
-    SB3's :class:`~stable_baselines3.common.buffers.ReplayBuffer` with one more column, ``prev_actions``.
+    SB3's :class:`~stable_baselines3.common.buffers.ReplayBuffer` with one more column, ``prev_actions`` (and, as an
+    :class:`~sb3_srl.common.buffers.EpisodeReplayBuffer`, the episode starts that latent SRL's windows need).
 
     The sequence actor's GRU is fed the previous action, so every primitive transition is stored with
     the (scaled) action executed just before it: the buffer derives it from its own previous row of the
@@ -93,9 +78,6 @@ class SequenceReplayBuffer(ReplayBuffer):
         )
         # np.zeros like SB3's own columns, so that memory is committed only as rows are written
         self.prev_actions = np.zeros(self.actions.shape, dtype=self.actions.dtype)
-        # Which rows start an episode: after an episode end, and after an env reset that ended none (a new learn())
-        self.starts = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
-        self.episode_starts = np.ones(self.n_envs, dtype=bool)
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
@@ -119,14 +101,6 @@ class SequenceReplayBuffer(ReplayBuffer):
             starts[0], starts[self.pos :] = True, False
         return starts
 
-    def start_episodes(self) -> None:
-        """The envs were reset: the next transition of every env has no previous action (zeros)."""
-        self.episode_starts[:] = True
-
-    def reset(self) -> None:
-        super().reset()
-        self.start_episodes()
-
     def add(
         self,
         obs: np.ndarray,
@@ -140,43 +114,10 @@ class SequenceReplayBuffer(ReplayBuffer):
         prev_action = self.actions[(self.pos - 1) % self.buffer_size].copy()
         prev_action[self.episode_starts] = 0.0
         self.prev_actions[self.pos] = prev_action
-        self.starts[self.pos] = self.episode_starts
         super().add(obs, next_obs, action, reward, done, infos)
-        self.episode_starts = np.asarray(done, dtype=bool).reshape(self.n_envs).copy()
 
     def _get_samples(  # type: ignore[override]
         self, batch_inds: np.ndarray, env: VecNormalize | None = None
     ) -> SequenceReplayBufferSamples:
         data = sample_columns(self, batch_inds, [self.prev_actions], env)
         return SequenceReplayBufferSamples(*tuple(map(self.to_torch, data)))
-
-    def sample_windows(self, batch_size: int, horizon: int, env: VecNormalize | None = None) -> SequenceWindowSamples:
-        """
-        Windows of ``horizon`` consecutive transitions, each of one env, starting anywhere in the buffer. A window
-        never mixes episodes or envs: the steps after an episode end (termination or truncation), after an env
-        reset, and past the newest transition are masked out.
-
-        :param batch_size: Number of windows
-        :param horizon: H, transitions per window
-        :param env: VecNormalize to normalize the observations with
-        :return: The windows
-        """
-        upper = self.buffer_size if self.full else self.pos
-        start = np.random.randint(0, upper, size=batch_size)
-        env_indices = np.random.randint(0, high=self.n_envs, size=(batch_size,))
-        rows = (start[:, None] + np.arange(horizon)) % self.buffer_size
-        envs = env_indices[:, None]
-        if self.optimize_memory_usage:
-            next_obs = self.observations[(rows + 1) % self.buffer_size, envs]
-        else:
-            next_obs = self.next_observations[rows, envs]
-        # Transition k of a window is newer than its start (no wrap past the newest row, pos - 1) and of its episode
-        written = np.arange(horizon) <= ((self.pos - 1 - start) % self.buffer_size)[:, None]
-        new_episode = np.cumsum(self.starts[rows, envs] * (np.arange(horizon) > 0), axis=1) > 0
-        dones = self.dones[rows, envs]
-        ended = np.cumsum(dones, axis=1) - dones > 0  # an episode end among the transitions before k
-        valid = written & ~new_episode & ~ended
-        first = cast(np.ndarray, self._normalize_obs(self.observations[start, env_indices], env))
-        observations = np.concatenate([first[:, None], cast(np.ndarray, self._normalize_obs(next_obs, env))], axis=1)
-        mask = np.concatenate([np.ones((batch_size, 1)), valid], axis=1).astype(np.float32)
-        return SequenceWindowSamples(self.to_torch(observations), self.to_torch(self.actions[rows, envs]), self.to_torch(mask))

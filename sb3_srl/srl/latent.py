@@ -21,9 +21,10 @@ from stable_baselines3.common.vec_env import VecNormalize
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_srl.common.buffers import WindowSamples
 from sb3_srl.common.precision import matmul_precision
 from sb3_srl.common.utils import check_positive_int
-from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, SequenceWindowSamples
+from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples
 from sb3_srl.srl.dynamics import DynamicsModelTrainer
 from sb3_srl.srl.policies import SequencePolicy
 
@@ -140,7 +141,7 @@ def consistency_loss(
     encoder: nn.Module,
     encoder_target: nn.Module,
     model: nn.Module,
-    windows: SequenceWindowSamples,
+    windows: WindowSamples,
     gamma: float,
     precision: str = "fp32",
 ) -> th.Tensor:
@@ -158,7 +159,7 @@ def consistency_loss(
     :param precision: ``"bf16"``: the products in bfloat16
     :return: The loss, differentiable with respect to the encoder and the model
     """
-    observations, actions, mask = windows
+    observations, actions, mask = windows.observations, windows.actions, windows.mask
     batch, steps = observations.shape[:2]
     device = observations.device
     with th.no_grad(), matmul_precision(precision, device):
