@@ -10,18 +10,23 @@ SAC-J needs no code of its own: SB3 SAC trained through ``SequenceVecWrapper(ven
 SAC-R (randomized frame-skipping) is SB3 SAC trained through :class:`RandomFrameSkip`.
 :class:`MixedPrecisionSAC` is SB3 SAC with SRL's ``precision`` option, for comparisons at equal precision.
 :class:`TempoRL` is SAC that also learns how many steps to hold each action (Biedenkapp et al., ICML 2021).
+:class:`GPM` plans L actions from one state with a recurrent generator and a prefix critic, and replans when a
+fresh plan is worth more (Zhang et al., ICLR 2022).
 """
 
 from sb3_srl.baselines.chunked import ChunkedPolicy, ChunkReplayBuffer
 from sb3_srl.baselines.frame_skip import RandomFrameSkip
+from sb3_srl.baselines.gpm import GPM, GPMPolicy
 from sb3_srl.baselines.planning import OnlinePlanningPolicy
 from sb3_srl.baselines.sac import MixedPrecisionSAC, MixedPrecisionSACPolicy
 from sb3_srl.baselines.temporl import ForcedRepeatPolicy, SkipReplayBuffer, TempoRL, evaluate_own_repeats
 
 __all__ = [
+    "GPM",
     "ChunkReplayBuffer",
     "ChunkedPolicy",
     "ForcedRepeatPolicy",
+    "GPMPolicy",
     "MixedPrecisionSAC",
     "MixedPrecisionSACPolicy",
     "OnlinePlanningPolicy",

@@ -1,0 +1,397 @@
+"""
+GPM, the Generative Planning Method (Zhang et al., "Generative Planning for Temporally Coordinated Exploration in
+Reinforcement Learning", ICLR 2022), on SB3's SAC.
+"""
+
+from typing import Any, ClassVar, NamedTuple
+
+import numpy as np
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+from torch.nn import functional as F
+
+from sb3_srl.baselines.gpm.policies import GPMPolicy
+from sb3_srl.common.buffers import EpisodeReplayBuffer, WindowSamples
+from sb3_srl.common.utils import check_finite_input, check_positive_int
+
+#: GPM's rate of the running mean of the steps executed before a switch (the authors' ``averager_update_rate``)
+COMMITMENT_AVERAGING_RATE = 1e-3
+
+
+class PlanState(NamedTuple):
+    """
+    What :meth:`GPM.predict` carries between calls, per env: the plan being executed (scaled actions, the next one
+    first; its first ``remaining`` entries are still to run) and how many of its actions are left.
+    """
+
+    plans: np.ndarray
+    remaining: np.ndarray
+
+
+class GPM(SAC):
+    """
+    GPM (Zhang et al., ICLR 2022, https://arxiv.org/abs/2201.09765) on SB3's SAC. From one state a recurrent
+    generator produces a plan of ``plan_length`` (L) actions; a twin prefix critic scores every prefix of a plan,
+    Q(s, a_0..a_k). While acting the agent keeps its current plan, shifted by one each step, and at every step
+    compares the fresh plan's value with the old plan's remaining value at the same prefix head (m = steps left -
+    1): delta = min_i Q_i(s, new_{0..m}) - min_i Q_i(s, old_{0..m}). It switches to the fresh plan with probability
+    sigmoid(delta - epsilon) in training (the authors' ``stochastic_replan``, a categorical over the logits
+    [epsilon, delta]) and when delta > epsilon at deterministic evaluation, and always when the old plan has run
+    out or an episode starts. epsilon = softplus(e) is learned so that the running mean of the steps executed
+    before a switch meets ``target_commitment``: the loss epsilon * (mean - target), on its own Adam.
+
+    Training, one gradient step per primitive step as SAC: the critic takes windows of L consecutive replay
+    transitions (the actions actually executed) and trains the head n - 1 on the n-step target
+    y = sum_{k<n} gamma^k r_{t+k} + gamma^n (1 - terminated) [min_i Q_target,i(s_{t+n}, tau')[L - 1] - alpha log
+    pi(tau' | s_{t+n})], tau' a fresh plan, with n = 1 for half the batch and n ~ U{1..L} for the other half (the
+    authors' draw), clipped where the episode ended (terminations and time-limit truncations told apart: a
+    truncation bootstraps). The generator ascends sum_k min_i Q_i(s, tau_{0..k}) - alpha log pi(tau | s); the
+    entropy coefficient is SAC's, its target entropy per action (the plan's log-probability averaged over its
+    actions against SAC's ``target_entropy``). ``num_timesteps``, budgets, callbacks and Monitor count primitive
+    steps. :meth:`predict_sequence` rolls the generator out any number of actions (FAS, the SRL paper's protocol
+    for GPM: "the action sequences for SRL and GPM are generated using the recurrent actor").
+
+    The defaults are the authors' Pendulum configuration (``gpm_pendulum.gin``): 100-unit networks (the policy's),
+    learning rate 5e-4, batch 64, tau 0.005, two critics. Where this differs from their code
+    (Haichao-Zhang/generative-planning, on ALF): the generator is SRL's GRU actor, an encoder to a GRU emitting
+    one squashed Gaussian per action, where theirs is a recurrent Gaussian projection of K anchor actions
+    interpolated to L (the identity for K = L, their Pendulum setting); the critic's LSTM takes the state's
+    encoding as its initial hidden state, a reading of their autoregressive Q-network, whose class is not in their
+    snapshot; SAC's target entropy -dim(A) per action instead of ALF's default; the generator's gradient is taken
+    through the critic directly, equal to their dQ/da surrogate; the commitment's running mean skips the switches
+    at an episode start (their reset state counts a full plan there); SB3's replay buffer (1M) instead of their 10k
+    ring, which for their 10k-step Pendulum run held the whole history as SB3's does for the budgets here.
+
+    :param policy: The policy model to use (``"MlpPolicy"``: :class:`~sb3_srl.baselines.gpm.policies.GPMPolicy`)
+    :param env: The environment to learn from (if registered in Gym, can be str)
+    :param plan_length: L, the actions in a plan (the SRL paper's comparison and the authors' Pendulum: 3)
+    :param target_commitment: The mean number of a plan's actions to execute before switching, which epsilon is
+        learned to meet, in 1..L (the authors' 1.5 for L = 3)
+    :param epsilon_learning_rate: The learning rate of epsilon's Adam (the authors' 1e-3)
+    :param learning_rate: SAC's learning rate, schedule or constant (the authors' 5e-4)
+    :param batch_size: Minibatch size of each gradient step, in windows (the authors' 64)
+    :param kwargs: SB3 SAC's other arguments (``replay_buffer_class`` must be an
+        :class:`~sb3_srl.common.buffers.EpisodeReplayBuffer`, the default)
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": GPMPolicy}  # type: ignore[assignment]
+    policy: GPMPolicy  # type: ignore[assignment]
+    replay_buffer: EpisodeReplayBuffer  # type: ignore[assignment]
+
+    def __init__(
+        self,
+        policy: str | type[GPMPolicy],
+        env: Any,
+        plan_length: int = 3,
+        target_commitment: float = 1.5,
+        epsilon_learning_rate: float = 1e-3,
+        learning_rate: float | Schedule = 5e-4,
+        batch_size: int = 64,
+        **kwargs: Any,
+    ):
+        self.plan_length = check_positive_int("plan_length", plan_length, "the actions in a plan")
+        if self.plan_length > 1024:
+            raise ValueError(f"`plan_length` must be at most 1024, got {plan_length}.")
+        if not (
+            isinstance(target_commitment, (int, float))
+            and not isinstance(target_commitment, bool)
+            and 1.0 <= target_commitment <= self.plan_length
+        ):
+            raise ValueError(
+                f"`target_commitment` must be a number of steps in [1, plan_length={self.plan_length}] (the mean number "
+                f"of a plan's actions executed before switching), got {target_commitment!r}."
+            )
+        if not (isinstance(epsilon_learning_rate, (int, float)) and epsilon_learning_rate > 0):
+            raise ValueError(f"`epsilon_learning_rate` must be a positive number, got {epsilon_learning_rate!r}.")
+        replay_buffer_class = kwargs.setdefault("replay_buffer_class", EpisodeReplayBuffer)
+        if not (isinstance(replay_buffer_class, type) and issubclass(replay_buffer_class, EpisodeReplayBuffer)):
+            raise ValueError(
+                f"GPM's critic learns from windows of consecutive transitions, which an EpisodeReplayBuffer draws; got "
+                f"replay_buffer_class={replay_buffer_class!r}. Leave it unset (or pass a subclass of EpisodeReplayBuffer)."
+            )
+        self.target_commitment = float(target_commitment)
+        self.epsilon_learning_rate = float(epsilon_learning_rate)
+        self._plan_state: PlanState | None = None
+        self._episode_starts: np.ndarray | None = None
+        # The bias-corrected running mean of the steps executed before a switch, as sum and weight (saved)
+        self.commitment_sum, self.commitment_weight = 0.0, 0.0
+        super().__init__(policy, env, learning_rate=learning_rate, batch_size=batch_size, **kwargs)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        # epsilon = softplus(switch_epsilon_param), initialised at 0 as the authors' init_epsilon
+        self.switch_epsilon_param = th.zeros(1, device=self.device, requires_grad=True)
+        self.epsilon_optimizer = th.optim.Adam([self.switch_epsilon_param], lr=self.epsilon_learning_rate)
+
+    @property
+    def switch_epsilon(self) -> float:
+        """The current switching threshold epsilon."""
+        return float(F.softplus(self.switch_epsilon_param.detach()).item())
+
+    @property
+    def mean_commitment(self) -> float:
+        """The running mean of the steps executed before a switch while training (nan before the first)."""
+        return self.commitment_sum / self.commitment_weight if self.commitment_weight > 0 else float("nan")
+
+    # ------------------------------------------------------------------ acting
+
+    def _empty_plans(self, n_envs: int) -> PlanState:
+        action_dim = get_action_dim(self.action_space)
+        return PlanState(np.zeros((n_envs, self.plan_length, action_dim), np.float32), np.zeros(n_envs, np.int64))
+
+    @th.no_grad()
+    def step_plans(
+        self, obs: np.ndarray, state: PlanState, deterministic: bool
+    ) -> tuple[np.ndarray, PlanState, np.ndarray, np.ndarray]:
+        """
+        One primitive step of GPM's acting: per env, keep the current plan or switch to a fresh one, and take the
+        plan's next action.
+
+        :param obs: Observations, shape (n_envs, *obs_shape)
+        :param state: The plans in progress (``remaining`` 0 where a plan has run out or an episode starts)
+        :param deterministic: The mean plan and the greedy switch (delta > epsilon) instead of a sampled plan and
+            a switch drawn with probability sigmoid(delta - epsilon)
+        :return: The scaled actions (n_envs, action_dim), the next state, which envs switched, and how many of the
+            old plan's actions each had executed (L - steps left)
+        """
+        policy = self.policy
+        policy.set_training_mode(False)
+        obs_tensor, _ = policy.obs_to_tensor(obs)
+        fresh = policy.generate(obs_tensor, self.plan_length, deterministic)[0]
+        plans, remaining = np.array(state.plans), np.array(state.remaining)
+        switch = remaining <= 0
+        if not switch.all():
+            old = th.as_tensor(plans, device=self.device)
+            head = th.as_tensor(np.maximum(remaining - 1, 0), device=self.device).unsqueeze(1)
+            q_new = th.min(th.stack(self.critic(obs_tensor, fresh), dim=0), dim=0).values.gather(1, head).squeeze(1)
+            q_old = th.min(th.stack(self.critic(obs_tensor, old), dim=0), dim=0).values.gather(1, head).squeeze(1)
+            delta = (q_new - q_old).cpu().numpy()
+            epsilon = self.switch_epsilon
+            if deterministic:
+                decided = delta > epsilon
+            else:
+                decided = np.random.random(len(delta)) < 1.0 / (1.0 + np.exp(-(delta - epsilon)))
+            switch |= decided
+        executed = self.plan_length - remaining
+        plans[switch] = fresh[th.as_tensor(switch, device=self.device)].cpu().numpy()
+        remaining[switch] = self.plan_length
+        actions = plans[:, 0].copy()
+        # The plan shifted by one: its next action first
+        plans = np.concatenate([plans[:, 1:], np.zeros_like(plans[:, :1])], axis=1)
+        return actions, PlanState(plans, remaining - 1), switch, executed
+
+    def predict(  # type: ignore[override]
+        self,
+        observation: np.ndarray,
+        state: PlanState | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, PlanState]:
+        """
+        One primitive action per call with GPM's replanning; the plan in progress travels in ``state``. Works with
+        SB3's ``evaluate_policy``. (FAS evaluation uses :meth:`predict_sequence` instead: one plan per observation.)
+
+        :param observation: The input observation(s)
+        :param state: The state returned by the previous call (None at the start)
+        :param episode_start: Which envs start a new episode
+        :param deterministic: The mean plan and the greedy switch
+        :return: The action(s) in env units and the next state
+        """
+        check_finite_input("observation", observation)
+        obs = np.asarray(observation)
+        vectorized = obs.ndim > len(self.observation_space.shape)  # type: ignore[arg-type]
+        obs = obs.reshape(-1, *self.observation_space.shape)  # type: ignore[misc]
+        n_envs = len(obs)
+        if state is None:
+            state = self._empty_plans(n_envs)
+        elif not (isinstance(state, tuple) and len(state) == 2 and np.shape(state[1]) == (n_envs,)):
+            raise ValueError("`state` must be the state returned by the previous predict() call of this model (or None).")
+        state = PlanState(np.asarray(state[0]), np.asarray(state[1]))
+        if episode_start is not None:
+            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if len(starts) != n_envs:
+                raise ValueError(f"`episode_start` has {len(starts)} entries for {n_envs} observation(s).")
+            state = PlanState(state.plans, np.where(starts, 0, state.remaining))
+        scaled, state, _, _ = self.step_plans(obs, state, deterministic)
+        actions = self.policy.unscale_action(scaled.reshape(n_envs, *self.action_space.shape))  # type: ignore[misc]
+        return (actions if vectorized else actions[0]), state
+
+    def predict_sequence(
+        self,
+        observation: np.ndarray,
+        n_actions: int,
+        deterministic: bool = True,
+        prev_action: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """
+        :meth:`~sb3_srl.common.type_aliases.SequencePredictor.predict_sequence`: the generator's plan of
+        ``n_actions`` from one observation (past L too), in env units; ``prev_action`` is ignored.
+        """
+        return self.policy.predict_sequence(observation, n_actions, deterministic)
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        if self.num_timesteps < learning_starts and not (self.use_sde and self.use_sde_at_warmup):
+            # SB3's uniform warm-up; the first plan is drawn at learning_starts
+            return super()._sample_action(learning_starts, action_noise, n_envs)
+        if self._plan_state is None or self._episode_starts is None:
+            self._plan_state, self._episode_starts = self._empty_plans(n_envs), np.ones(n_envs, dtype=bool)
+        state = self._plan_state
+        state = PlanState(state.plans, np.where(self._episode_starts, 0, state.remaining))
+        scaled, self._plan_state, switched, executed = self.step_plans(self._last_obs, state, deterministic=False)  # type: ignore[arg-type]
+        counted = switched & ~self._episode_starts
+        if counted.any():
+            rate = COMMITMENT_AVERAGING_RATE
+            self.commitment_sum = (1 - rate) * self.commitment_sum + rate * float(executed[counted].mean())
+            self.commitment_weight = (1 - rate) * self.commitment_weight + rate
+        self._episode_starts = np.zeros(n_envs, dtype=bool)
+        if action_noise is not None:
+            scaled = np.clip(scaled + action_noise(), -1, 1)
+        buffer_action = scaled.reshape(n_envs, *self.action_space.shape).astype(np.float32)  # type: ignore[misc]
+        return self.policy.unscale_action(buffer_action), buffer_action
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        if self._episode_starts is not None:
+            # An episode that ended cuts its plan: the next step starts with a fresh one
+            self._episode_starts |= np.asarray(dones, dtype=bool)
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        env_reset = reset_num_timesteps or self._last_obs is None
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if env_reset:
+            # The envs were reset: no plan is in progress, and no window may join the old and the new episodes
+            self._plan_state, self._episode_starts = None, None
+            self.replay_buffer.start_episodes()
+        return result
+
+    # ------------------------------------------------------------------ training
+
+    def draw_horizons(self, windows: WindowSamples) -> th.Tensor:
+        """
+        :param windows: L-step replay windows
+        :return: n per window: 1 for the first half, uniform in 1..L for the second, clipped at the episode's end
+        """
+        batch = windows.mask.shape[0]
+        drawn = th.randint(1, self.plan_length + 1, (batch,), device=windows.mask.device)
+        drawn[: batch // 2] = 1
+        in_episode = windows.mask[:, 1:].cumprod(dim=1).sum(dim=1).long()
+        return th.minimum(drawn, in_episode)
+
+    def critic_target_values(self, windows: WindowSamples, horizons: th.Tensor, ent_coef: th.Tensor) -> th.Tensor:
+        """
+        :param windows: L-step replay windows
+        :param horizons: n per window, 1..L, inside the window's episode
+        :param ent_coef: alpha
+        :return: y = sum_{k<n} gamma^k r_{t+k} + gamma^n (1 - terminated_{t+n-1}) [min_i Q_target,i(s_{t+n},
+            tau')[L - 1] - alpha log pi(tau')], tau' ~ pi(s_{t+n}), shape (batch,)
+        """
+        batch = horizons.shape[0]
+        rows = th.arange(batch, device=horizons.device)
+        steps = th.arange(self.plan_length, device=horizons.device)
+        discounts = self.gamma ** steps.float()
+        inside = (steps.unsqueeze(0) < horizons.unsqueeze(1)).float()
+        returns = (windows.rewards * discounts * inside).sum(dim=1)
+        next_obs = windows.observations[rows, horizons]
+        with th.no_grad():
+            next_plans, next_log_prob = self.policy.generate(next_obs, self.plan_length, with_log_prob=True)
+            next_q = th.min(th.stack(self.critic_target(next_obs, next_plans), dim=0), dim=0).values[:, -1]
+            value = next_q - ent_coef * next_log_prob.sum(dim=1)  # type: ignore[union-attr]
+        terminated = windows.terminated[rows, horizons - 1]
+        return returns + (1.0 - terminated) * self.gamma ** horizons.float() * value
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers += [self.ent_coef_optimizer]
+        self._update_learning_rate(optimizers)
+        ent_coef_losses, ent_coefs, actor_losses, critic_losses = [], [], [], []
+        for gradient_step in range(gradient_steps):
+            windows = self.replay_buffer.sample_windows(batch_size, self.plan_length, env=self._vec_normalize_env)
+            observations = windows.observations[:, 0]
+            plans, log_prob = self.policy.generate(observations, self.plan_length, with_log_prob=True)
+            assert log_prob is not None
+            # Per action: the plan's log-probability averaged over its actions, against SAC's target entropy
+            log_prob_per_action = log_prob.mean(dim=1, keepdim=True)
+            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+                ent_coef = th.exp(self.log_ent_coef.detach())
+                assert isinstance(self.target_entropy, float)
+                ent_coef_loss = -(self.log_ent_coef * (log_prob_per_action + self.target_entropy).detach()).mean()
+                ent_coef_losses.append(ent_coef_loss.item())
+                self.ent_coef_optimizer.zero_grad()
+                ent_coef_loss.backward()
+                self.ent_coef_optimizer.step()
+            else:
+                ent_coef = self.ent_coef_tensor
+            ent_coefs.append(ent_coef.item())
+
+            horizons = self.draw_horizons(windows)
+            target = self.critic_target_values(windows, horizons, ent_coef)
+            head = (horizons - 1).unsqueeze(1)
+            current = [q.gather(1, head).squeeze(1) for q in self.critic(observations, windows.actions)]
+            critic_loss = 0.5 * sum(F.mse_loss(q, target) for q in current)
+            assert isinstance(critic_loss, th.Tensor)
+            critic_losses.append(critic_loss.item())
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
+            q_plan = th.min(th.stack(self.critic(observations, plans), dim=0), dim=0).values
+            actor_loss = (ent_coef * log_prob.sum(dim=1) - q_plan.sum(dim=1)).mean()
+            actor_losses.append(actor_loss.item())
+            self.actor.optimizer.zero_grad()
+            actor_loss.backward()
+            self.actor.optimizer.step()
+
+            if self.commitment_weight > 0:
+                epsilon_loss = F.softplus(self.switch_epsilon_param) * (self.mean_commitment - self.target_commitment)
+                self.epsilon_optimizer.zero_grad()
+                epsilon_loss.sum().backward()
+                self.epsilon_optimizer.step()
+
+            if gradient_step % self.target_update_interval == 0:
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/ent_coef", np.mean(ent_coefs))
+        self.logger.record("train/actor_loss", np.mean(actor_losses))
+        self.logger.record("train/critic_loss", np.mean(critic_losses))
+        if ent_coef_losses:
+            self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))
+        self.logger.record("train/switch_epsilon", self.switch_epsilon)
+        self.logger.record("train/mean_commitment", self.mean_commitment)
+
+    # ------------------------------------------------------------------ save / load
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_plan_state", "_episode_starts"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        return [*state_dicts, "epsilon_optimizer"], [*variables, "switch_epsilon_param"]
