@@ -62,7 +62,7 @@ BUDGETS = {
     "HalfCheetah-v5": 5_000_000,
     "Humanoid-v5": 10_000_000,
 }
-ALGOS = ("srl", "latent", "sac", "sacr", "chunked", "temporl")
+ALGOS = ("srl", "latent", "sac", "sacr", "chunked", "temporl", "gpm")
 #: The algorithms that are SRL, by their policy
 SRL_POLICIES = {"srl": "MlpSequencePolicy", "latent": "LatentMlpSequencePolicy"}
 #: Primitive steps between the checkpoints of runs of 100k steps and more (``--checkpoint-every``)
@@ -76,6 +76,7 @@ LABELS = {
     "planning": "online planning",
     "latent-planning": "online planning, latent SRL",
     "temporl": "TempoRL",
+    "gpm": "GPM",
 }
 ORDER = [
     "srl-trained",
@@ -85,6 +86,7 @@ ORDER = [
     "sacr",
     "chunked",
     "temporl",
+    "gpm",
     "planning-trained",
     "planning",
     "latent-planning",
@@ -340,6 +342,7 @@ def train_and_evaluate(spec: RunSpec, command: str | None = None) -> list[str]:
 
     from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
     from sb3_srl.baselines import (
+        GPM,
         ChunkedPolicy,
         ChunkReplayBuffer,
         ForcedRepeatPolicy,
@@ -348,6 +351,7 @@ def train_and_evaluate(spec: RunSpec, command: str | None = None) -> list[str]:
         RandomFrameSkip,
         TempoRL,
         evaluate_own_repeats,
+        evaluate_own_replanning,
     )
 
     th.set_num_threads(1)
@@ -382,6 +386,9 @@ def train_and_evaluate(spec: RunSpec, command: str | None = None) -> list[str]:
     elif spec.algo == "temporl":
         # J is TempoRL's longest repeat; it acts on every primitive step (fp32: it has no precision option)
         model = TempoRL("MlpPolicy", env, max_skip=spec.j, learning_starts=spec.learning_starts, seed=spec.seed)
+    elif spec.algo == "gpm":
+        # J is GPM's plan length; its defaults are the authors' Pendulum configuration (fp32: no precision option)
+        model = GPM("MlpPolicy", env, plan_length=spec.j, learning_starts=spec.learning_starts, seed=spec.seed)
     else:
         kwargs: dict[str, Any] = {}
         if spec.algo == "chunked":
@@ -430,12 +437,20 @@ def train_and_evaluate(spec: RunSpec, command: str | None = None) -> list[str]:
     assert curve.best is not None
     best = type(model).load(os.path.join(run_dir, "best_model.zip"), device="cpu")
 
-    def own_repeats(final: Any, best: Any) -> dict[str, Any]:
-        """TempoRL with its own repeat lengths (the paper's table A.13), final model and best checkpoint."""
+    def acting_alone(final: Any, best: Any) -> dict[str, Any]:
+        """
+        TempoRL with its own repeat lengths (the paper's table A.13), GPM with its own replanning; final model and
+        best checkpoint (nothing for the other algorithms, which FAS evaluates as they act).
+        """
+        if spec.algo not in ("temporl", "gpm"):
+            return {}
+        key, evaluate = (
+            ("own_repeats", evaluate_own_repeats) if spec.algo == "temporl" else ("own_replanning", evaluate_own_replanning)
+        )
         results = {}
         for name, m in (("final", final), ("best", best)):
             eval_env = make_vec_env(spec.env_id, n_envs=1, seed=1000 + spec.seed)
-            results[f"own_repeats_{name}"] = evaluate_own_repeats(m, eval_env, spec.fas_episodes)
+            results[f"{key}_{name}"] = evaluate(m, eval_env, spec.fas_episodes)
             eval_env.close()
         return results
 
@@ -462,7 +477,7 @@ def train_and_evaluate(spec: RunSpec, command: str | None = None) -> list[str]:
             "train_wall_clock_s": train_time,
             "train_primitive_steps_per_s": spec.budget / train_time,
             "fas_eval_wall_clock_s": time.perf_counter() - start,
-            **(own_repeats(model, best) if spec.algo == "temporl" else {}),
+            **acting_alone(model, best),
             "torch_threads": th.get_num_threads(),
             "resumed_at": [sitting["from_step"] for sitting in curve.sittings[1:]],
             "sittings": curve.sittings,

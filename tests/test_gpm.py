@@ -1,5 +1,10 @@
 """GPM on SAC: the switching rule, the multi-step critic target, the prefix critic, plans past L, save/load, bad input."""
 
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch as th
@@ -11,7 +16,10 @@ from sb3_srl.baselines import GPM
 from sb3_srl.baselines.gpm import PlanState, PrefixCritic
 from sb3_srl.common.buffers import WindowSamples
 from sb3_srl.common.type_aliases import SequencePredictor
+from tests.conftest import HANG_TIMEOUT
 from tests.envs import CadenceEnv
+
+ROOT = Path(__file__).resolve().parents[1]
 
 TINY = dict(policy_kwargs=dict(net_arch=dict(pi=[12], qf=[12]), gru_hidden_size=12), batch_size=16)
 
@@ -185,3 +193,26 @@ def test_a_bad_predict_state_is_a_clear_error():
         model.predict(np.zeros((2, 3)), state=(np.zeros((3, 3, 2)), np.zeros(3)))
     with pytest.raises(ValueError, match="`episode_start` has 3 entries for 2"):
         model.predict(np.zeros((2, 3)), episode_start=np.ones(3, dtype=bool))
+
+
+@pytest.mark.slow
+def test_the_harness_runs_gpm_and_evaluates_its_own_replanning(tmp_path):
+    """``reproduce.py --algos gpm``: J is the plan length; the record has FAS and GPM's return with its own replanning."""
+    out = tmp_path / "results"
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "reproduce.py"), "run", "--env", "Pendulum-v1", "--algos", "gpm"]
+    cmd += ["--js", "3", "--seeds", "0", "--budget", "400", "--learning-starts", "200", "--eval-freq", "200"]
+    cmd += ["--eval-episodes", "1", "--fas-episodes", "1", "--jobs", "1", "--out", str(out)]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=HANG_TIMEOUT)
+    assert result.returncode == 0, result.stderr[-3000:]
+    record = json.loads((out / "gpm-3-s0.json").read_text())
+    assert record["config"]["plan_length"] == 3 and record["config"]["batch_size"] == 64 and record["asls"][::15] == [1, 30]
+    own = record["own_replanning_final"]
+    assert 1.0 <= own["steps_per_plan"] <= 3.0 and own["plans_per_episode"] >= 200 / 3
+    assert GPM.load(out / "models" / "gpm-3-s0" / "final_model.zip").num_timesteps == 400
+    summary = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "reproduce.py"), "summary", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=HANG_TIMEOUT,
+    )
+    assert summary.returncode == 0 and "| GPM-3 | 3 | 1 |" in summary.stdout, summary.stderr[-2000:]

@@ -1,9 +1,10 @@
-"""SRL-4, latent SRL-4 and TempoRL learn Pendulum-v1 with a modest budget.
+"""SRL-4, latent SRL-4, TempoRL and GPM learn Pendulum-v1 with a modest budget.
 
 Threshold: mean deterministic return over 10 episodes > -700, where a uniform random policy scores
 about -1200 (measured in the test). Observed when the tests were written (5,000 steps, 1 torch thread):
 SRL-4 seed 0 -218 +- 125 and seed 1 -235 +- 157, i.e. a margin of about 470 over the threshold (with the
-termination model on by default, seed 0 -221); latent SRL-4 seed 0 -234 +- 152.
+termination model on by default, seed 0 -221); latent SRL-4 seed 0 -234 +- 152; GPM seed 0, with its own
+replanning, 5 episodes: -148 +- 50 at 3,000 steps, -145 +- 49 at 4,000 (it runs 4,000).
 """
 
 import numpy as np
@@ -13,7 +14,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_srl import SRL
-from sb3_srl.baselines import TempoRL
+from sb3_srl.baselines import GPM, TempoRL
 from sb3_srl.common.precision import bf16_supported
 
 THRESHOLD = -700.0
@@ -57,6 +58,7 @@ def test_srl4_beats_random_on_pendulum(precision):
     [
         ("latent SRL-4", lambda: SRL("LatentMlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=1000, seed=0)),
         ("TempoRL", lambda: TempoRL("MlpPolicy", "Pendulum-v1", max_skip=6, learning_starts=1000, seed=0)),
+        ("GPM", lambda: GPM("MlpPolicy", "Pendulum-v1", learning_starts=1000, seed=0)),
     ],
 )
 @pytest.mark.slow
@@ -64,7 +66,7 @@ def test_the_other_systems_beat_random_on_pendulum(name, make):
     threads = th.get_num_threads()
     th.set_num_threads(1)
     try:
-        model = make().learn(5000)
+        model = make().learn(4000 if name == "GPM" else 5000)
         mean, _ = evaluate_policy(model, make_vec_env("Pendulum-v1", n_envs=1, seed=100), n_eval_episodes=10)
     finally:
         th.set_num_threads(threads)

@@ -237,6 +237,23 @@ def test_temporl_through_the_zoo_and_the_fas_cli(tmp_path):
 
 
 @pytest.mark.slow
+def test_gpm_through_the_zoo_and_the_fas_cli(tmp_path):
+    """--algo gpm with the packaged hyperparams/gpm.yml (the authors' Pendulum configuration), then the FAS CLI."""
+    run(["--algo", "gpm", "--env", "Pendulum-v1", "-n", "300", "-f", "logs", *FAST], tmp_path)
+    path = tmp_path / "logs" / "gpm" / "Pendulum-v1_1" / "Pendulum-v1.zip"
+    from sb3_srl.baselines import GPM
+
+    model = GPM.load(path)
+    assert model.plan_length == 3 and model.lr_schedule(1) == 5e-4 and model.policy.gru_hidden_size == 100
+    out = run(
+        [f"gpm:{path}", "--env", "Pendulum-v1", "--asls", "1", "5", "--n-eval-episodes", "1", "--no-plot"],
+        tmp_path,
+        module="sb3_srl.fas",
+    )
+    assert "Frequency-Averaged Score" in out
+
+
+@pytest.mark.slow
 def test_optimize(tmp_path):
     out = run(
         [

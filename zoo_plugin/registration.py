@@ -30,12 +30,13 @@ def packaged_config(config: str | None) -> str | None:
 
 
 def patch_utils(module: ModuleType) -> None:
-    """Add SRL and the TempoRL baseline to ``rl_zoo3.utils.ALGOS`` (the dict train, enjoy and the experiment manager share)."""
+    """Add SRL and the TempoRL and GPM baselines to ``rl_zoo3.utils.ALGOS`` (train, enjoy and the experiment manager share it)."""
     from sb3_srl import SRL
-    from sb3_srl.baselines import TempoRL
+    from sb3_srl.baselines import GPM, TempoRL
 
     module.ALGOS.setdefault(ALGO, SRL)
     module.ALGOS.setdefault("temporl", TempoRL)
+    module.ALGOS.setdefault("gpm", GPM)
 
 
 def patch_hyperparams_opt(module: ModuleType) -> None:

@@ -16,7 +16,7 @@ fresh plan is worth more (Zhang et al., ICLR 2022).
 
 from sb3_srl.baselines.chunked import ChunkedPolicy, ChunkReplayBuffer
 from sb3_srl.baselines.frame_skip import RandomFrameSkip
-from sb3_srl.baselines.gpm import GPM, GPMPolicy
+from sb3_srl.baselines.gpm import GPM, GPMPolicy, evaluate_own_replanning
 from sb3_srl.baselines.planning import OnlinePlanningPolicy
 from sb3_srl.baselines.sac import MixedPrecisionSAC, MixedPrecisionSACPolicy
 from sb3_srl.baselines.temporl import ForcedRepeatPolicy, SkipReplayBuffer, TempoRL, evaluate_own_repeats
@@ -34,4 +34,5 @@ __all__ = [
     "SkipReplayBuffer",
     "TempoRL",
     "evaluate_own_repeats",
+    "evaluate_own_replanning",
 ]

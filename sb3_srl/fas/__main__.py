@@ -36,11 +36,12 @@ def algorithm_classes() -> dict[str, type[BaseAlgorithm]]:
     from stable_baselines3 import A2C, DDPG, PPO, SAC, TD3
 
     from sb3_srl import SRL
-    from sb3_srl.baselines import TempoRL
+    from sb3_srl.baselines import GPM, TempoRL
 
     return {
         "srl": SRL,
         "temporl": TempoRL,
+        "gpm": GPM,
         "sac": SAC,
         "td3": TD3,
         "ddpg": DDPG,

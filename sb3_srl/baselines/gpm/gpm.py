@@ -395,3 +395,42 @@ class GPM(SAC):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
         return [*state_dicts, "epsilon_optimizer"], [*variables, "switch_epsilon_param"]
+
+
+def evaluate_own_replanning(model: GPM, env: Any, n_eval_episodes: int = 10) -> dict[str, float]:
+    """
+    GPM as it acts by itself: the deterministic plans with its replanning rule (greedy switch), one observation per
+    primitive step.
+
+    :param model: A trained :class:`GPM`
+    :param env: A VecEnv of one env
+    :param n_eval_episodes: Episodes
+    :return: ``mean_return``, ``std_return``, ``steps_per_plan`` (primitive steps per plan started, a plan cut by an
+        episode's end counting the steps it ran) and ``plans_per_episode``
+    """
+    check_positive_int("n_eval_episodes", n_eval_episodes)
+    returns: list[float] = []
+    plans: list[int] = []
+    lengths: list[int] = []
+    obs = env.reset()
+    state = model._empty_plans(1)
+    episode_return, episode_plans, episode_length = 0.0, 0, 0
+    while len(returns) < n_eval_episodes:
+        scaled, state, switched, _ = model.step_plans(obs, state, deterministic=True)
+        episode_plans += int(switched[0])
+        action = model.policy.unscale_action(scaled.reshape(1, *model.action_space.shape))  # type: ignore[misc]
+        obs, reward, done, _ = env.step(action)
+        episode_return += float(reward[0])
+        episode_length += 1
+        if done[0]:
+            returns.append(episode_return)
+            plans.append(episode_plans)
+            lengths.append(episode_length)
+            state = model._empty_plans(1)
+            episode_return, episode_plans, episode_length = 0.0, 0, 0
+    return {
+        "mean_return": float(np.mean(returns)),
+        "std_return": float(np.std(returns)),
+        "steps_per_plan": float(np.sum(lengths) / np.sum(plans)),
+        "plans_per_episode": float(np.mean(plans)),
+    }
