@@ -51,8 +51,8 @@ def make_model(
     paper_loss: bool = False,
 ) -> Any:
     """
-    :param algo: ``"sac"`` (SB3 SAC with the precision option) or ``"srl"``
-    :param j: SRL's seq_len (ignored for SAC)
+    :param algo: ``"sac"`` (SB3 SAC with the precision option), ``"srl"``, ``"latent"`` (latent SRL) or ``"gpm"``
+    :param j: SRL's seq_len, GPM's plan length (ignored for SAC)
     :param env_id: Gymnasium env id
     :param precision: ``"fp32"`` or ``"bf16"``
     :param buffer_size: Replay buffer size
@@ -62,14 +62,16 @@ def make_model(
     :return: The model, on ``device``, seed 0, ``LEARNING_STARTS`` random steps before training, one update per env step
     """
     from sb3_srl import SRL
-    from sb3_srl.baselines import MixedPrecisionSAC
+    from sb3_srl.baselines import GPM, MixedPrecisionSAC
 
     common = dict(learning_starts=LEARNING_STARTS, buffer_size=buffer_size, seed=0, device=device)
     if algo == "sac":
         policy_kwargs = dict(optimizer_kwargs=dict(fused=True)) if sac_fused_adam else None
         return MixedPrecisionSAC("MlpPolicy", env_id, precision=precision, policy_kwargs=policy_kwargs, **common)
+    if algo == "gpm":
+        return GPM("MlpPolicy", env_id, plan_length=j, **common)
     return SRL(
-        "MlpSequencePolicy",
+        "LatentMlpSequencePolicy" if algo == "latent" else "MlpSequencePolicy",
         env_id,
         seq_len=j,
         policy_delay=4,

@@ -9,6 +9,8 @@ the mean ratio, the std of the rounds' ratios (the drift), the standard error of
     python benchmarks/throughput_interleaved.py --configs sac:fp32 srl16:fp32 srl16:bf16
     python benchmarks/throughput_interleaved.py --configs sac:fp32 sac:fp32:fusedadam srl16:bf16
     python benchmarks/throughput_interleaved.py --configs sac:fp32 srl16:fp32 srl16:fp32:paper
+    python benchmarks/throughput_interleaved.py --envs Hopper-v5 --threads 1 --configs sac:fp32 srl16:fp32 latent16:fp32
+    python benchmarks/throughput_interleaved.py --envs Pendulum-v1 --threads 1 --configs sac:fp32 srl16:fp32 gpm3:fp32
 """
 
 import argparse
@@ -25,22 +27,26 @@ DEFAULT_CONFIGS = ["sac:fp32", "sac:fp32:fusedadam", "sac:bf16", "srl16:bf16", "
 
 def parse_config(config: str) -> tuple[str, int, str, str]:
     """
-    :param config: ``sac:PRECISION``, ``sac:PRECISION:fusedadam`` (SAC with SRL's fused Adam) or ``srlJ:PRECISION``,
-        e.g. ``srl16:bf16``, with ``:paper`` for the paper's actor loss (``termination_model=False``) instead of the
-        default's
+    :param config: ``sac:PRECISION``, ``sac:PRECISION:fusedadam`` (SAC with SRL's fused Adam), ``srlJ:PRECISION``
+        (e.g. ``srl16:bf16``, with ``:paper`` for the paper's actor loss, ``termination_model=False``, instead of
+        the default's), ``latentJ:PRECISION`` (latent SRL) or ``gpmL:fp32`` (GPM with plans of L, its defaults)
     :return: algo, J, precision, and the variant: ``"fusedadam"``, ``"paper"`` or ``""``
     """
     parts = config.split(":")
     if parts[0] == "sac" and (len(parts) == 2 or (len(parts) == 3 and parts[2] == "fusedadam")):
         return "sac", 1, parts[1], parts[2] if len(parts) == 3 else ""
-    if (
-        parts[0].startswith("srl")
-        and parts[0][3:].isdigit()
-        and (len(parts) == 2 or (len(parts) == 3 and parts[2] == "paper"))
-    ):
-        return "srl", int(parts[0][3:]), parts[1], parts[2] if len(parts) == 3 else ""
+    for algo in ("srl", "latent"):
+        if (
+            parts[0].startswith(algo)
+            and parts[0][len(algo) :].isdigit()
+            and (len(parts) == 2 or (len(parts) == 3 and parts[2] == "paper"))
+        ):
+            return algo, int(parts[0][len(algo) :]), parts[1], parts[2] if len(parts) == 3 else ""
+    if parts[0].startswith("gpm") and parts[0][3:].isdigit() and parts[1:] == ["fp32"]:
+        return "gpm", int(parts[0][3:]), "fp32", ""
     raise ValueError(
-        f"bad configuration {config!r}: use sac:PRECISION[:fusedadam] or srlJ:PRECISION[:paper] (e.g. srl16:bf16)"
+        f"bad configuration {config!r}: use sac:PRECISION[:fusedadam], srlJ:PRECISION[:paper], latentJ:PRECISION[:paper] "
+        "or gpmL:fp32 (e.g. srl16:bf16)"
     )
 
 
@@ -82,7 +88,10 @@ def main() -> None:
     parser.add_argument("--envs", nargs="+", default=["Pendulum-v1", "Hopper-v5"])
     parser.add_argument("--threads", nargs="+", default=["1", "default"], help="torch thread settings, e.g. 1 default")
     parser.add_argument(
-        "--configs", nargs="+", default=DEFAULT_CONFIGS, help="sac:PRECISION[:fusedadam] or srlJ:PRECISION[:paper]"
+        "--configs",
+        nargs="+",
+        default=DEFAULT_CONFIGS,
+        help="sac:PRECISION[:fusedadam], srlJ/latentJ:PRECISION[:paper], gpmL:fp32",
     )
     parser.add_argument("--chunk", type=int, default=100, help="env steps (one update each) per model per round")
     parser.add_argument("--rounds", type=int, default=10)

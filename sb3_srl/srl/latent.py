@@ -54,7 +54,8 @@ class LatentEncoder(BaseFeaturesExtractor):
         self.net = nn.Sequential(*create_mlp(int(observation_space.shape[0]), latent_dim, list(net_arch), activation_fn))
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
-        return self.net(observations.flatten(1))
+        # float32 as SB3's preprocessing gives it: the consistency loss feeds the buffer's own dtype (float64 in MuJoCo)
+        return self.net(observations.flatten(1).float())
 
 
 class LatentSequencePolicy(SequencePolicy):
