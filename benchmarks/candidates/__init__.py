@@ -6,6 +6,7 @@ Actor-loss candidates screened against SRL's options (docs/experiments.md): subc
 
 from typing import Any
 
+import numpy as np
 import torch as th
 
 from sb3_srl import SRL
@@ -134,8 +135,100 @@ class EnsembleSRL(SRL):
         return min_q, alive
 
 
+class AlphaMixSRL(SRL):
+    """
+    The alpha-order gradient (Suh et al., "Do Differentiable Simulators Give Better Policy Gradients?", ICML 2022)
+    in SRL's setting: the two gradients of the same sampled sequences, the paper's (each action scored by its own
+    Q at the model's states, the states carrying no gradient) and the through-the-model one
+    (``backprop_through_model``), mixed per position j of the sequence as g_j = (1 - alpha_j) g0_j + alpha_j g1_j,
+    alpha_j = var0_j / (var0_j + var1_j) from the per-sample variances over the minibatch of the two gradients
+    with respect to action j, which weighs each by the inverse of its variance. Suh et al.'s bias check falls
+    back to the paper's gradient (alpha_j = 0) where the two means differ by more than ``bias_z`` standard errors
+    of their difference (a paired test: both are gradients of the same samples; Suh et al. test the first-order
+    mean against the zeroth-order one's confidence interval, and in SRL neither is unbiased). The mix is taken at
+    the actions (each sample's loss depends on its own actions only, so per-sample action gradients come from one
+    backward pass), and the actor's parameters get J^T g plus the entropy term's own gradient. The termination
+    model's weights are constants of both (as with ``termination_model``).
+
+    ``alpha_trace`` keeps, every ``trace_every`` primitive steps, the mean alpha_j per position over the updates
+    since the last entry, and the share of updates where the bias check fired: it is saved with the model.
+
+    :param bias_z: The bias check's threshold, in standard errors of the two means' difference (inf: no check)
+    :param trace_every: Primitive steps between the entries of ``alpha_trace``
+    """
+
+    def __init__(self, *args: Any, bias_z: float = 3.0, trace_every: int = 1000, **kwargs: Any):
+        self.bias_z = float(bias_z)
+        self.trace_every = int(trace_every)
+        self.alpha_trace: list[dict[str, Any]] = []
+        self._alpha_sums: th.Tensor | None = None
+        self._biased_count, self._alpha_count = 0, 0
+        # The mix is the candidate's own: the flag would only change _sequence_min_q's default, which is not used
+        kwargs["backprop_through_model"] = False
+        super().__init__(*args, **kwargs)
+
+    def mix_alpha(self, d0: th.Tensor, d1: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :param d0: Per-sample gradients of the paper's loss with respect to the actions, shape (batch, J, action_dim)
+        :param d1: The same of the through-the-model loss
+        :return: alpha_j, shape (J,), and which positions failed the bias check, shape (J,)
+        """
+        batch = d0.shape[0]
+        var0 = d0.var(dim=0, unbiased=True).sum(dim=-1)
+        var1 = d1.var(dim=0, unbiased=True).sum(dim=-1)
+        alpha = var0 / (var0 + var1).clamp_min(th.finfo(var0.dtype).tiny)
+        # Paired: the two gradients are of the same samples, so the difference's own spread is the test's
+        difference = d1 - d0
+        gap = difference.mean(dim=0).norm(dim=-1)
+        biased = gap > self.bias_z * (difference.var(dim=0, unbiased=True).sum(dim=-1) / batch).sqrt()
+        return th.where(biased, th.zeros_like(alpha), alpha), biased
+
+    def actor_loss(self, replay_data: Any, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        states = self.policy.encode(replay_data.observations)
+        actions, log_prob = self._sample_sequences(states, replay_data.prev_actions, self.seq_len)
+        leaf = actions.detach().requires_grad_(True)
+        gradients, losses = [], []
+        for through_model in (False, True):
+            self.backprop_through_model = through_model
+            try:
+                q_values, alive = self._sequence_min_q(states.detach(), leaf)
+            finally:
+                self.backprop_through_model = False
+            value_loss = -(alive * q_values).mean(dim=0).sum()
+            losses.append(value_loss.detach())
+            # The batch mean's gradient times the batch size: each row's own gradient
+            gradients.append(th.autograd.grad(value_loss, leaf)[0] * actions.shape[0])
+        d0, d1 = gradients
+        alpha, biased = self.mix_alpha(d0, d1)
+        self._record_alpha(alpha, biased)
+        mixed = (d0 + alpha.view(1, -1, 1) * (d1 - d0)) / actions.shape[0]
+        entropy_loss = (alive.detach() * ent_coef * log_prob).mean(dim=0).sum()
+        surrogate = (actions * mixed.detach()).sum() + entropy_loss
+        # The value reported is the paper's loss; the gradient is the mix's
+        reported = losses[0] + entropy_loss.detach()
+        return reported + surrogate - surrogate.detach(), log_prob
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        super().train(gradient_steps, batch_size)
+        if self.alpha_trace:
+            self.logger.record("train/alpha_mean", float(np.mean(self.alpha_trace[-1]["alpha"])))
+
+    def _record_alpha(self, alpha: th.Tensor, biased: th.Tensor) -> None:
+        alpha = alpha.detach().float().cpu()
+        self._alpha_sums = alpha if self._alpha_sums is None else self._alpha_sums + alpha
+        self._alpha_count += 1
+        self._biased_count += int(biased.any())
+        if not self.alpha_trace or self.num_timesteps - self.alpha_trace[-1]["step"] >= self.trace_every:
+            mean = (self._alpha_sums / self._alpha_count).tolist()
+            self.alpha_trace.append(
+                {"step": self.num_timesteps, "alpha": mean, "biased_share": self._biased_count / self._alpha_count}
+            )
+            self._alpha_sums, self._alpha_count, self._biased_count = None, 0, 0
+
+
 CANDIDATES: dict[str, tuple[type[SRL], dict[str, Any]]] = {
     "share50": (ShareSRL, {"model_share": 0.5}),
     "dreamer": (DreamerSRL, {}),
     "ensemble3": (EnsembleSRL, {"n_models": 3}),
+    "alphamix": (AlphaMixSRL, {}),
 }

@@ -1,0 +1,76 @@
+"""The actor-gradient candidates of benchmarks/candidates: the alpha-order mix against the two losses it mixes."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_srl import SRL
+from tests.conftest import SMALL
+from tests.envs import CadenceEnv
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+from candidates import CANDIDATES, AlphaMixSRL
+
+
+def actor_gradients(model, data, seed=3):
+    """The actor's parameter gradients of one actor loss on ``data``, with the sampling noise drawn from ``seed``."""
+    model.actor.optimizer.zero_grad()
+    th.manual_seed(seed)
+    loss, _ = model.actor_loss(data, th.tensor(0.1))
+    loss.backward()
+    return [p.grad.clone() for p in model.actor.parameters()], loss.detach()
+
+
+def trained(cls, **kwargs):
+    model = cls("MlpSequencePolicy", CadenceEnv(), seq_len=4, learning_starts=20, batch_size=32, seed=0, **SMALL, **kwargs)
+    return model.learn(80)
+
+
+@pytest.mark.parametrize("termination_model", [True, False])
+def test_alpha_zero_and_one_are_the_two_losses_and_between_them_their_weighted_sum(termination_model):
+    paper = trained(SRL, termination_model=termination_model)
+    mix, through = (
+        cls("MlpSequencePolicy", CadenceEnv(), seq_len=4, termination_model=termination_model, **SMALL, **kwargs)
+        for cls, kwargs in [(AlphaMixSRL, {}), (SRL, {"backprop_through_model": True})]
+    )
+    for model in (mix, through):  # the trained model's weights: actor, critic, dynamics and termination models
+        model.set_parameters(paper.get_parameters())
+    np.random.seed(0)
+    data = paper.replay_buffer.sample(32)
+    g0, loss0 = actor_gradients(paper, data)
+    g1, _ = actor_gradients(through, data)
+    assert any(not th.allclose(a, b) for a, b in zip(g0, g1))
+    for alpha, expected in [(0.0, g0), (1.0, g1), (0.3, [0.7 * a + 0.3 * b for a, b in zip(g0, g1)])]:
+        mix.mix_alpha = lambda d0, d1, alpha=alpha: (th.full((4,), alpha), th.zeros(4, dtype=th.bool))
+        gradients, loss = actor_gradients(mix, data)
+        for got, want in zip(gradients, expected):
+            th.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+        th.testing.assert_close(loss, loss0)  # the value it reports is the paper's loss
+
+
+def test_alpha_weighs_each_gradient_by_its_inverse_variance_and_the_bias_check_falls_back():
+    model = AlphaMixSRL("MlpSequencePolicy", CadenceEnv(), seq_len=2, **SMALL)
+    gen = th.Generator().manual_seed(0)
+    noise = th.randn(4000, 2, 2, generator=gen)
+    d0 = 1.0 * noise
+    d1 = 2.0 * th.randn(4000, 2, 2, generator=gen)  # four times the variance, the same mean (0)
+    alpha, biased = model.mix_alpha(d0, d1)
+    th.testing.assert_close(alpha, th.full((2,), 0.2), atol=0.02, rtol=0)
+    assert not biased.any()
+    d1[:, 1] += 1.0  # position 1: the through-the-model mean is off by far more than 3 standard errors
+    alpha, biased = model.mix_alpha(d0, d1)
+    assert biased.tolist() == [False, True] and alpha[1] == 0 and alpha[0] > 0
+
+
+def test_alpha_is_traced_over_training_and_saved(tmp_path):
+    model = trained(AlphaMixSRL, trace_every=20)
+    assert CANDIDATES["alphamix"][0] is AlphaMixSRL
+    trace = model.alpha_trace
+    assert len(trace) >= 2 and all(len(entry["alpha"]) == 4 for entry in trace)
+    assert all(0.0 <= a <= 1.0 for entry in trace for a in entry["alpha"]) and 0 <= trace[-1]["biased_share"] <= 1
+    model.save(tmp_path / "mix")
+    assert AlphaMixSRL.load(tmp_path / "mix").alpha_trace == trace
