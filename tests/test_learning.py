@@ -4,7 +4,7 @@ Threshold: mean deterministic return over 10 episodes > -700, where a uniform ra
 about -1200 (measured in the test). Observed when the tests were written (5,000 steps, 1 torch thread):
 SRL-4 seed 0 -218 +- 125 and seed 1 -235 +- 157, i.e. a margin of about 470 over the threshold (with the
 termination model on by default, seed 0 -221); latent SRL-4 seed 0 -234 +- 152; GPM seed 0, with its own
-replanning, 5 episodes: -148 +- 50 at 3,000 steps, -145 +- 49 at 4,000 (it runs 4,000).
+replanning, 5 episodes: -148 +- 50 at 3,000 steps (it runs 3,000; -1,445 at 2,000), -145 +- 49 at 4,000.
 """
 
 import numpy as np
@@ -66,7 +66,7 @@ def test_the_other_systems_beat_random_on_pendulum(name, make):
     threads = th.get_num_threads()
     th.set_num_threads(1)
     try:
-        model = make().learn(4000 if name == "GPM" else 5000)
+        model = make().learn(3000 if name == "GPM" else 5000)
         mean, _ = evaluate_policy(model, make_vec_env("Pendulum-v1", n_envs=1, seed=100), n_eval_episodes=10)
     finally:
         th.set_num_threads(threads)

@@ -30,7 +30,7 @@ def packaged_config(config: str | None) -> str | None:
 
 
 def patch_utils(module: ModuleType) -> None:
-    """Add SRL and the TempoRL and GPM baselines to ``rl_zoo3.utils.ALGOS`` (train, enjoy and the experiment manager share it)."""
+    """Add SRL, TempoRL and GPM to ``rl_zoo3.utils.ALGOS`` (the dict train, enjoy and the experiment manager share)."""
     from sb3_srl import SRL
     from sb3_srl.baselines import GPM, TempoRL
 

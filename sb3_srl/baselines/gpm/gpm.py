@@ -122,7 +122,8 @@ class GPM(SAC):
         self._episode_starts: np.ndarray | None = None
         # The bias-corrected running mean of the steps executed before a switch, as sum and weight (saved)
         self.commitment_sum, self.commitment_weight = 0.0, 0.0
-        super().__init__(policy, env, learning_rate=learning_rate, batch_size=batch_size, **kwargs)
+        # SAC's signature names its own policy class; SB3 builds whichever class the alias gives
+        super().__init__(policy, env, learning_rate=learning_rate, batch_size=batch_size, **kwargs)  # type: ignore[arg-type]
 
     def _setup_model(self) -> None:
         super()._setup_model()
