@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_srl import evaluate_fas
@@ -146,9 +147,10 @@ def test_plans_past_the_plan_length_and_fas_evaluation():
     assert plan.shape == (2, 7, 2)
     np.testing.assert_allclose(plan[:, :3], model.predict_sequence(obs, 3), atol=1e-6)
     assert np.all(plan >= -2.0) and np.all(plan <= 3.0)
-    result = evaluate_fas(model, lambda: CadenceEnv(), asls=[1, 2, 4], n_eval_episodes=2, max_reward=50.0, offset=-50.0)
+    with pytest.warns(UserWarning, match="normalised by their own span"):
+        result = evaluate_fas(model, lambda: CadenceEnv(), asls=[1, 2, 4], n_eval_episodes=2, max_reward=50.0, offset=-50.0)
     assert np.isfinite(result.fas)
-    mean, _ = evaluate_policy(model, DummyVecEnv([lambda: CadenceEnv()]), n_eval_episodes=2)
+    mean, _ = evaluate_policy(model, DummyVecEnv([lambda: Monitor(CadenceEnv())]), n_eval_episodes=2)
     assert np.isfinite(mean)
 
 
