@@ -1,5 +1,6 @@
 """The README tells the truth about how to test, and its main command runs."""
 
+import configparser
 import re
 import subprocess
 import sys
@@ -47,3 +48,12 @@ def test_ruff_lint_and_format():
     for args in (["check", "."], ["format", "--check", "."]):
         out = subprocess.run([sys.executable, "-m", "ruff", *args], capture_output=True, text=True, cwd=ROOT)
         assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_setup_cfg_lists_every_package():
+    """A package missing from setup.cfg's explicit list is left out of a wheel (an editable install hides it)."""
+    config = configparser.ConfigParser()
+    config.read(ROOT / "setup.cfg")
+    listed = set(config["options"]["packages"].split())
+    found = {str(p.parent.relative_to(ROOT)).replace("/", ".") for p in (ROOT / "sb3_srl").rglob("__init__.py")}
+    assert found <= listed, f"add to setup.cfg's packages: {sorted(found - listed)}"
