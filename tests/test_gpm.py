@@ -139,6 +139,14 @@ def test_budgets_count_primitive_steps_and_the_critic_trains_on_executed_windows
     assert model.num_timesteps == 68
 
 
+def test_gpm_trains_on_float64_observations():
+    """MuJoCo's observations are float64: the critic's replay windows keep the buffer's dtype."""
+    model = GPM("MlpPolicy", "InvertedPendulum-v5", learning_starts=30, batch_size=8, policy_kwargs=dict(net_arch=[12]))
+    assert model.replay_buffer.observations.dtype == np.float64
+    model.learn(60)
+    assert model._n_updates > 0
+
+
 def test_plans_past_the_plan_length_and_fas_evaluation():
     model = gpm(learning_starts=10).learn(40)
     assert isinstance(model, SequencePredictor)

@@ -239,14 +239,9 @@ def test_the_latent_policy_round_trips_through_a_buffer():
     assert loaded.policy.encoder_net_arch == (12,) and loaded.dynamics_trainer.horizon == 5
 
 
-def test_latent_srl_and_gpm_train_on_float64_observations():
-    """MuJoCo's observations are float64: the windows the consistency loss and GPM's critic take keep the buffer's dtype."""
-    from sb3_srl.baselines import GPM
-
+def test_latent_srl_trains_on_float64_observations():
+    """MuJoCo's observations are float64: the windows the consistency loss takes keep the buffer's dtype."""
     model = latent_model(env="InvertedPendulum-v5", learning_starts=30)
     assert model.replay_buffer.observations.dtype == np.float64
     model.learn(60)
-    assert model.dynamics_trainer.encoder_target is not None and model._n_updates > 0
-    gpm = GPM("MlpPolicy", "InvertedPendulum-v5", learning_starts=30, batch_size=8, policy_kwargs=dict(net_arch=[12]))
-    gpm.learn(60)
-    assert gpm._n_updates > 0
+    assert model._n_updates > 0

@@ -161,8 +161,9 @@ class AlphaMixSRL(SRL):
         self.bias_z = float(bias_z)
         self.trace_every = int(trace_every)
         self.alpha_trace: list[dict[str, Any]] = []
+        # Per position, the alphas summed since the last trace entry, then the count of updates the bias check fired
         self._alpha_sums: th.Tensor | None = None
-        self._biased_count, self._alpha_count = 0, 0
+        self._alpha_count = 0
         # The mix is the candidate's own: the flag would only change _sequence_min_q's default, which is not used
         kwargs["backprop_through_model"] = False
         super().__init__(*args, **kwargs)
@@ -214,16 +215,14 @@ class AlphaMixSRL(SRL):
             self.logger.record("train/alpha_mean", float(np.mean(self.alpha_trace[-1]["alpha"])))
 
     def _record_alpha(self, alpha: th.Tensor, biased: th.Tensor) -> None:
-        alpha = alpha.detach().float().cpu()
-        self._alpha_sums = alpha if self._alpha_sums is None else self._alpha_sums + alpha
+        # Summed on the device: one transfer per trace entry, not per actor update
+        alpha, biased = alpha.detach().float(), biased.any().float()
+        self._alpha_sums = th.cat([alpha, biased[None]]) + (0 if self._alpha_sums is None else self._alpha_sums)
         self._alpha_count += 1
-        self._biased_count += int(biased.any())
         if not self.alpha_trace or self.num_timesteps - self.alpha_trace[-1]["step"] >= self.trace_every:
-            mean = (self._alpha_sums / self._alpha_count).tolist()
-            self.alpha_trace.append(
-                {"step": self.num_timesteps, "alpha": mean, "biased_share": self._biased_count / self._alpha_count}
-            )
-            self._alpha_sums, self._alpha_count, self._biased_count = None, 0, 0
+            *mean, biased_share = (self._alpha_sums / self._alpha_count).tolist()
+            self.alpha_trace.append({"step": self.num_timesteps, "alpha": mean, "biased_share": biased_share})
+            self._alpha_sums, self._alpha_count = None, 0
 
 
 CANDIDATES: dict[str, tuple[type[SRL], dict[str, Any]]] = {

@@ -2,7 +2,6 @@
 
 from typing import Any
 
-import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel
@@ -183,27 +182,11 @@ class GPMPolicy(SequencePolicy):
 
     @th.no_grad()
     def plan(self, obs: PyTorchObs, prev_action: th.Tensor, n_actions: int, deterministic: bool) -> th.Tensor:
-        """GPM's plans depend on the state alone: ``prev_action`` is ignored (see :meth:`generate`)."""
+        """
+        GPM's plans depend on the state alone: ``prev_action`` is ignored (see :meth:`generate`), so
+        ``predict_sequence`` (FAS) gives the generator's plan rolled out k actions, also past the plan length.
+        """
         return self.generate(obs, n_actions, deterministic)[0]
-
-    def predict_sequence(
-        self,
-        observation: np.ndarray,
-        n_actions: int,
-        deterministic: bool = True,
-        prev_action: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """
-        The generator's plan of ``n_actions`` from one observation, in env units (FAS: the plan rolled out k actions,
-        also past the plan length, and executed open loop).
-
-        :param observation: Observation(s), shape (*obs_shape) or (n_envs, *obs_shape)
-        :param n_actions: Number of actions
-        :param deterministic: Mean actions (fed back) instead of samples
-        :param prev_action: Ignored: GPM's plan depends on the state alone
-        :return: Actions, shape (n_envs, n_actions, *action_shape) (no n_envs axis for a single observation)
-        """
-        return super().predict_sequence(observation, n_actions, deterministic, prev_action=None)
 
 
 MlpGPMPolicy = GPMPolicy
