@@ -174,7 +174,12 @@ def run_ray(
     benchmarks = os.path.dirname(os.path.abspath(__file__))
     # The workers import this folder's modules (reproduce, checkpoints, candidates) as the driver does
     python_path = os.pathsep.join(filter(None, [benchmarks, os.environ.get("PYTHONPATH")]))
-    ray.init(address=address, runtime_env={"env_vars": {"PYTHONPATH": python_path}}, log_to_driver=False)
+    init: dict[str, Any] = {"runtime_env": {"env_vars": {"PYTHONPATH": python_path}}, "log_to_driver": False}
+    if address is None:
+        # Ray starts its workers at niceness 15, so beside any other busy process (the driver's, another pool's) the
+        # runs would crawl; a local instance runs them at the priority a --jobs pool has
+        init["_system_config"] = {"worker_niceness": 0}
+    ray.init(address=address, **init)
     task = ray.remote(num_cpus=1, max_retries=3, retry_exceptions=False)(ray_run)
     command = " ".join([sys.executable, *sys.argv])
     progress = progress_factory(int(ray.cluster_resources().get("CPU", 1)))

@@ -1,6 +1,7 @@
 """The reproduction grid on Ray (``reproduce.py run --ray``): the same runs and JSONs as the local pool, faults, resume."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -59,3 +60,38 @@ def test_the_grid_on_a_local_ray_instance_matches_the_local_pool(tmp_path):
         timeout=HANG_TIMEOUT,
     )
     assert "3 runs, 2 already finished, 1 to do" in again.stdout and again.returncode == 1
+
+
+# A stand-in for reproduce.py's train_and_evaluate: records the priority its Ray worker ran at
+NICENESS_GRID = """
+import dataclasses, json, os, sys
+sys.path.insert(0, {benchmarks!r})
+from grid import GridProgress, run_ray
+
+@dataclasses.dataclass(frozen=True)
+class Spec:
+    name: str
+    out: str
+    checkpoint_dir: str | None = None
+
+def train(spec, command=None):
+    path = os.path.join(spec.out, spec.name + ".json")
+    with open(path, "w") as f:
+        json.dump({{"niceness": os.nice(0)}}, f)
+    return [path]
+
+out = {out!r}
+progress = lambda slots: GridProgress(1, slots, os.path.join(out, "progress.log"), "grid")
+failed = run_ray(train, [Spec("a", out)], None, progress)
+print("failed", failed)
+"""
+
+
+@pytest.mark.slow
+def test_a_local_ray_instance_runs_at_the_priority_of_a_local_pool(tmp_path):
+    # Ray's default worker niceness (15) starves the runs beside any busy process: 20x slower beside two training runs
+    pytest.importorskip("ray", reason='Ray is not installed: pip install "sb3-srl[ray]"')
+    code = NICENESS_GRID.format(benchmarks=str(ROOT / "benchmarks"), out=str(tmp_path))
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_TIMEOUT)
+    assert "failed 0" in run.stdout, run.stderr[-3000:]
+    assert json.loads((tmp_path / "a.json").read_text()) == {"niceness": os.nice(0)}
