@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -74,6 +75,14 @@ def test_the_switching_rule_on_a_hand_made_critic():
     np.random.seed(0)
     _, _, switched, _ = model.step_plans(np.zeros((4000, 3), np.float32), PlanState(many_old, np.full(4000, 2)), False)
     assert 0.47 < switched.mean() < 0.53
+    # Far from epsilon the draw is certain, without an overflow warning (critics' values reach the hundreds)
+    far = np.zeros((2, 3, 2), np.float32)
+    far[:, 1, 0] = [-500.0, 500.0]
+    with_fresh_plans(model, np.repeat(fresh[:1], 2, axis=0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _, _, switched, _ = model.step_plans(np.zeros((2, 3), np.float32), PlanState(far, np.full(2, 2)), False)
+    np.testing.assert_array_equal(switched, [True, False])
 
 
 def test_the_multi_step_target_against_a_plain_loop():

@@ -178,7 +178,9 @@ class GPM(SAC):
             if deterministic:
                 decided = delta > epsilon
             else:
-                decided = np.random.random(len(delta)) < 1.0 / (1.0 + np.exp(-(delta - epsilon)))
+                # Clipped where the probability is 0 or 1 to float precision anyway, so that exp cannot overflow
+                gain = np.clip(delta - epsilon, -60.0, 60.0)
+                decided = np.random.random(len(delta)) < 1.0 / (1.0 + np.exp(-gain))
             switch |= decided
         executed = self.plan_length - remaining
         plans[switch] = fresh[th.as_tensor(switch, device=self.device)].cpu().numpy()
