@@ -270,6 +270,9 @@ def test_optimize(tmp_path):
             "2",
             "--n-evaluations",
             "1",
+            # The sampler seeded: the zoo's SAC space draws batch sizes up to 2048, so unseeded this test took 80-920 s
+            "--seed",
+            "4",
             *FAST,
         ],
         tmp_path,
