@@ -89,7 +89,7 @@ print("failed", failed)
 
 @pytest.mark.slow
 def test_a_local_ray_instance_runs_at_the_priority_of_a_local_pool(tmp_path):
-    # Ray's default worker niceness (15) starves the runs beside any busy process: 20x slower beside two training runs
+    # Ray's default worker niceness (15) starves the runs beside any busy process (docs/performance.md)
     pytest.importorskip("ray", reason='Ray is not installed: pip install "sb3-srl[ray]"')
     code = NICENESS_GRID.format(benchmarks=str(ROOT / "benchmarks"), out=str(tmp_path))
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_TIMEOUT)

@@ -270,7 +270,7 @@ def test_optimize(tmp_path):
             "2",
             "--n-evaluations",
             "1",
-            # The sampler seeded: the zoo's SAC space draws batch sizes up to 2048, so unseeded this test took 80-920 s
+            # The sampler seeded: the zoo's SAC space draws batch sizes up to 2048, which made this test's duration a lottery
             "--seed",
             "4",
             *FAST,
