@@ -6,18 +6,52 @@ counters), its replay buffer (``replay_buffer.pkl``), the best checkpoint so far
 run's own state (``state.json``: learning curve, best return, training time, sittings). It is written as
 ``step-N.tmp`` and renamed when complete, so a kill during a save leaves the previous checkpoint the latest.
 
+A run is trained by one process at a time: :func:`run_lock` holds it for the process that trains it, so that two
+invocations of the same grid (two terminals, two machines sharing the folders) divide its runs between them instead
+of writing the same checkpoints at once.
+
 Resuming is not bit-identical to an uninterrupted run: SB3 does not save the random generators' states, and the
 env is reset at the resume (the episode in progress is lost, the transitions stored before it are kept).
 """
 
+import fcntl
 import json
 import os
 import shutil
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 PREFIX = "step-"
 FILES = ("model.zip", "replay_buffer.pkl", "state.json")
+
+
+class RunInProgress(RuntimeError):
+    """Another process is training this run: it holds the run's lock."""
+
+
+@contextmanager
+def run_lock(folder: str) -> Iterator[None]:
+    """
+    Hold one run for this process: an exclusive ``flock`` on ``folder/.lock``, which the operating system releases
+    when the holder exits, however it exits (a kill leaves no stale lock). On a network filesystem it is as reliable
+    as that filesystem's locks (NFSv4's are). POSIX only, as the harness's signal handling.
+
+    :param folder: The run's folder (created if needed); the lock file stays in it, as removing it would let two
+        processes hold two different files
+    :raises RunInProgress: Another process holds the run
+    """
+    os.makedirs(folder, exist_ok=True)
+    with open(os.path.join(folder, ".lock"), "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RunInProgress(
+                f"another process is training this run (it holds {lock.name}): this one leaves it to that process; "
+                "start the same command again once that one has finished to include its result"
+            ) from None
+        yield  # closing the file releases the lock
 
 
 def save_checkpoint(folder: str, model: Any, state: dict[str, Any], best_model: str | None) -> str:

@@ -1,7 +1,8 @@
 """
 Running ``reproduce.py``'s grid of runs: side by side on this machine (a process pool), or as Ray tasks on a local Ray
 instance or a cluster (``--ray``). Either way a run is the same function with the same arguments and writes the same
-JSON; failed runs are reported by name and the others go on; Ctrl-C (or SIGTERM) stops the runs in flight, which
+JSON; failed runs are reported by name and the others go on; a run another invocation is training is skipped (it
+finishes there); Ctrl-C (or SIGTERM) stops the runs in flight, which
 resume from their checkpoints the next time.
 """
 
@@ -17,13 +18,16 @@ from dataclasses import replace
 from multiprocessing import get_context
 from typing import Any
 
+from checkpoints import RunInProgress
+
 #: What installs Ray in the versions the grid is tested with (setup.cfg's ``ray`` extra)
 RAY_INSTALL = 'pip install "sb3-srl[ray]"'
 
 
 class GridProgress:
     """
-    One progress bar over the runs of a grid (done / running / failed / left, with tqdm's ETA), and the log.
+    One progress bar over the runs of a grid (done / running / failed / left, and skipped where another process trains
+    a run, with tqdm's ETA), and the log.
 
     :param total: Number of runs to do
     :param slots: How many run at once (the pool's jobs, the cluster's CPUs)
@@ -34,14 +38,15 @@ class GridProgress:
     def __init__(self, total: int, slots: int, log_path: str, desc: str):
         from tqdm.auto import tqdm
 
-        self.total, self.slots, self.done, self.failed = total, max(1, slots), 0, 0
+        self.total, self.slots, self.done, self.failed, self.skipped = total, max(1, slots), 0, 0, 0
         self.log = open(log_path, "a")
         self.bar = tqdm(total=total, desc=desc, unit="run")
         self._refresh()
 
     def _refresh(self) -> None:
-        left = self.total - self.done - self.failed
-        self.bar.set_postfix_str(f"done {self.done}, running {min(self.slots, left)}, failed {self.failed}, left {left}")
+        left = self.total - self.done - self.failed - self.skipped
+        counts = f"done {self.done}, running {min(self.slots, left)}, failed {self.failed}"
+        self.bar.set_postfix_str(counts + (f", skipped {self.skipped}" if self.skipped else "") + f", left {left}")
 
     def say(self, message: str) -> None:
         """:param message: A line for the log and above the bar"""
@@ -53,11 +58,14 @@ class GridProgress:
         """
         :param name: The run
         :param written: The JSONs it wrote (None if it failed)
-        :param error: Why it failed
+        :param error: Why it failed (:class:`~checkpoints.RunInProgress`: it was skipped)
         """
         if error is None:
             self.done += 1
             self.say(f"done {name}: {', '.join(os.path.basename(path) for path in written or [])}")
+        elif isinstance(error, RunInProgress):
+            self.skipped += 1
+            self.say(f"skipped {name}: {error}")
         else:
             self.failed += 1
             self.say(f"FAILED {name}: {error!r}")

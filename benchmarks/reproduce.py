@@ -7,7 +7,9 @@ final model (the one ``learn()`` returns) and the checkpoint with the best retur
 (16 ASLs x 10 episodes). One JSON per run under ``--out``; finished runs are skipped. Every
 ``--checkpoint-every`` primitive steps a run saves a checkpoint (model, replay buffer, learning curve, best
 checkpoint; benchmarks/checkpoints.py) under ``--checkpoint-dir``; the same command started again resumes each
-unfinished run from its last checkpoint, and its JSON says where (``resumed_at``). ``--jobs`` runs that many
+unfinished run from its last checkpoint, and its JSON says where (``resumed_at``). A run is trained by one process at
+a time: two invocations of one grid (two terminals, two machines sharing ``--out`` and ``--checkpoint-dir``) divide its
+runs between them, each skipping those the other holds. ``--jobs`` runs that many
 single-threaded runs side by side, with glibc told to keep freed memory (``MALLOC_TUNING``, docs/performance.md).
 Each JSON records the resolved configuration of the model (``config``: every constructor argument with its value),
 the package version and the git commit of each sitting. SIGTERM is treated as Ctrl-C: the runs stop (to resume
@@ -44,7 +46,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from checkpoints import delete_checkpoints, latest_checkpoint, save_checkpoint
+from checkpoints import delete_checkpoints, latest_checkpoint, run_lock, save_checkpoint
 from grid import GridProgress, import_ray, run_local, run_ray
 from malloc_tuning import MALLOC_TUNING, malloc_setting
 from paper_numbers import PAPER_FAS
@@ -130,6 +132,11 @@ class RunSpec:
 
     def path(self, algo: str | None = None) -> str:
         return os.path.join(self.out, f"{algo or self.algo}-{self.j}{run_tag(asdict(self))}-s{self.seed}.json")
+
+    def finished(self) -> list[str] | None:
+        """:return: The run's JSONs if all are written (the online-planning rows' too, if it has them), else None"""
+        paths = [self.path()] + ([self.path(self.planning_algo)] if self.planning else [])
+        return paths if all(os.path.isfile(path) for path in paths) else None
 
 
 def run_tag(record: dict) -> str:
@@ -330,12 +337,20 @@ class CurveCallback(BaseCallback):
 def train_and_evaluate(spec: RunSpec, command: str | None = None) -> list[str]:
     """
     Train one run (from its last checkpoint, if it has one); evaluate FAS of the model ``learn()`` returned and of
-    the best checkpoint; write its JSONs; delete its checkpoints.
+    the best checkpoint; write its JSONs; delete its checkpoints. The run is held for this process meanwhile
+    (:func:`checkpoints.run_lock`), and one that another process finished while this one waited is not trained again.
 
     :param spec: The run
     :param command: The command line to record (default: this process's)
-    :return: The JSONs written
+    :return: The JSONs written (or found written)
+    :raises checkpoints.RunInProgress: Another process is training the run
     """
+    with run_lock(os.path.dirname(spec.checkpoints)):
+        return spec.finished() or _train_and_evaluate(spec, command)
+
+
+def _train_and_evaluate(spec: RunSpec, command: str | None) -> list[str]:
+    """:func:`train_and_evaluate`'s work, with the run held."""
     import shutil
 
     import torch as th
@@ -571,7 +586,7 @@ def run(args: argparse.Namespace) -> None:
                         args.checkpoint_dir,
                     )
                 )
-    todo = [s for s in specs if not (os.path.isfile(s.path()) and (not s.planning or os.path.isfile(s.path(s.planning_algo))))]
+    todo = [spec for spec in specs if spec.finished() is None]
     # Longest first (SRL with long sequences), so that parallel jobs finish together
     todo.sort(key=lambda s: (s.algo not in SRL_POLICIES, -s.j if s.algo in SRL_POLICIES else s.j))
     where = f"{args.jobs} at a time" if args.ray is None else f"as Ray tasks ({args.ray})"

@@ -1,4 +1,7 @@
-"""The reproduction harness's resumable runs (benchmarks/checkpoints.py) and the configuration its records keep."""
+"""
+The reproduction harness's resumable runs (benchmarks/checkpoints.py), the lock that gives each run to one process,
+and the configuration its records keep.
+"""
 
 import json
 import os
@@ -20,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import checkpoints  # noqa: E402
+import grid  # noqa: E402
 import reproduce  # noqa: E402
 
 
@@ -69,6 +73,72 @@ def test_a_checkpoint_cut_mid_write_is_ignored_for_the_previous_one(tmp_path):
         path, state = checkpoints.latest_checkpoint(folder)
     assert os.path.basename(path) == "step-60" and state == {}
     assert checkpoints.latest_checkpoint(str(tmp_path / "none")) is None
+
+
+def tiny_spec(out, seed=0):
+    return reproduce.RunSpec(
+        env_id="Pendulum-v1",
+        algo="sac",
+        j=1,
+        seed=seed,
+        budget=300,
+        learning_starts=100,
+        eval_freq=150,
+        eval_episodes=1,
+        fas_episodes=1,
+        planning=False,
+        out=str(out),
+    )
+
+
+def test_a_run_is_held_by_one_process_and_a_dead_holder_leaves_no_lock(tmp_path):
+    folder = str(tmp_path / "run")
+    with checkpoints.run_lock(folder):
+        with pytest.raises(checkpoints.RunInProgress, match=r"another process is training this run \(it holds .*\.lock\)"):
+            with checkpoints.run_lock(folder):
+                pass
+    with checkpoints.run_lock(folder):  # released when the holder is done
+        pass
+    code = (
+        f"import sys, time; sys.path.insert(0, {str(ROOT / 'benchmarks')!r}); import checkpoints\n"
+        f"with checkpoints.run_lock({folder!r}):\n    print('held', flush=True); time.sleep({HANG_TIMEOUT})"
+    )
+    holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline() == "held\n"
+        with pytest.raises(checkpoints.RunInProgress):
+            with checkpoints.run_lock(folder):
+                pass
+    finally:
+        holder.kill()  # as a node lost or a kill -9: no chance to clean up
+        holder.wait()
+    with checkpoints.run_lock(folder):
+        pass
+
+
+def test_a_run_held_or_finished_elsewhere_is_not_trained_again(tmp_path):
+    spec = tiny_spec(tmp_path)
+    with checkpoints.run_lock(os.path.dirname(spec.checkpoints)):
+        with pytest.raises(checkpoints.RunInProgress):
+            reproduce.train_and_evaluate(spec)
+    assert not os.path.exists(spec.path()) and not os.path.exists(spec.checkpoints)
+    # Another process finished it while this one waited for it: its JSON is kept, nothing trains
+    Path(spec.path()).write_text('{"written by": "the other process"}')
+    assert reproduce.train_and_evaluate(spec) == [spec.path()]
+    assert json.loads(Path(spec.path()).read_text()) == {"written by": "the other process"}
+    assert not os.path.exists(os.path.join(spec.out, "models", spec.name, "final_model.zip"))
+
+
+def test_the_grid_skips_a_run_another_process_holds_and_goes_on(tmp_path):
+    held, finished = tiny_spec(tmp_path, seed=0), tiny_spec(tmp_path, seed=1)
+    Path(finished.path()).write_text("{}")
+    progress = grid.GridProgress(2, 1, str(tmp_path / "progress.log"), "test")
+    with checkpoints.run_lock(os.path.dirname(held.checkpoints)):
+        failed = grid.run_local(reproduce.train_and_evaluate, [held, finished], 1, progress)
+    assert (failed, progress.skipped, progress.done) == (0, 1, 1)
+    log = (tmp_path / "progress.log").read_text()
+    assert "skipped sac-1-s0: another process is training this run" in log and "done sac-1-s1: sac-1-s1.json" in log
+    assert not os.path.exists(held.path())
 
 
 def test_records_keep_the_resolved_configuration():
