@@ -14,7 +14,6 @@ Resuming is not bit-identical to an uninterrupted run: SB3 does not save the ran
 env is reset at the resume (the episode in progress is lost, the transitions stored before it are kept).
 """
 
-import fcntl
 import json
 import os
 import shutil
@@ -22,6 +21,11 @@ import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
+
+try:
+    import fcntl
+except ImportError:  # Windows: runs are not locked there (checkpoints and resuming work as elsewhere)
+    fcntl = None  # type: ignore[assignment]
 
 PREFIX = "step-"
 FILES = ("model.zip", "replay_buffer.pkl", "state.json")
@@ -36,7 +40,7 @@ def run_lock(folder: str) -> Iterator[None]:
     """
     Hold one run for this process: an exclusive ``flock`` on ``folder/.lock``, which the operating system releases
     when the holder exits, however it exits (a kill leaves no stale lock). On a network filesystem it is as reliable
-    as that filesystem's locks (NFSv4's are). POSIX only, as the harness's signal handling.
+    as that filesystem's locks (NFSv4's are). On Windows, which has no ``flock``, nothing is locked.
 
     :param folder: The run's folder (created if needed); the lock file stays in it, as removing it would let two
         processes hold two different files
@@ -45,7 +49,8 @@ def run_lock(folder: str) -> Iterator[None]:
     os.makedirs(folder, exist_ok=True)
     with open(os.path.join(folder, ".lock"), "a") as lock:
         try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            if fcntl is not None:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise RunInProgress(
                 f"another process is training this run (it holds {lock.name}): this one leaves it to that process; "
