@@ -2,8 +2,7 @@
 Running ``reproduce.py``'s grid of runs: side by side on this machine (a process pool), or as Ray tasks on a local Ray
 instance or a cluster (``--ray``). Either way a run is the same function with the same arguments and writes the same
 JSON; failed runs are reported by name and the others go on; a run another invocation is training is skipped (it
-finishes there); Ctrl-C (or SIGTERM) stops the runs in flight, which
-resume from their checkpoints the next time.
+finishes there); Ctrl-C (or SIGTERM) stops the runs in flight, which resume from their checkpoints the next time.
 """
 
 import os
