@@ -3,8 +3,9 @@
 Threshold: mean deterministic return over 10 episodes > -700, where a uniform random policy scores
 about -1200 (measured in the test). Observed when the tests were written (5,000 steps, 1 torch thread):
 SRL-4 seed 0 -218 +- 125 and seed 1 -235 +- 157, i.e. a margin of about 470 over the threshold (with the
-termination model on by default, seed 0 -221); latent SRL-4 seed 0 -234 +- 152; GPM seed 0, with its own
-replanning, 5 episodes: -148 +- 50 at 3,000 steps (it runs 3,000; -1,445 at 2,000), -145 +- 49 at 4,000.
+termination model on by default, seed 0 -221); latent SRL-4 seed 0 -234 +- 152, and -236 +- 156 without the
+termination model, as it runs here; GPM seed 0, with its own replanning, 5 episodes: -148 +- 50 at 3,000 steps
+(it runs 3,000; -1,445 at 2,000), -145 +- 49 at 4,000.
 """
 
 import numpy as np
@@ -56,7 +57,13 @@ def test_srl4_beats_random_on_pendulum(precision):
 @pytest.mark.parametrize(
     "name, make",
     [
-        ("latent SRL-4", lambda: SRL("LatentMlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=1000, seed=0)),
+        # Pendulum never terminates: the termination model would be a third of the cost and none of the subject
+        (
+            "latent SRL-4",
+            lambda: SRL(
+                "LatentMlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=1000, seed=0, termination_model=False
+            ),
+        ),
         ("TempoRL", lambda: TempoRL("MlpPolicy", "Pendulum-v1", max_skip=6, learning_starts=1000, seed=0)),
         ("GPM", lambda: GPM("MlpPolicy", "Pendulum-v1", learning_starts=1000, seed=0)),
     ],

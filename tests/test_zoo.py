@@ -126,9 +126,21 @@ def test_hook_line_is_silent_where_zoo_plugin_is_gone(tmp_path):
 
 @pytest.mark.slow
 def test_train_enjoy_continue(tmp_path):
+    """Train (seq_len 4), enjoy, continue with -i: the YAML's seq_len (16) keeps the model's; -params seq_len:8 changes it."""
     fas_callback = "callback:[{'sb3_srl.FASEvalCallback': {'eval_freq': 200, 'n_eval_episodes': 1, 'asls': [1, 2]}}]"
     out = run(
-        ["--algo", "srl", "--env", "Pendulum-v1", "-n", "400", "-f", "logs", "--save-replay-buffer", *fast(fas_callback)],
+        [
+            "--algo",
+            "srl",
+            "--env",
+            "Pendulum-v1",
+            "-n",
+            "400",
+            "-f",
+            "logs",
+            "--save-replay-buffer",
+            *fast(fas_callback, "seq_len:4"),
+        ],
         tmp_path,
     )
     assert f"Loading hyperparameters from: {HYPERPARAMS / 'srl.yml'}" in out
@@ -142,15 +154,12 @@ def test_train_enjoy_continue(tmp_path):
     )
     assert "Mean reward" in out and "Episode Length 200" in out
 
-    out = run(
-        ["--algo", "srl", "--env", "Pendulum-v1", "-n", "200", "-f", "logs", "-i", str(run_dir / "Pendulum-v1.zip"), *FAST],
-        tmp_path,
-    )
+    saved = run_dir / "Pendulum-v1.zip"
+    out = run(["--algo", "srl", "--env", "Pendulum-v1", "-n", "200", "-f", "logs", "-i", str(saved), *FAST], tmp_path)
     assert "Loading pretrained agent" in out and "Loading replay buffer" in out
-    from sb3_srl import SRL
-
-    first = SRL.load(run_dir / "Pendulum-v1.zip")
+    first = SRL.load(saved)
     continued = SRL.load(tmp_path / "logs" / "srl" / "Pendulum-v1_2" / "Pendulum-v1.zip")
+    assert first.seq_len == continued.seq_len == 4
     # the zoo restarts the step counter (as for SAC); the update counter and the weights carry on
     assert first._n_updates == 300 and continued._n_updates == 300 + 100
     first_w = next(first.dynamics.parameters()).detach()
@@ -158,16 +167,6 @@ def test_train_enjoy_continue(tmp_path):
     # continued from the saved model: close to it, not a fresh initialisation
     assert 0 < (continued_w - first_w).abs().max() < 0.1
 
-
-@pytest.mark.slow
-def test_continuing_keeps_the_saved_seq_len_unless_asked(tmp_path):
-    """-i with the YAML's seq_len (16) keeps the model's (4); -params seq_len:8 changes it, with a warning."""
-    from sb3_srl import SRL
-
-    run(["--algo", "srl", "--env", "Pendulum-v1", "-n", "200", "-f", "logs", *fast("seq_len:4")], tmp_path)
-    saved = tmp_path / "logs" / "srl" / "Pendulum-v1_1" / "Pendulum-v1.zip"
-    run(["--algo", "srl", "--env", "Pendulum-v1", "-n", "200", "-f", "logs", "-i", str(saved), *FAST], tmp_path)
-    assert SRL.load(tmp_path / "logs" / "srl" / "Pendulum-v1_2" / "Pendulum-v1.zip").seq_len == 4
     out = run(
         ["--algo", "srl", "--env", "Pendulum-v1", "-n", "200", "-f", "logs", "-i", str(saved), *fast("seq_len:8")], tmp_path
     )
@@ -254,34 +253,6 @@ def test_gpm_through_the_zoo_and_the_fas_cli(tmp_path):
 
 
 @pytest.mark.slow
-def test_optimize(tmp_path):
-    out = run(
-        [
-            "--algo",
-            "srl",
-            "--env",
-            "Pendulum-v1",
-            "-n",
-            "300",
-            "-f",
-            "logs",
-            "-optimize",
-            "--n-trials",
-            "2",
-            "--n-evaluations",
-            "1",
-            # The sampler seeded: the zoo's SAC space draws batch sizes up to 2048, which made this test's duration a lottery
-            "--seed",
-            "4",
-            *FAST,
-        ],
-        tmp_path,
-    )
-    assert "Number of finished trials:  2" in out
-    assert "seq_len" in out and "policy_delay" in out and "dynamics_learning_rate" in out
-
-
-@pytest.mark.slow
 def test_two_workers_share_one_study(tmp_path):
     import optuna
 
@@ -324,7 +295,10 @@ def test_two_workers_share_one_study(tmp_path):
         study_name="shared", storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage))
     )
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-    assert len(complete) == 2 and all("seq_len" in t.params for t in complete)
+    # Both trials were drawn from SRL's search space (SAC's plus these), not from SAC's alone
+    assert len(complete) == 2
+    srl_space = {"seq_len", "policy_delay", "dynamics_learning_rate", "dynamics_net_arch", "batch_size_pow"}
+    assert all(srl_space <= set(t.params) for t in complete)
 
 
 @pytest.mark.slow
