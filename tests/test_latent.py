@@ -41,6 +41,8 @@ def test_the_policy_is_the_encoder_and_sequence_actor_with_a_critic_on_latents()
     # The critic, its target and the model take the 6-d latent, not the 3-d observation
     assert model.critic.q_networks[0][0].in_features == 6 + 2
     assert model.dynamics.net[0].in_features == 6 + 2 and model.dynamics.net[-1].out_features == 6
+    # The termination model (the default) classifies latents too
+    assert model.dynamics_trainer.termination is not None and model.dynamics_trainer.termination.net[0].in_features == 6
     # The encoder is trained by the consistency loss's optimizer only, never by the actor's
     encoder_params = {id(p) for p in policy.encoder.parameters()}
     actor_params = {id(p) for group in policy.actor.optimizer.param_groups for p in group["params"]}
@@ -134,10 +136,13 @@ def test_a_model_step_trains_encoder_and_model_and_moves_their_targets_by_tau():
     trainer = model.dynamics_trainer
     encoder_before = copy.deepcopy(trainer.encoder)
     target_before = copy.deepcopy(trainer.encoder_target)
+    termination_before = copy.deepcopy(trainer.termination)
     data = model.replay_buffer.sample(16)
     trainer.update(model.replay_buffer, data)
     moved = [not th.equal(a, b) for a, b in zip(encoder_before.parameters(), trainer.encoder.parameters())]
     assert all(moved)
+    # and one termination step, on the latents of the minibatch's next observations
+    assert not th.equal(termination_before.net[0].weight, trainer.termination.net[0].weight)
     expected = copy.deepcopy(target_before)
     polyak_update(trainer.encoder.parameters(), expected.parameters(), trainer.tau)
     for ours, theirs in zip(trainer.encoder_target.parameters(), expected.parameters()):
