@@ -57,7 +57,7 @@ def test_srl4_beats_random_on_pendulum(precision):
 @pytest.mark.parametrize(
     "name, make",
     [
-        # Pendulum never terminates: the termination model would be a third of the cost and none of the subject
+        # Pendulum never terminates: a termination model would add cost here and test nothing the unit tests do not
         (
             "latent SRL-4",
             lambda: SRL(
