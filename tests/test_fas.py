@@ -12,6 +12,7 @@ import pytest
 from stable_baselines3 import SAC
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_srl import DEFAULT_ASLS, SRL, FASEvalCallback, evaluate_fas, fas
 from sb3_srl.fas import __main__ as fas_cli
@@ -147,6 +148,82 @@ def test_evaluate_fas_bad_input(srl_model):
         evaluate_fas(srl_model, "Pendulum-v1", n_envs=0)
 
 
+class RecordingPolicy:
+    """Acts zero and keeps every observation it is given: what evaluate_fas feeds a model."""
+
+    def __init__(self, env):
+        self.observation_space, self.action_space = env.observation_space, env.action_space
+        self.seen: list[np.ndarray] = []
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        self.seen.append(np.array(obs))
+        return np.zeros((len(obs), *self.action_space.shape), np.float32), state
+
+
+def normalized_pendulum() -> VecNormalize:
+    """A VecNormalize on Pendulum-v1 whose statistics are far from zero mean and unit variance."""
+    venv = VecNormalize(make_vec_env("Pendulum-v1", n_envs=1, seed=0))
+    venv.reset()
+    for _ in range(60):
+        venv.step(np.ones((1, 1), np.float32))
+    return venv
+
+
+def test_a_model_trained_on_vecnormalize_is_evaluated_with_its_frozen_statistics_and_raw_rewards(tmp_path):
+    venv = normalized_pendulum()
+    mean_before = venv.obs_rms.mean.copy()
+    raw, normalized = RecordingPolicy(venv), RecordingPolicy(venv)
+    plain = evaluate_fas(raw, "Pendulum-v1", asls=(1, 2), n_eval_episodes=1)
+    result = evaluate_fas(normalized, venv, asls=(1, 2), n_eval_episodes=1)  # the VecNormalize itself, as env
+    assert len(normalized.seen) == len(raw.seen) == 300
+    for seen, obs in zip(normalized.seen, raw.seen):
+        np.testing.assert_allclose(seen, venv.normalize_obs(obs), rtol=1e-6)
+    assert not np.allclose(normalized.seen[0], raw.seen[0])
+    # returns are the env's own rewards (norm_reward is on), and the statistics are not updated
+    assert result.mean_returns == pytest.approx(plain.mean_returns)
+    np.testing.assert_array_equal(venv.obs_rms.mean, mean_before)
+    # the same statistics from VecNormalize.save's file
+    venv.save(str(tmp_path / "vecnormalize.pkl"))
+    from_file = RecordingPolicy(venv)
+    evaluate_fas(from_file, "Pendulum-v1", asls=(1, 2), n_eval_episodes=1, vec_normalize=str(tmp_path / "vecnormalize.pkl"))
+    np.testing.assert_allclose(np.concatenate(from_file.seen), np.concatenate(normalized.seen), rtol=1e-6)
+    # a model with its training env uses that env's VecNormalize, as during training; loaded from a zip it has none
+    sac = SAC("MlpPolicy", venv, policy_kwargs=dict(net_arch=[16]), seed=0)
+    own = evaluate_fas(sac, "Pendulum-v1", asls=(1, 2), n_eval_episodes=1)
+    given = evaluate_fas(sac, "Pendulum-v1", asls=(1, 2), n_eval_episodes=1, vec_normalize=str(tmp_path / "vecnormalize.pkl"))
+    assert own.mean_returns == pytest.approx(given.mean_returns)
+    sac.save(tmp_path / "sac.zip")
+    loaded = evaluate_fas(SAC.load(tmp_path / "sac.zip"), "Pendulum-v1", asls=(1, 2), n_eval_episodes=1)
+    assert loaded.mean_returns != pytest.approx(own.mean_returns)
+    # statistics of another env's observations are refused before any episode
+    other = VecNormalize(make_vec_env("MountainCarContinuous-v0", n_envs=1))
+    with pytest.raises(ValueError, match=r"observation shape \(2,\), the model's observations \(3,\)"):
+        evaluate_fas(sac, "Pendulum-v1", asls=(1, 2), n_eval_episodes=1, vec_normalize=other)
+
+
+def test_the_callback_evaluates_with_the_training_statistics_and_saves_them_with_the_best_model(tmp_path):
+    callback = FASEvalCallback(
+        "Pendulum-v1", eval_freq=150, asls=(1, 2), n_eval_episodes=1, save_path=str(tmp_path), verbose=0
+    )
+    model = SRL("MlpSequencePolicy", normalized_pendulum(), learning_starts=50, batch_size=16, seed=0, **SMALL)
+    model.learn(300, callback=callback)
+    stats = tmp_path / "best_fas_vecnormalize.pkl"
+    assert stats.is_file()
+    best = SRL.load(tmp_path / "best_fas_model.zip")
+    again = evaluate_fas(best, "Pendulum-v1", asls=(1, 2), n_eval_episodes=1, vec_normalize=str(stats))
+    assert again.fas == pytest.approx(callback.best_fas, rel=1e-5)
+    # and the FAS CLI finds them in an RL Zoo folder
+    run = tmp_path / "logs" / "srl" / "Pendulum-v1_1"
+    os.makedirs(run / "Pendulum-v1")
+    shutil.copy(tmp_path / "best_fas_model.zip", run / "best_fas_model.zip")
+    shutil.copy(stats, run / "best_fas_vecnormalize.pkl")
+    argv = [str(tmp_path / "logs"), "--env", "Pendulum-v1", "--which", "best-fas", "--asls", "1", "2"]
+    assert fas_main([*argv, "--n-eval-episodes", "1", "--no-plot", "--out", str(tmp_path / "out")]) == 0
+    entry = json.loads((tmp_path / "out" / "results.json").read_text())["models"][0]
+    assert entry["vecnormalize"] == str(run / "best_fas_vecnormalize.pkl")
+    assert entry["fas"] == pytest.approx(callback.best_fas, rel=1e-5)
+
+
 def test_callback_in_training(tmp_path):
     callback = FASEvalCallback(
         "Pendulum-v1", eval_freq=100, asls=(1, 2, 4), n_eval_episodes=1, save_path=str(tmp_path), verbose=0
@@ -266,6 +343,8 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
         ([f"chunked:{tmp_path / 'sac.zip'}", "--env", "Pendulum-v1"], "so it is a plain SAC model: evaluate it as sac:"),
         ([str(path), "--env", "Pendulum-v1", "--max-reward", "nan"], "`max_reward` must be a finite number"),
         ([str(path), "--env", "Pendulum-v1", "--offset", "inf"], "`offset` must be a finite number"),
+        ([str(path), "--env", "Pendulum-v1", "--vecnormalize", "a.pkl", "b.pkl"], "Got 2 --vecnormalize files for 1 models"),
+        ([str(path), "--env", "Pendulum-v1", "--vecnormalize", str(tmp_path / "no.pkl")], "Cannot read the VecNormalize"),
     ]
     SAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8])).save(tmp_path / "sac.zip")
     for argv, message in cases:

@@ -1,7 +1,9 @@
-"""Argument checks shared by the algorithm, the FAS stack, the baselines and the CLIs."""
+"""Argument checks and loaders shared by the algorithm, the FAS stack, the baselines, export and the CLIs."""
 
 import argparse
 import os
+import pathlib
+import pickle
 import signal
 import threading
 from typing import Any
@@ -91,3 +93,30 @@ def check_writable_folder(folder: str, name: str) -> None:
         os.remove(probe)
     except OSError as error:
         raise ValueError(f"{name} {folder!r} cannot be written ({error.strerror}); give a folder you can write.") from None
+
+
+def load_vec_normalize(vec_normalize: Any) -> Any:
+    """
+    :param vec_normalize: A VecNormalize, or the path of its pickle (``VecNormalize.save``)
+    :return: The VecNormalize (from a path: without an env, enough for ``normalize_obs``)
+    :raises ValueError: in one line, where the file cannot be read or holds something else
+    :raises TypeError: where ``vec_normalize`` is neither
+    """
+    if isinstance(vec_normalize, (str, pathlib.Path)):
+        path = vec_normalize
+        try:
+            with open(path, "rb") as f:
+                vec_normalize = pickle.load(f)
+        except OSError as error:
+            raise ValueError(f"Cannot read the VecNormalize file {str(path)!r} ({error.strerror}).") from None
+        except Exception as error:  # unpickling raises whatever the bytes make it raise
+            raise ValueError(
+                f"{str(path)!r} is not a saved VecNormalize (VecNormalize.save writes one): {type(error).__name__}: {error}"
+            ) from None
+        if not hasattr(vec_normalize, "obs_rms"):
+            raise ValueError(f"{str(path)!r} is not a saved VecNormalize (VecNormalize.save writes one).")
+    if not hasattr(vec_normalize, "obs_rms"):
+        raise TypeError(
+            f"`vec_normalize` must be a VecNormalize or the path of its saved pickle, got {type(vec_normalize).__name__}."
+        )
+    return vec_normalize

@@ -3,15 +3,13 @@
 import copy
 import json
 import os
-import pathlib
-import pickle
 import warnings
 from typing import Any
 
 import numpy as np
 import torch as th
 
-from sb3_srl.common.utils import check_positive_int, check_writable_folder
+from sb3_srl.common.utils import check_positive_int, check_writable_folder, load_vec_normalize
 from sb3_srl.export.graphs import FirstStepGraph, NextStepGraph, SequenceGraph, _ActorGraph
 from sb3_srl.srl.checks import MAX_SEQ_LEN
 
@@ -25,21 +23,7 @@ def _vec_normalize_stats(vec_normalize: Any) -> dict[str, Any]:
     """
     if vec_normalize is None:
         return {}
-    if isinstance(vec_normalize, (str, pathlib.Path)):
-        path = vec_normalize
-        try:
-            with open(path, "rb") as f:
-                vec_normalize = pickle.load(f)
-        except OSError as error:
-            raise ValueError(f"Cannot read the VecNormalize file {str(path)!r} ({error.strerror}).") from None
-        except Exception as error:  # unpickling raises whatever the bytes make it raise
-            raise ValueError(
-                f"{str(path)!r} is not a saved VecNormalize (VecNormalize.save writes one): {type(error).__name__}: {error}"
-            ) from None
-    if not hasattr(vec_normalize, "obs_rms"):
-        raise TypeError(
-            f"`vec_normalize` must be a VecNormalize or the path of its saved pickle, got {type(vec_normalize).__name__}."
-        )
+    vec_normalize = load_vec_normalize(vec_normalize)
     if not vec_normalize.norm_obs:
         return {}
     return dict(

@@ -22,9 +22,11 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_srl.common.utils import check_writable_folder, non_negative_int_arg, positive_int_arg, sigterm_as_interrupt
-from sb3_srl.fas.evaluation import evaluate_fas, make_eval_env, run_episodes
+from sb3_srl.fas.callbacks import BEST_FAS_VEC_NORMALIZE
+from sb3_srl.fas.evaluation import evaluate_fas, make_eval_env, observation_normalizer, run_episodes
 from sb3_srl.fas.plotting import Curve, plot_fas_curves
 from sb3_srl.fas.score import DEFAULT_ASLS, FAS_CONSTANTS, check_asls, fas_constants
 from sb3_srl.fas.sequence_wrapper import uniform_steps
@@ -57,22 +59,25 @@ def algorithm_classes() -> dict[str, type[BaseAlgorithm]]:
 
 @dataclass
 class ModelSpec:
-    """A model to evaluate: its label, algorithm name and zip file."""
+    """A model to evaluate: its label, algorithm name, zip file and the VecNormalize it was trained with (if any)."""
 
     label: str
     algo: str
     path: str
+    vec_normalize: str | None = None
 
 
-def latest_zoo_model(folder: str, algo: str, env_id: str, which: str = "last") -> str:
+def latest_zoo_model(folder: str, algo: str, env_id: str, which: str = "last") -> tuple[str, str | None]:
     """
-    The model of the latest RL Zoo experiment in ``folder`` (``folder/algo/env_id_N/``).
+    The model of the latest RL Zoo experiment in ``folder`` (``folder/algo/env_id_N/``), and its VecNormalize.
 
     :param folder: RL Zoo log folder (``-f``)
     :param algo: Algorithm name
     :param env_id: Env id
     :param which: ``last`` (the final model), ``best`` (EvalCallback's) or ``best-fas`` (FASEvalCallback's)
-    :return: Path of the zip file
+    :return: Path of the zip file, and of the VecNormalize statistics to evaluate it with (None without):
+        FASEvalCallback's beside its best model, else the run's ``vecnormalize.pkl`` (the zoo's own choice for
+        ``rl_zoo3.enjoy``, which for ``best`` holds the statistics at the end of training, not at the best model)
     """
     runs = []
     for path in glob.glob(os.path.join(folder, algo, f"{env_id}_*")):
@@ -86,9 +91,12 @@ def latest_zoo_model(folder: str, algo: str, env_id: str, which: str = "last") -
     path = os.path.join(run, name)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path} does not exist (the run may not have finished, or saved no '{which}' model).")
-    if os.path.isfile(os.path.join(run, env_id, "vecnormalize.pkl")):
-        raise ValueError(f"{run} was trained with VecNormalize; FAS evaluation of normalised models is not supported yet.")
-    return path
+    for stats in ([os.path.join(run, BEST_FAS_VEC_NORMALIZE)] if which == "best-fas" else []) + [
+        os.path.join(run, env_id, "vecnormalize.pkl")
+    ]:
+        if os.path.isfile(stats):
+            return path, stats
+    return path, None
 
 
 def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
@@ -96,6 +104,11 @@ def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
     known = set(algorithm_classes()) | set(WRAPPED)
     if args.labels and len(args.labels) != len(args.models):
         raise ValueError(f"Got {len(args.labels)} labels for {len(args.models)} models: give one label per model.")
+    if args.vecnormalize and len(args.vecnormalize) != len(args.models):
+        raise ValueError(
+            f"Got {len(args.vecnormalize)} --vecnormalize files for {len(args.models)} models: give one per model "
+            "('-' for a model trained without VecNormalize, or for an RL Zoo folder's own)."
+        )
     specs = []
     for i, item in enumerate(args.models):
         algo, path = args.algo, item
@@ -104,12 +117,15 @@ def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
             algo, path = head.lower(), tail
         if algo not in known:
             raise ValueError(f"Unknown algorithm {algo!r}: use one of {', '.join(sorted(known))}.")
+        vec_normalize = None
         if os.path.isdir(path):
-            path = latest_zoo_model(path, WRAPPED.get(algo, algo), args.env, args.which)
+            path, vec_normalize = latest_zoo_model(path, WRAPPED.get(algo, algo), args.env, args.which)
         elif not os.path.isfile(path):
             raise FileNotFoundError(f"Model file {path!r} does not exist.")
+        if args.vecnormalize and args.vecnormalize[i] != "-":
+            vec_normalize = args.vecnormalize[i]
         label = args.labels[i] if args.labels else f"{algo}:{os.path.splitext(os.path.basename(path))[0]}"
-        specs.append(ModelSpec(label, algo, path))
+        specs.append(ModelSpec(label, algo, path, vec_normalize))
     if not args.labels:
         unique_labels(specs)
     return specs
@@ -142,8 +158,12 @@ def unique_labels(specs: list[ModelSpec]) -> None:
 WRAPPED = {"planning": "srl", "chunked": "sac"}
 
 
-def load_model(spec: ModelSpec, device: str, env_id: str) -> Any:
-    """Load a model (wrapped for the baselines), with a clear error for a missing or corrupt file."""
+def load_model(spec: ModelSpec, device: str, env_id: str) -> tuple[Any, VecNormalize | None]:
+    """
+    Load a model (wrapped for the baselines), with a clear error for a missing or corrupt file.
+
+    :return: The model, and the VecNormalize to evaluate it with (checked against its observations) or None
+    """
     from sb3_srl.baselines import ChunkedPolicy, OnlinePlanningPolicy
 
     cls = algorithm_classes()[WRAPPED.get(spec.algo, spec.algo)]
@@ -158,12 +178,14 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> Any:
         raise ValueError(
             f"Could not load {spec.path} as a {spec.algo} model (its policy is {saved_policy or 'unknown'}): {error}"
         ) from error
+    vec_normalize = None if spec.vec_normalize is None else observation_normalizer(model, None, spec.vec_normalize)
     if spec.algo == "planning":
-        return OnlinePlanningPolicy(model)
+        return OnlinePlanningPolicy(model), vec_normalize
     if spec.algo == "temporl":
         from sb3_srl.baselines import ForcedRepeatPolicy
 
-        return ForcedRepeatPolicy(model)  # type: ignore[arg-type]  # at ASL k, each observation's action held k steps
+        # at ASL k, each observation's action held k steps
+        return ForcedRepeatPolicy(model), vec_normalize  # type: ignore[arg-type]
     if spec.algo == "chunked":
         import gymnasium as gym
 
@@ -176,8 +198,8 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> Any:
                 f"chunked:{spec.path} takes a chunked-SAC model, whose action is a chunk of several of {env_id}'s actions; "
                 f"this model's action space is {env_id}'s own, so it is a plain SAC model: evaluate it as sac:{spec.path}."
             )
-        return ChunkedPolicy(model, action_space)
-    return model
+        return ChunkedPolicy(model, action_space), vec_normalize
+    return model, vec_normalize
 
 
 def saved_policy_name(path: str) -> str | None:
@@ -190,12 +212,6 @@ def saved_policy_name(path: str) -> str | None:
     # SB3 writes a class's members as text; its constructor's reads "<function SequencePolicy.__init__ at ...>"
     match = re.match(r"<function (\w+)\.__init__", str(policy.get("__init__", "")))
     return match.group(1) if match else None
-    # SB3 writes a class as {":type:": "<class 'abc.ABCMeta'>", "__module__": ..., ...}; its name is in the repr
-    text = policy.get(":serialized:") and policy.get("__module__") and str(policy)
-    for word in ("SequencePolicy", "SACPolicy", "TD3Policy", "ActorCriticPolicy", "TQCPolicy", "CrossQPolicy"):
-        if text and word in text:
-            return word
-    return None
 
 
 def plot(results: list[dict[str, Any]], env_id: str, path: str) -> None:
@@ -256,6 +272,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--algo", default="srl", help="algorithm of models given without ALGO: (default: srl)")
     parser.add_argument("--labels", nargs="+", default=None, help="one label per model for the table and plot")
     parser.add_argument(
+        "--vecnormalize",
+        nargs="+",
+        default=None,
+        metavar="PKL",
+        help="one per model: the VecNormalize statistics it was trained with (VecNormalize.save's file), or '-' for none; "
+        "RL Zoo folders use their own (the run's vecnormalize.pkl, FASEvalCallback's best_fas_vecnormalize.pkl for "
+        "--which best-fas)",
+    )
+    parser.add_argument(
         "--which",
         choices=["last", "best", "best-fas"],
         default="last",
@@ -307,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
     total = len(specs) * (len(asls) + int(args.stochastic))
     try:
         with tqdm(total=total, desc="FAS evaluation", unit="ASL") as bar:
-            for spec, model in zip(specs, models):
+            for spec, (model, vec_normalize) in zip(specs, models):
                 bar.set_postfix_str(spec.label)
                 done: list[dict[str, Any]] = []
                 try:
@@ -323,6 +348,7 @@ def main(argv: list[str] | None = None) -> int:
                         seed=args.seed,
                         progress=bar.update,
                         on_asl=done.append,
+                        vec_normalize=vec_normalize,
                     )
                 except ValueError as error:
                     print(f"error: {spec.path}: {error}", file=sys.stderr)
@@ -331,9 +357,10 @@ def main(argv: list[str] | None = None) -> int:
                     if done:
                         results.append(partial_entry(spec, args.env, done))
                     raise
-                entry = {"label": spec.label, "algo": spec.algo, "path": spec.path, "env": args.env, **res.to_dict()}
+                entry = {"label": spec.label, "algo": spec.algo, "path": spec.path, "env": args.env}
+                entry.update(vecnormalize=spec.vec_normalize, **res.to_dict())
                 if args.stochastic:
-                    entry["stochastic"] = stochastic_test(model, args)
+                    entry["stochastic"] = stochastic_test(model, args, vec_normalize)
                     bar.update(1)
                 results.append(entry)
     except KeyboardInterrupt:
@@ -345,11 +372,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def stochastic_test(model: Any, args: argparse.Namespace) -> dict[str, Any]:
+def stochastic_test(model: Any, args: argparse.Namespace, vec_normalize: VecNormalize | None = None) -> dict[str, Any]:
     """The stochastic-timestep test: decision intervals drawn uniformly from 1..16, its returns' statistics."""
     env, _ = make_eval_env(args.env, args.n_envs, args.seed)
     returns, decisions = run_episodes(
-        model, env, None, args.n_eval_episodes, step_sampler=uniform_steps(1, 16), seed=args.seed
+        model,
+        env,
+        None,
+        args.n_eval_episodes,
+        step_sampler=uniform_steps(1, 16),
+        seed=args.seed,
+        vec_normalize=vec_normalize,
     )
     env.close()
     return {

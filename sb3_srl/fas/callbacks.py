@@ -7,11 +7,14 @@ from collections.abc import Callable, Sequence
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EventCallback
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_srl.common.utils import check_positive_int
 from sb3_srl.fas.evaluation import _spec_id, evaluate_fas, make_eval_env
 from sb3_srl.fas.score import DEFAULT_ASLS, check_asls, fas_constants
+
+#: The VecNormalize statistics saved beside ``best_fas_model.zip``, where training normalised observations
+BEST_FAS_VEC_NORMALIZE = "best_fas_vecnormalize.pkl"
 
 
 class FASEvalCallback(EventCallback):
@@ -20,13 +23,16 @@ class FASEvalCallback(EventCallback):
     saves the model with the best FAS.
 
     It needs no env: without ``eval_env`` it builds one from ``env_id`` or, failing that, from the training
-    env's Gymnasium id, so an RL Zoo YAML can attach it with kwargs only.
+    env's Gymnasium id, so an RL Zoo YAML can attach it with kwargs only. Where the training env is a
+    VecNormalize (the zoo's ``normalize: true``), the model is evaluated with its current observation statistics,
+    as SB3's EvalCallback does after syncing them, and the env's own rewards; they are saved with the best model.
 
     Logged: ``eval/fas`` and ``eval_fas/return_asl_{k}`` for every ASL k (zero-padded: ``return_asl_02``).
     Written to ``save_path``: ``fas_evaluations.npz`` (timesteps, asls, fas, mean_returns, std_returns) and
-    ``best_fas_model.zip``.
+    ``best_fas_model.zip`` (with ``best_fas_vecnormalize.pkl``, the statistics it was evaluated with, if any).
 
-    :param eval_env: Env to evaluate on: id, gymnasium Env, factory, or DummyVecEnv/SubprocVecEnv (default: built)
+    :param eval_env: Env to evaluate on: id, gymnasium Env, factory, or DummyVecEnv/SubprocVecEnv, or a VecNormalize
+        around one (default: built)
     :param env_id: Gymnasium id to build the eval env from, and for the FAS constants
     :param eval_freq: Period in the algorithm's timesteps (primitive steps for SRL and SAC)
     :param asls: Action-sequence lengths to evaluate (default 1, 2, 4, ..., 30)
@@ -86,6 +92,7 @@ class FASEvalCallback(EventCallback):
         self.evaluations_fas: list[float] = []
         self.evaluations_means: list[list[float]] = []
         self.evaluations_stds: list[list[float]] = []
+        self._eval_vec_normalize: VecNormalize | None = None
 
     def _init_callback(self) -> None:
         if self.env_id is None:
@@ -96,6 +103,10 @@ class FASEvalCallback(EventCallback):
             raise ValueError("FASEvalCallback could not tell the training env's id: give `env_id` or `eval_env`.")
         source = self.env_id if self.eval_env is None else self.eval_env
         assert source is not None
+        if isinstance(source, VecNormalize):
+            # Its statistics are the fallback where the training env has none; the plain envs under it are stepped
+            self._eval_vec_normalize = source
+            source = source.venv
         self.eval_env, _ = make_eval_env(source, self.n_envs, self.seed, self.env_kwargs)
         # Missing constants are an error now, not after the first evaluation
         fas_constants(self.env_id, self.offset, self.max_reward)
@@ -117,6 +128,7 @@ class FASEvalCallback(EventCallback):
 
         :return: Whether training should continue (from ``callback_on_new_best``)
         """
+        vec_normalize = self.model.get_vec_normalize_env() or self._eval_vec_normalize
         result = evaluate_fas(
             self.model,
             self.eval_env,  # type: ignore[arg-type]
@@ -127,6 +139,7 @@ class FASEvalCallback(EventCallback):
             offset=self.offset,
             max_reward=self.max_reward,
             seed=self.seed,
+            vec_normalize=vec_normalize,
         )
         self.last_fas = result.fas
         self.logger.record("eval/fas", result.fas)
@@ -155,6 +168,8 @@ class FASEvalCallback(EventCallback):
             self.best_fas = result.fas
             if self.save_path is not None:
                 self.model.save(os.path.join(self.save_path, "best_fas_model"))
+                if vec_normalize is not None:
+                    vec_normalize.save(os.path.join(self.save_path, BEST_FAS_VEC_NORMALIZE))
             if self.callback is not None:
                 continue_training = self.callback.on_step()
         self.logger.dump(self.num_timesteps)

@@ -8,10 +8,10 @@ import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import check_for_correct_spaces
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
 from sb3_srl.common.type_aliases import SequencePredictor
-from sb3_srl.common.utils import check_positive_int
+from sb3_srl.common.utils import check_positive_int, load_vec_normalize
 from sb3_srl.fas.score import DEFAULT_ASLS, FASResult, check_asls, fas, fas_constants
 from sb3_srl.fas.sequence_wrapper import SequenceVecWrapper, StepSampler
 
@@ -45,6 +45,38 @@ def make_eval_env(
     return make_vec_env(env, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs), True  # type: ignore[arg-type]
 
 
+def observation_normalizer(model: Any, env: Any, vec_normalize: VecNormalize | str | None = None) -> VecNormalize | None:
+    """
+    The VecNormalize whose observation statistics a model was trained with, for FAS evaluation: the evaluation steps
+    plain envs (a VecNormalize cannot sit under :class:`SequenceVecWrapper`), so observations are normalised here,
+    at each decision, with these statistics as they are (never updated); returns stay the env's own rewards.
+
+    :param model: The model (its env's VecNormalize, if it has one, is the last default)
+    :param env: The evaluation env (if it is a VecNormalize, its statistics are the first default)
+    :param vec_normalize: A VecNormalize or the path of its pickle, which overrides both
+    :return: The VecNormalize, or None where there is none
+    :raises ValueError: where its statistics do not have the model's observation shape
+    """
+    if vec_normalize is not None:
+        normalizer = load_vec_normalize(vec_normalize)
+    elif isinstance(env, VecNormalize):
+        normalizer = env
+    else:
+        get_vec_normalize_env = getattr(model, "get_vec_normalize_env", None)
+        normalizer = get_vec_normalize_env() if get_vec_normalize_env is not None else None
+    if normalizer is None or not normalizer.norm_obs:
+        return None
+    if isinstance(normalizer.obs_rms, dict):  # Dict observations: VecNormalize checks its keys itself
+        return normalizer
+    shape = np.shape(normalizer.obs_rms.mean)
+    if shape != model.observation_space.shape:
+        raise ValueError(
+            f"The VecNormalize statistics have observation shape {shape}, the model's observations "
+            f"{model.observation_space.shape}: give the VecNormalize saved with this model."
+        )
+    return normalizer
+
+
 def run_episodes(
     model: Any,
     env: VecEnv,
@@ -54,6 +86,7 @@ def run_episodes(
     step_sampler: StepSampler | None = None,
     delay: int = 0,
     seed: int | None = None,
+    vec_normalize: VecNormalize | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """
     Run episodes where the policy observes once every k primitive steps (or at intervals drawn by ``step_sampler``).
@@ -69,6 +102,8 @@ def run_episodes(
     :param step_sampler: Draws the interval per decision (stochastic timesteps)
     :param delay: Actuation delay in primitive steps
     :param seed: Seed of the env's initial states (re-seeded here) and of the step sampler
+    :param vec_normalize: The VecNormalize the model was trained with: its statistics normalise each decision's
+        observation (see :func:`observation_normalizer`)
     :return: Undiscounted return and number of decisions of each episode
     """
     sequential = uses_sequences(model)
@@ -95,11 +130,14 @@ def run_episodes(
         env.seed(seed)
     obs = wrapper.reset()
     while (counts < targets).any():
+        policy_obs = obs if vec_normalize is None else vec_normalize.normalize_obs(obs)
         if sequential:
             n_actions = int(wrapper.next_steps.max()) + delay
-            actions = model.predict_sequence(obs, n_actions=n_actions, deterministic=deterministic, prev_action=prev_action)
+            actions = model.predict_sequence(
+                policy_obs, n_actions=n_actions, deterministic=deterministic, prev_action=prev_action
+            )
         else:
-            actions, state = model.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
+            actions, state = model.predict(policy_obs, state=state, episode_start=episode_start, deterministic=deterministic)
         obs, rewards, dones, infos = wrapper.step(actions)  # type: ignore[assignment]
         current_return += rewards
         current_decisions += 1
@@ -133,6 +171,7 @@ def evaluate_fas(
     delay: int = 0,
     progress: Callable[[int], None] | None = None,
     on_asl: Callable[[dict[str, Any]], None] | None = None,
+    vec_normalize: VecNormalize | str | None = None,
 ) -> FASResult:
     """
     Evaluate a model at every ASL and compute its FAS.
@@ -141,8 +180,13 @@ def evaluate_fas(
     ``predict_sequence``) unrolls k actions from the observation; any other SB3 model (SAC, TD3, TQC,
     CrossQ, PPO, ...) repeats its action k times.
 
+    A model trained on a VecNormalize is evaluated with its observation statistics (frozen) and the env's own
+    rewards: those of ``vec_normalize`` if given, else of ``env`` if it is a VecNormalize, else of the model's
+    env (``model.get_vec_normalize_env()``, as during training). A model loaded from a zip has no env: give the
+    ``vecnormalize.pkl`` saved with it.
+
     :param model: The model to evaluate (Box actions)
-    :param env: Env id, gymnasium Env, env factory, or a DummyVecEnv / SubprocVecEnv
+    :param env: Env id, gymnasium Env, env factory, or a DummyVecEnv / SubprocVecEnv, or a VecNormalize around one
     :param asls: The ASLs (default 1, 2, 4, ..., 30)
     :param n_eval_episodes: Episodes per ASL
     :param deterministic: Deterministic actions
@@ -155,6 +199,7 @@ def evaluate_fas(
     :param progress: Called with 1 after each ASL (e.g. a progress bar's ``update``)
     :param on_asl: Called after each ASL with its results (``asl``, ``mean_return``, ``std_return``,
         ``decisions_per_episode``, ``returns``), e.g. to keep them should the evaluation be interrupted
+    :param vec_normalize: The VecNormalize (or the path of its pickle) the model was trained with (default above)
     :return: Mean and std of the returns per ASL, decisions per episode, and the FAS
     """
     asls = check_asls(asls)
@@ -165,7 +210,8 @@ def evaluate_fas(
     if env_id is not None:
         # Fail on missing constants before spending minutes evaluating
         fas_constants(env_id, offset, max_reward)
-    vec_env, owned = make_eval_env(env, n_envs, seed)
+    normalizer = observation_normalizer(model, env, vec_normalize)
+    vec_env, owned = make_eval_env(env.venv if isinstance(env, VecNormalize) else env, n_envs, seed)
     try:
         if env_id is None:
             env_id = _spec_id(vec_env)
@@ -173,7 +219,9 @@ def evaluate_fas(
         check_for_correct_spaces(vec_env, model.observation_space, model.action_space)
         means, stds, decisions, all_returns = [], [], [], []
         for k in asls:
-            returns, n_decisions = run_episodes(model, vec_env, k, n_eval_episodes, deterministic, delay=delay, seed=seed)
+            returns, n_decisions = run_episodes(
+                model, vec_env, k, n_eval_episodes, deterministic, delay=delay, seed=seed, vec_normalize=normalizer
+            )
             means.append(float(np.mean(returns)))
             stds.append(float(np.std(returns)))
             decisions.append(float(np.mean(n_decisions)))
