@@ -84,3 +84,32 @@ class NanEnv(gym.Env):
             else:
                 reward = np.inf
         return obs, reward, False, False, {}
+
+
+class PointMassEnv(gym.Env):
+    """
+    Bring a point mass to rest at the origin: the action accelerates it, so a good open-loop sequence pushes toward
+    the origin and then brakes. Reward -(x^2 + 0.1 v^2) per step, 40-step episodes (truncated, never terminated),
+    starting at rest from x ~ U(-1.5, 1.5). Doing nothing scores about -30, a uniform random policy about -150; a
+    policy that learned scores above -5. A learning test on it costs a small fraction of one on Pendulum-v1.
+    """
+
+    def __init__(self):
+        super().__init__()
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.x, self.v, self.t = 0.0, 0.0, 0
+
+    def _obs(self) -> np.ndarray:
+        return np.array([self.x, self.v], dtype=np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        self.x, self.v, self.t = float(self.np_random.uniform(-1.5, 1.5)), 0.0, 0
+        return self._obs(), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self.v = float(np.clip(self.v + 0.3 * float(np.asarray(action).reshape(-1)[0]), -2.0, 2.0))
+        self.x = float(np.clip(self.x + 0.3 * self.v, -3.0, 3.0))
+        self.t += 1
+        return self._obs(), -(self.x**2) - 0.1 * self.v**2, False, self.t >= 40, {}

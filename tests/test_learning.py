@@ -1,11 +1,14 @@
-"""SRL-4, latent SRL-4, TempoRL and GPM learn Pendulum-v1 with a modest budget.
+"""SRL-4 learns Pendulum-v1 with a modest budget; latent SRL-4, TempoRL and GPM learn a point mass (tests/envs.py).
 
-Threshold: mean deterministic return over 10 episodes > -700, where a uniform random policy scores
-about -1200 (measured in the test). Observed when the tests were written (5,000 steps, 1 torch thread):
-SRL-4 seed 0 -218 +- 125 and seed 1 -235 +- 157, i.e. a margin of about 470 over the threshold (with the
-termination model on by default, seed 0 -221); latent SRL-4 seed 0 -234 +- 152, and -236 +- 156 without the
-termination model, as it runs here; GPM seed 0, with its own replanning, 5 episodes: -148 +- 50 at 3,000 steps
-(it runs 3,000; -1,445 at 2,000), -145 +- 49 at 4,000.
+Pendulum-v1: mean deterministic return over 10 episodes > -700, where a uniform random policy scores about -1200
+(measured in the test). Observed when the test was written (5,000 steps, 1 torch thread): SRL-4 seed 0 -218 +- 125
+and seed 1 -235 +- 157, a margin of about 470 over the threshold (with the termination model on by default, seed 0
+-221).
+
+PointMassEnv: mean return over 20 episodes > -10, where doing nothing scores about -30 (measured in the test) and a
+random policy about -150. Observed when the test was written (1 torch thread, the test's settings), seeds 0-3:
+latent SRL-4 at 2,000 steps -2.0, -4.2, -2.3, -3.0 (at 1,500 steps, or with a 64x64 encoder, some seeds fail);
+TempoRL at 1,500 steps -2.6, -3.2, -3.5 (seeds 0-2); GPM at 1,500 steps -4.0, -4.1, -4.1, -2.4.
 """
 
 import numpy as np
@@ -17,8 +20,10 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from sb3_srl import SRL
 from sb3_srl.baselines import GPM, TempoRL
 from sb3_srl.common.precision import bf16_supported
+from tests.envs import PointMassEnv
 
 THRESHOLD = -700.0
+POINT_MASS_THRESHOLD = -10.0
 
 
 class RandomPolicy:
@@ -27,6 +32,11 @@ class RandomPolicy:
 
     def predict(self, obs, state=None, episode_start=None, deterministic=False):
         return np.array([self.action_space.sample() for _ in range(len(obs))]), state
+
+
+class IdlePolicy(RandomPolicy):
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        return np.zeros((len(obs), *self.action_space.shape), np.float32), state
 
 
 @pytest.mark.parametrize(
@@ -54,27 +64,49 @@ def test_srl4_beats_random_on_pendulum(precision):
     assert srl_mean > THRESHOLD, f"SRL-4 mean return {srl_mean:.0f} <= {THRESHOLD} (random policy: {random_mean:.0f})"
 
 
+#: Small networks: the point-mass task needs no more, and they keep the test cheap
+SMALL_NETS = dict(net_arch=[32, 32], gru_hidden_size=32)
+
+
 @pytest.mark.parametrize(
-    "name, make",
+    "name, make, steps",
     [
-        # Pendulum never terminates: a termination model would add cost here and test nothing the unit tests do not
+        # The task never terminates: a termination model would add cost and test nothing the unit tests do not
         (
             "latent SRL-4",
-            lambda: SRL(
-                "LatentMlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=1000, seed=0, termination_model=False
+            lambda env: SRL(
+                "LatentMlpSequencePolicy",
+                env,
+                seq_len=4,
+                policy_kwargs=SMALL_NETS,
+                dynamics_net_arch=(32, 32),
+                termination_model=False,
+                learning_starts=300,
+                seed=0,
             ),
+            2000,
         ),
-        ("TempoRL", lambda: TempoRL("MlpPolicy", "Pendulum-v1", max_skip=6, learning_starts=1000, seed=0)),
-        ("GPM", lambda: GPM("MlpPolicy", "Pendulum-v1", learning_starts=1000, seed=0)),
+        (
+            "TempoRL",
+            lambda env: TempoRL(
+                "MlpPolicy", env, max_skip=6, policy_kwargs=dict(net_arch=[32, 32]), learning_starts=300, seed=0
+            ),
+            1500,
+        ),
+        ("GPM", lambda env: GPM("MlpPolicy", env, policy_kwargs=SMALL_NETS, learning_starts=300, seed=0), 1500),
     ],
 )
 @pytest.mark.slow
-def test_the_other_systems_beat_random_on_pendulum(name, make):
+def test_the_other_systems_learn_the_point_mass(name, make, steps):
     threads = th.get_num_threads()
     th.set_num_threads(1)
     try:
-        model = make().learn(3000 if name == "GPM" else 5000)
-        mean, _ = evaluate_policy(model, make_vec_env("Pendulum-v1", n_envs=1, seed=100), n_eval_episodes=10)
+        model = make(make_vec_env(PointMassEnv, seed=0)).learn(steps)
+        eval_env = make_vec_env(PointMassEnv, seed=100)
+        mean, _ = evaluate_policy(model, eval_env, n_eval_episodes=20)
+        idle_mean, _ = evaluate_policy(IdlePolicy(eval_env.action_space), eval_env, n_eval_episodes=20)
     finally:
         th.set_num_threads(threads)
-    assert mean > THRESHOLD, f"{name} mean return {mean:.0f} <= {THRESHOLD}"
+    print(f"{name} {mean:.1f}, doing nothing {idle_mean:.1f}")
+    assert idle_mean < -20
+    assert mean > POINT_MASS_THRESHOLD, f"{name} mean return {mean:.1f} <= {POINT_MASS_THRESHOLD} (idle: {idle_mean:.1f})"
