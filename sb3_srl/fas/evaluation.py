@@ -130,7 +130,8 @@ def run_episodes(
         env.seed(seed)
     obs = wrapper.reset()
     while (counts < targets).any():
-        policy_obs = obs if vec_normalize is None else vec_normalize.normalize_obs(obs)
+        # The wrapper's observations are arrays or dicts of arrays (VecEnvObs also allows tuples, which no Box env gives)
+        policy_obs = obs if vec_normalize is None else vec_normalize.normalize_obs(obs)  # type: ignore[arg-type]
         if sequential:
             n_actions = int(wrapper.next_steps.max()) + delay
             actions = model.predict_sequence(
