@@ -95,6 +95,7 @@ SMALL_NETS = dict(net_arch=[32, 32], gru_hidden_size=32)
         ),
         ("GPM", lambda env: GPM("MlpPolicy", env, policy_kwargs=SMALL_NETS, learning_starts=300, seed=0), 1500),
     ],
+    ids=["latent SRL-4", "TempoRL", "GPM"],
 )
 @pytest.mark.slow
 def test_the_other_systems_learn_the_point_mass(name, make, steps):
