@@ -8,7 +8,10 @@ and seed 1 -235 +- 157, a margin of about 470 over the threshold (with the termi
 PointMassEnv: mean return over 20 episodes > -10, where doing nothing scores about -30 (measured in the test) and a
 random policy about -150. Observed when the test was written (1 torch thread, the test's settings), seeds 0-3:
 latent SRL-4 at 2,000 steps -2.0, -4.2, -2.3, -3.0 (at 1,500 steps, or with a 64x64 encoder, some seeds fail);
-TempoRL at 1,500 steps -2.6, -3.2, -3.5 (seeds 0-2); GPM at 1,500 steps -4.0, -4.1, -4.1, -2.4.
+TempoRL at 1,500 steps -2.6, -3.2, -3.5 (seeds 0-2); GPM at 1,500 steps -4.0, -4.1, -4.1, -2.4. On this task SRL-4
+without temporal recall (every action scored at the sequence's first state) learned as well (-2.3, against -2.0 with
+it, seed 0), so these tests check that each system learns at all; what the model's states add is checked by the unit
+tests of the losses and measured in docs/results.md.
 """
 
 import numpy as np
