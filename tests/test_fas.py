@@ -222,6 +222,13 @@ def test_the_callback_evaluates_with_the_training_statistics_and_saves_them_with
     entry = json.loads((tmp_path / "out" / "results.json").read_text())["models"][0]
     assert entry["vecnormalize"] == str(run / "best_fas_vecnormalize.pkl")
     assert entry["fas"] == pytest.approx(callback.best_fas, rel=1e-5)
+    # '-' keeps a zoo folder's own; a file given overrides it
+    for given, used in [("-", run / "best_fas_vecnormalize.pkl"), (str(stats), stats)]:
+        assert (
+            fas_main([*argv, "--n-eval-episodes", "1", "--no-plot", "--out", str(tmp_path / "out"), "--vecnormalize", given])
+            == 0
+        )
+        assert json.loads((tmp_path / "out" / "results.json").read_text())["models"][0]["vecnormalize"] == str(used)
 
 
 def test_callback_in_training(tmp_path):
