@@ -276,9 +276,9 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=None,
         metavar="PKL",
-        help="one per model: the VecNormalize statistics it was trained with (VecNormalize.save's file), or '-' for none; "
-        "RL Zoo folders use their own (the run's vecnormalize.pkl, FASEvalCallback's best_fas_vecnormalize.pkl for "
-        "--which best-fas)",
+        help="one per model: the VecNormalize statistics it was trained with (VecNormalize.save's file), or '-': none for a "
+        "zip, its own for an RL Zoo folder (the run's vecnormalize.pkl; FASEvalCallback's best_fas_vecnormalize.pkl with "
+        "--which best-fas), as folders get without this option",
     )
     parser.add_argument(
         "--which",
