@@ -4,6 +4,7 @@ import csv
 import json
 import math
 import os
+import pickle
 import shutil
 import warnings
 
@@ -352,7 +353,10 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
         ([str(path), "--env", "Pendulum-v1", "--offset", "inf"], "`offset` must be a finite number"),
         ([str(path), "--env", "Pendulum-v1", "--vecnormalize", "a.pkl", "b.pkl"], "Got 2 --vecnormalize files for 1 models"),
         ([str(path), "--env", "Pendulum-v1", "--vecnormalize", str(tmp_path / "no.pkl")], "Cannot read the VecNormalize"),
+        ([str(path), "--env", "Pendulum-v1", "--vecnormalize", str(tmp_path / "dict.pkl")], "is not a saved VecNormalize"),
     ]
+    with open(tmp_path / "dict.pkl", "wb") as f:
+        pickle.dump({"obs_mean": [0.0]}, f)  # a valid pickle of something else
     SAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8])).save(tmp_path / "sac.zip")
     for argv, message in cases:
         assert fas_main([*argv, "--out", str(tmp_path / "o")]) == 2, argv

@@ -66,8 +66,6 @@ def observation_normalizer(model: Any, env: Any, vec_normalize: VecNormalize | s
         normalizer = get_vec_normalize_env() if get_vec_normalize_env is not None else None
     if normalizer is None or not normalizer.norm_obs:
         return None
-    if isinstance(normalizer.obs_rms, dict):  # Dict observations: VecNormalize checks its keys itself
-        return normalizer
     shape = np.shape(normalizer.obs_rms.mean)
     if shape != model.observation_space.shape:
         raise ValueError(
@@ -130,7 +128,7 @@ def run_episodes(
         env.seed(seed)
     obs = wrapper.reset()
     while (counts < targets).any():
-        # The wrapper's observations are arrays or dicts of arrays (VecEnvObs also allows tuples, which no Box env gives)
+        # The wrapper stacks Box observations into one array (its VecEnvObs type also allows dicts and tuples)
         policy_obs = obs if vec_normalize is None else vec_normalize.normalize_obs(obs)  # type: ignore[arg-type]
         if sequential:
             n_actions = int(wrapper.next_steps.max()) + delay
