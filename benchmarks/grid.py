@@ -11,7 +11,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import replace
 from multiprocessing import get_context
@@ -21,30 +21,35 @@ from checkpoints import RunInProgress
 
 #: What installs Ray in the versions the grid is tested with (setup.cfg's ``ray`` extra)
 RAY_INSTALL = 'pip install "sb3-srl[ray]"'
+#: Seconds between two looks of the driver at the runs' progress
+POLL_S = 2.0
 
 
 class GridProgress:
     """
-    One progress bar over the runs of a grid (done / running / failed / left, and skipped where another process trains
-    a run, with tqdm's ETA), and the log.
+    One progress bar over the grid's primitive steps, with the runs done / running / failed / left (and skipped where
+    another process trains a run) beside it and tqdm's ETA from the steps trained so far, and the log: each run's
+    end, where it resumed and each evaluation of its learning curve, as the runs report them (:meth:`report`).
 
-    :param total: Number of runs to do
+    :param budgets: Each run's name and its budget in primitive steps
     :param slots: How many run at once (the pool's jobs, the cluster's CPUs)
-    :param log_path: The ``progress.log`` that records each run's end
+    :param log_path: The ``progress.log`` that records each run's evaluations and end
     :param desc: The bar's label
     """
 
-    def __init__(self, total: int, slots: int, log_path: str, desc: str):
+    def __init__(self, budgets: dict[str, int], slots: int, log_path: str, desc: str):
         from tqdm.auto import tqdm
 
-        self.total, self.slots, self.done, self.failed, self.skipped = total, max(1, slots), 0, 0, 0
+        self.budgets, self.steps = dict(budgets), dict.fromkeys(budgets, 0)
+        self.total, self.slots, self.done, self.failed, self.skipped = len(budgets), max(1, slots), 0, 0, 0
         self.log = open(log_path, "a")
-        self.bar = tqdm(total=total, desc=desc, unit="run")
+        # smoothing=0: the ETA from the average rate since the start, which a run's hour-long evaluation cannot swing
+        self.bar = tqdm(total=sum(self.budgets.values()), desc=desc, unit="step", unit_scale=True, smoothing=0)
         self._refresh()
 
     def _refresh(self) -> None:
         left = self.total - self.done - self.failed - self.skipped
-        counts = f"done {self.done}, running {min(self.slots, left)}, failed {self.failed}"
+        counts = f"runs done {self.done}, running {min(self.slots, left)}, failed {self.failed}"
         self.bar.set_postfix_str(counts + (f", skipped {self.skipped}" if self.skipped else "") + f", left {left}")
 
     def say(self, message: str) -> None:
@@ -52,6 +57,40 @@ class GridProgress:
         line = f"{time.strftime('%H:%M:%S')} {message}"
         print(line, file=self.log, flush=True)
         self.bar.write(line)
+
+    def _advance(self, name: str, step: int) -> None:
+        # Forward only: a message can arrive after its run's end was told
+        step = min(step, self.budgets[name])
+        if step > self.steps[name]:
+            self.bar.update(step - self.steps[name])
+            self.steps[name] = step
+
+    def report(self, message: dict[str, Any]) -> None:
+        """
+        :param message: A run's progress, as :func:`progress_message` makes it: its primitive steps so far; at its
+            start (``resumed``) the steps a checkpoint gave it, which count as done before this grid started; at an
+            evaluation its returns
+        """
+        name, step = message["run"], int(message["step"])
+        if name not in self.steps:
+            return
+        if message.get("resumed"):
+            # Steps trained in an earlier sitting: done, but not by this grid, so not in its rate
+            self.bar.initial += max(0, min(step, self.budgets[name]) - self.steps[name])
+            self.say(f"{name}: resumed at {step:,} of {self.budgets[name]:,} steps")
+        evaluation = message.get("evaluation")
+        if evaluation is not None:
+            returns = ", ".join(f"{key} {value:,.0f}" for key, value in evaluation.items())
+            self.say(f"{name}: {step:,} of {self.budgets[name]:,} steps, {returns}")
+        self._advance(name, step)
+
+    def drain(self, queue: Any) -> None:
+        """:param queue: Where the runs put their progress (a manager's or Ray's queue): report all it holds"""
+        while not queue.empty():
+            try:
+                self.report(queue.get_nowait())
+            except Exception:  # emptied meanwhile (Empty), or its owner gone at a shutdown
+                return
 
     def finished(self, name: str, written: list[str] | None, error: BaseException | None = None) -> None:
         """
@@ -61,19 +100,36 @@ class GridProgress:
         """
         if error is None:
             self.done += 1
+            self._advance(name, self.budgets[name])
             self.say(f"done {name}: {', '.join(os.path.basename(path) for path in written or [])}")
-        elif isinstance(error, RunInProgress):
-            self.skipped += 1
-            self.say(f"skipped {name}: {error}")
         else:
-            self.failed += 1
-            self.say(f"FAILED {name}: {error!r}")
-        self.bar.update(1)
+            # The steps it will not train leave the total, so that the bar still ends full
+            self.bar.total -= self.budgets[name] - self.steps[name]
+            self.budgets[name] = self.steps[name]
+            if isinstance(error, RunInProgress):
+                self.skipped += 1
+                self.say(f"skipped {name}: {error}")
+            else:
+                self.failed += 1
+                self.say(f"FAILED {name}: {error!r}")
         self._refresh()
+        self.bar.refresh()
 
     def close(self) -> None:
         self.bar.close()
         self.log.close()
+
+
+def progress_message(run: str, step: int, resumed: bool = False, evaluation: dict[str, float] | None = None) -> dict:
+    """
+    What a run tells the driver's :class:`GridProgress` through its queue.
+
+    :param run: The run's name
+    :param step: Its primitive steps so far
+    :param resumed: It starts from a checkpoint at ``step``
+    :param evaluation: The returns of an evaluation at ``step``, by name
+    """
+    return {"run": run, "step": step, "resumed": resumed, "evaluation": evaluation}
 
 
 @contextmanager
@@ -100,27 +156,36 @@ def interrupts_resume(progress: GridProgress, stop: Callable[[], None]) -> Itera
 
 def run_local(train: Callable[..., list[str]], specs: list[Any], jobs: int, progress: GridProgress) -> int:
     """
-    :param train: The function that trains one run and writes its JSONs
+    :param train: The function that trains one run and writes its JSONs (``report``: where it puts its progress)
     :param specs: The runs
     :param jobs: Runs side by side, each in a fresh process
-    :param progress: Where each run's end is told (closed at the end)
+    :param progress: Where each run's progress and end are told (closed at the end)
     :return: How many runs failed
     """
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"))
+    context = get_context("spawn")
+    manager = context.Manager()  # its queue can be handed to the pool's processes as an argument
+    queue = manager.Queue()
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=context)
 
     def stop() -> None:
         for process in list(getattr(pool, "_processes", {}).values()):
             process.terminate()
         pool.shutdown(wait=True, cancel_futures=True)
+        manager.shutdown()
 
     with interrupts_resume(progress, stop):
-        futures = {pool.submit(train, spec): spec for spec in specs}
-        for future in as_completed(futures):
-            try:
-                progress.finished(futures[future].name, future.result())
-            except Exception as error:  # one failed run must not stop the others
-                progress.finished(futures[future].name, None, error)
+        futures = {pool.submit(train, spec, report=queue): spec for spec in specs}
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
+            progress.drain(queue)
+            for future in finished:
+                try:
+                    progress.finished(futures[future].name, future.result())
+                except Exception as error:  # one failed run must not stop the others
+                    progress.finished(futures[future].name, None, error)
     pool.shutdown()
+    manager.shutdown()
     progress.close()
     return progress.failed
 
@@ -134,7 +199,7 @@ def import_ray() -> Any:
     return ray
 
 
-def ray_run(train: Callable[..., list[str]], spec: Any, command: str) -> dict[str, Any]:
+def ray_run(train: Callable[..., list[str]], spec: Any, command: str, report: Any = None) -> dict[str, Any]:
     """
     One run on a Ray worker: trained in a folder of the worker's own, its results returned to the driver (the JSONs'
     content and the final model's bytes), so that a cluster needs no shared filesystem for results.
@@ -142,13 +207,14 @@ def ray_run(train: Callable[..., list[str]], spec: Any, command: str) -> dict[st
     :param train: reproduce.py's ``train_and_evaluate``
     :param spec: The run (its ``out`` is the driver's)
     :param command: The driver's command line, recorded in the JSON as a local run records its own
+    :param report: The driver's progress queue (a Ray queue)
     :return: ``{"records": {file name: text}, "models": {path under --out: bytes}}``
     """
     with tempfile.TemporaryDirectory(prefix="sb3_srl_run_") as folder:
         # Checkpoints go where the driver would keep them: on a shared filesystem a run lost with its node resumes
         checkpoint_dir = spec.checkpoint_dir or os.path.join(spec.out, "models")
         local = replace(spec, out=folder, checkpoint_dir=checkpoint_dir)
-        written = train(local, command=command)
+        written = train(local, command=command, report=report)
         records = {}
         for path in written:
             with open(path) as f:
@@ -190,7 +256,10 @@ def run_ray(
     task = ray.remote(num_cpus=1, max_retries=3, retry_exceptions=False)(ray_run)
     command = " ".join([sys.executable, *sys.argv])
     progress = progress_factory(int(ray.cluster_resources().get("CPU", 1)))
-    pending = {task.remote(train, spec, command): spec for spec in specs}
+    from ray.util.queue import Queue
+
+    queue = Queue(actor_options={"num_cpus": 0})  # an actor that holds no CPU a run could use
+    pending = {task.remote(train, spec, command, queue): spec for spec in specs}
 
     def stop() -> None:
         for ref in pending:
@@ -199,7 +268,8 @@ def run_ray(
 
     with interrupts_resume(progress, stop):
         while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1, timeout=5.0)
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=POLL_S)
+            progress.drain(queue)
             for ref in ready:
                 spec = pending.pop(ref)
                 try:

@@ -37,6 +37,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -47,7 +48,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from checkpoints import delete_checkpoints, latest_checkpoint, run_lock, save_checkpoint
-from grid import GridProgress, import_ray, run_local, run_ray
+from grid import GridProgress, import_ray, progress_message, run_local, run_ray
 from malloc_tuning import MALLOC_TUNING, malloc_setting
 from paper_numbers import PAPER_FAS
 
@@ -69,6 +70,8 @@ ALGOS = ("srl", "latent", "sac", "sacr", "chunked", "temporl", "gpm")
 SRL_POLICIES = {"srl": "MlpSequencePolicy", "latent": "LatentMlpSequencePolicy"}
 #: Primitive steps between the checkpoints of runs of 100k steps and more (``--checkpoint-every``)
 DEFAULT_CHECKPOINT_EVERY = 20_000
+#: Primitive steps between two progress reports of a run to the grid's bar (evaluations report too)
+REPORT_EVERY = 1_000
 LABELS = {
     "srl": "SRL",
     "latent": "latent SRL",
@@ -259,6 +262,7 @@ class CurveCallback(BaseCallback):
     :param as_policy: Turns the model into what FAS evaluates (chunked SAC: a ChunkedPolicy)
     :param run_dir: Folder of the best checkpoint (``best_model.zip``)
     :param state: The run's state from a checkpoint to resume from (None: a fresh run)
+    :param report: Where the run puts its progress for the grid's bar and log (a queue), or None
     """
 
     def __init__(
@@ -268,8 +272,10 @@ class CurveCallback(BaseCallback):
         as_policy: Callable[[Any], Any],
         run_dir: str,
         state: dict[str, Any] | None = None,
+        report: Any = None,
     ):
         super().__init__()
+        self.report = report
         self.spec = spec
         self.per_decision = per_decision
         self.as_policy = as_policy
@@ -283,12 +289,24 @@ class CurveCallback(BaseCallback):
         self.sittings: list[dict[str, Any]] = state.get("sittings", [])
         self.sittings.append({"from_step": self.primitive_steps, "commit": git_commit()})
         self.checkpoints_done = self.primitive_steps // spec.checkpoint_every if spec.checkpoint_every else 0
+        self.reported = self.primitive_steps
         self.eval_env: Any = None
         self.start = time.perf_counter()
 
     def _on_training_start(self) -> None:
         self.eval_env = make_vec_env(self.spec.env_id, n_envs=1, seed=self.spec.seed + 10_000)
         self.start = time.perf_counter()
+        self._report(self.primitive_steps, resumed=self.primitive_steps > 0)
+
+    def _report(self, step: int, resumed: bool = False, evaluation: dict[str, float] | None = None) -> None:
+        if self.report is None:
+            return
+        try:
+            self.report.put(progress_message(self.spec.name, step, resumed, evaluation))
+        except Exception as error:  # the bar is not worth a run: one that lost its driver's queue trains on
+            warnings.warn(f"{self.spec.name}: its progress no longer reaches the grid's bar ({error!r}); it trains on")
+            self.report = None
+        self.reported = step
 
     @property
     def train_time(self) -> float:
@@ -304,6 +322,8 @@ class CurveCallback(BaseCallback):
         # Once per eval_freq primitive steps, also when a decision spans several of them
         if step // self.spec.eval_freq > len(self.curve):
             self.evaluate(step)
+        elif step - self.reported >= REPORT_EVERY:
+            self._report(step)
         every = self.spec.checkpoint_every
         if every and step < self.spec.budget and step // every > self.checkpoints_done:
             self.checkpoints_done = step // every
@@ -329,12 +349,15 @@ class CurveCallback(BaseCallback):
         if self.best is None or returns[self.spec.j] > self.best[0]:
             self.best = (returns[self.spec.j], step)
             self.model.save(os.path.join(self.run_dir, "best_model"))
+        j = self.spec.j
+        evaluation = {f"return at J={j}": returns[j], "at ASL 1": returns[1]} if j > 1 else {"return": returns[1]}
+        self._report(step, evaluation=evaluation)
 
     def _on_training_end(self) -> None:
         self.eval_env.close()
 
 
-def train_and_evaluate(spec: RunSpec, command: str | None = None) -> list[str]:
+def train_and_evaluate(spec: RunSpec, command: str | None = None, report: Any = None) -> list[str]:
     """
     Train one run (from its last checkpoint, if it has one); evaluate FAS of the model ``learn()`` returned and of
     the best checkpoint; write its JSONs; delete its checkpoints. The run is held for this process meanwhile
@@ -342,14 +365,15 @@ def train_and_evaluate(spec: RunSpec, command: str | None = None) -> list[str]:
 
     :param spec: The run
     :param command: The command line to record (default: this process's)
+    :param report: Where the run puts its progress (the grid's queue: :func:`grid.progress_message`), or None
     :return: The JSONs written (or found written)
     :raises checkpoints.RunInProgress: Another process is training the run
     """
     with run_lock(os.path.dirname(spec.checkpoints)):
-        return spec.finished() or _train_and_evaluate(spec, command)
+        return spec.finished() or _train_and_evaluate(spec, command, report)
 
 
-def _train_and_evaluate(spec: RunSpec, command: str | None) -> list[str]:
+def _train_and_evaluate(spec: RunSpec, command: str | None, report: Any) -> list[str]:
     """:func:`train_and_evaluate`'s work, with the run held."""
     import shutil
 
@@ -434,7 +458,7 @@ def _train_and_evaluate(spec: RunSpec, command: str | None) -> list[str]:
         model.load_replay_buffer(os.path.join(folder, "replay_buffer.pkl"))
         if os.path.isfile(os.path.join(folder, "best_model.zip")):
             shutil.copy2(os.path.join(folder, "best_model.zip"), os.path.join(run_dir, "best_model.zip"))
-    curve = CurveCallback(spec, per_decision, as_policy, run_dir, state)
+    curve = CurveCallback(spec, per_decision, as_policy, run_dir, state, report)
     # SAC-R: an upper bound (every decision is at least one step); its callback stops the run at the budget
     model.learn(spec.budget // (per_decision or 1) - model.num_timesteps, callback=curve, reset_num_timesteps=state is None)
     train_time = curve.train_time
@@ -596,7 +620,8 @@ def run(args: argparse.Namespace) -> None:
         os.environ.setdefault(key, value)
 
     def progress(slots: int) -> GridProgress:
-        return GridProgress(len(todo), slots, os.path.join(out, "progress.log"), f"{args.env} runs")
+        budgets = {spec.name: spec.budget for spec in todo}
+        return GridProgress(budgets, slots, os.path.join(out, "progress.log"), f"{args.env}, {len(todo)} runs")
 
     if args.ray is None:
         failed = run_local(train_and_evaluate, todo, args.jobs, progress(args.jobs))

@@ -2,6 +2,7 @@
 
 import json
 import os
+import queue
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +12,11 @@ import pytest
 from tests.conftest import HANG_TIMEOUT
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import grid  # noqa: E402
+from checkpoints import RunInProgress  # noqa: E402
+
 SCRIPT = str(ROOT / "benchmarks" / "reproduce.py")
 # Two runs that train and one that fails at construction (policy_delay 0), a few hundred primitive steps each
 GRID = ["run", "--env", "Pendulum-v1", "--algos", "srl", "sac", "--js", "1", "2", "--seeds", "0", "--budget", "300"]
@@ -29,6 +35,33 @@ def test_ray_without_the_extra_names_the_install_command(tmp_path):
     assert not list(tmp_path.glob("*.json"))
 
 
+def test_the_bar_counts_primitive_steps_and_the_log_tells_each_evaluation(tmp_path):
+    progress = grid.GridProgress({"a": 1000, "b": 1000, "c": 500}, 2, str(tmp_path / "progress.log"), "test")
+    bar = progress.bar
+    runs = queue.Queue()
+    runs.put(grid.progress_message("a", 400, resumed=True))
+    runs.put(grid.progress_message("b", 300, evaluation={"return at J=4": -130.4, "at ASL 1": -121.6}))
+    runs.put(grid.progress_message("unknown", 50))  # not this grid's: ignored
+    progress.drain(runs)
+    assert runs.empty() and (bar.n, bar.total) == (700, 2500)
+    # Steps from an earlier sitting are done, but not this grid's work: they stay out of its rate and ETA
+    assert bar.initial == 400
+    progress.finished("a", [str(tmp_path / "a.json")])
+    progress.report(grid.progress_message("a", 900))  # told after its end: the bar never goes back
+    assert bar.n == 1300
+    # A run that fails or that another process trains leaves the steps it will not train out of the total
+    progress.finished("b", None, ValueError("NaN"))
+    progress.finished("c", None, RunInProgress("another process is training this run"))
+    assert bar.n == bar.total == 1300
+    assert (progress.done, progress.failed, progress.skipped) == (1, 1, 1)
+    assert "left 0" in bar.postfix
+    progress.close()
+    log = (tmp_path / "progress.log").read_text()
+    assert "a: resumed at 400 of 1,000 steps" in log
+    assert "b: 300 of 1,000 steps, return at J=4 -130, at ASL 1 -122" in log
+    assert "done a: a.json" in log and "FAILED b: ValueError('NaN')" in log and "skipped c: another process" in log
+
+
 @pytest.mark.slow
 def test_the_grid_on_a_local_ray_instance_matches_the_local_pool(tmp_path):
     pytest.importorskip("ray", reason='Ray is not installed: pip install "sb3-srl[ray]"')
@@ -42,6 +75,9 @@ def test_the_grid_on_a_local_ray_instance_matches_the_local_pool(tmp_path):
         assert run.returncode == 1, run.stderr[-3000:]
         log = (out / "progress.log").read_text()
         assert "FAILED srl-2-term-s0: ValueError" in log and "`policy_delay` must be an integer >= 1" in log
+        # Each evaluation of the learning curve reaches the driver's log, from a Ray worker as from the pool
+        for name in ("sac-1-s0", "sac-2-s0"):
+            assert f"{name}: 150 of 300 steps, return" in log and f"{name}: 300 of 300 steps" in log
         assert sorted(p.name for p in out.glob("*.json")) == ["sac-1-s0.json", "sac-2-s0.json"]
         assert (out / "models" / "sac-2-s0" / "final_model.zip").is_file()
         assert (out / "models" / "sac-2-s0" / "best_model.zip").is_file()
@@ -74,14 +110,14 @@ class Spec:
     out: str
     checkpoint_dir: str | None = None
 
-def train(spec, command=None):
+def train(spec, command=None, report=None):
     path = os.path.join(spec.out, spec.name + ".json")
     with open(path, "w") as f:
         json.dump({{"niceness": os.nice(0)}}, f)
     return [path]
 
 out = {out!r}
-progress = lambda slots: GridProgress(1, slots, os.path.join(out, "progress.log"), "grid")
+progress = lambda slots: GridProgress({{"a": 1}}, slots, os.path.join(out, "progress.log"), "grid")
 failed = run_ray(train, [Spec("a", out)], None, progress)
 print("failed", failed)
 """

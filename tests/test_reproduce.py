@@ -132,13 +132,39 @@ def test_a_run_held_or_finished_elsewhere_is_not_trained_again(tmp_path):
 def test_the_grid_skips_a_run_another_process_holds_and_goes_on(tmp_path):
     held, finished = tiny_spec(tmp_path, seed=0), tiny_spec(tmp_path, seed=1)
     Path(finished.path()).write_text("{}")
-    progress = grid.GridProgress(2, 1, str(tmp_path / "progress.log"), "test")
+    progress = grid.GridProgress({held.name: 300, finished.name: 300}, 1, str(tmp_path / "progress.log"), "test")
     with checkpoints.run_lock(os.path.dirname(held.checkpoints)):
         failed = grid.run_local(reproduce.train_and_evaluate, [held, finished], 1, progress)
     assert (failed, progress.skipped, progress.done) == (0, 1, 1)
     log = (tmp_path / "progress.log").read_text()
     assert "skipped sac-1-s0: another process is training this run" in log and "done sac-1-s1: sac-1-s1.json" in log
     assert not os.path.exists(held.path())
+
+
+class RecordingQueue:
+    """A run's progress channel that keeps what the run puts, or fails as a queue whose driver is gone."""
+
+    def __init__(self, broken=False):
+        self.items, self.broken = [], broken
+
+    def put(self, item):
+        if self.broken:
+            raise ConnectionRefusedError("the driver is gone")
+        self.items.append(item)
+
+
+@pytest.mark.slow
+def test_a_run_reports_its_steps_and_evaluations_and_trains_on_without_its_queue(tmp_path):
+    spec, channel = tiny_spec(tmp_path / "reported"), RecordingQueue()
+    assert reproduce.train_and_evaluate(spec, report=channel) == [spec.path()]
+    steps = [(item["step"], item["evaluation"] is not None) for item in channel.items]
+    assert steps == [(0, False), (150, True), (300, True)] and not any(item["resumed"] for item in channel.items)
+    curve = json.loads(Path(spec.path()).read_text())["curve"]
+    assert [item["evaluation"]["return"] for item in channel.items[1:]] == [point["return_at_j"] for point in curve]
+    # A lost progress channel costs the bar, not the run
+    spec = tiny_spec(tmp_path / "lost")
+    with pytest.warns(UserWarning, match="sac-1-s0: its progress no longer reaches the grid's bar"):
+        assert reproduce.train_and_evaluate(spec, report=RecordingQueue(broken=True)) == [spec.path()]
 
 
 def test_records_keep_the_resolved_configuration():
@@ -187,6 +213,7 @@ def test_a_killed_run_resumes_from_its_checkpoint_and_finishes_the_budget(tmp_pa
     record = json.loads((out / "srl-2-term-s0.json").read_text())
     # It resumed at a checkpoint, the learning curve goes on from there, and the budget is the full one
     assert len(record["resumed_at"]) == 1 and record["resumed_at"][0] in (300, 600)
+    assert f"srl-2-term-s0: resumed at {record['resumed_at'][0]} of 900 steps" in (out / "progress.log").read_text()
     assert [point["step"] for point in record["curve"]] == [300, 600, 900]
     assert [sitting["from_step"] for sitting in record["sittings"]] == [0, record["resumed_at"][0]]
     assert record["config"]["termination_model"] is True and record["checkpoint_every"] == 300
