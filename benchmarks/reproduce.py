@@ -615,13 +615,19 @@ def run(args: argparse.Namespace) -> None:
     todo.sort(key=lambda s: (s.algo not in SRL_POLICIES, -s.j if s.algo in SRL_POLICIES else s.j))
     where = f"{args.jobs} at a time" if args.ray is None else f"as Ray tasks ({args.ray})"
     print(f"{len(specs)} runs, {len(specs) - len(todo)} already finished, {len(todo)} to do, {where} -> {out}")
+    for spec in todo:
+        checkpoint = latest_checkpoint(spec.checkpoints)
+        if checkpoint is not None:
+            steps = checkpoint[1]["primitive_steps"]
+            print(f"  {spec.name} resumes from its checkpoint at {steps:,} of {spec.budget:,} steps")
     for key, value in MALLOC_TUNING.items():
         # Unless the caller's environment sets them; the spawned workers are fresh interpreters that read it at start
         os.environ.setdefault(key, value)
 
     def progress(slots: int) -> GridProgress:
         budgets = {spec.name: spec.budget for spec in todo}
-        return GridProgress(budgets, slots, os.path.join(out, "progress.log"), f"{args.env}, {len(todo)} runs")
+        desc = f"{args.env}, {len(todo)} run{'s' * (len(todo) != 1)}"
+        return GridProgress(budgets, slots, os.path.join(out, "progress.log"), desc)
 
     if args.ray is None:
         failed = run_local(train_and_evaluate, todo, args.jobs, progress(args.jobs))

@@ -210,6 +210,7 @@ def test_a_killed_run_resumes_from_its_checkpoint_and_finishes_the_budget(tmp_pa
     assert not (out / "srl-2-term-s0.json").exists()
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert second.returncode == 0, second.stderr[-3000:]
+    assert "srl-2-term-s0 resumes from its checkpoint at " in second.stdout
     record = json.loads((out / "srl-2-term-s0.json").read_text())
     # It resumed at a checkpoint, the learning curve goes on from there, and the budget is the full one
     assert len(record["resumed_at"]) == 1 and record["resumed_at"][0] in (300, 600)
