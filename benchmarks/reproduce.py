@@ -517,6 +517,8 @@ def _train_and_evaluate(spec: RunSpec, command: str | None, report: Any) -> list
             "train_primitive_steps_per_s": spec.budget / train_time,
             "fas_eval_wall_clock_s": time.perf_counter() - start,
             **acting_alone(model, best),
+            # A candidate's own measurements of its training (benchmarks/candidates: ``run_record``)
+            **(model.run_record() if hasattr(model, "run_record") else {}),
             "torch_threads": th.get_num_threads(),
             "resumed_at": [sitting["from_step"] for sitting in curve.sittings[1:]],
             "sittings": curve.sittings,

@@ -1,5 +1,6 @@
 """The actor-gradient candidates of benchmarks/candidates: the alpha-order mix against the two losses it mixes."""
 
+import json
 import sys
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from tests.conftest import SMALL
 from tests.envs import CadenceEnv
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks" / "diagnostics"))
 
 from candidates import CANDIDATES, AlphaMixSRL
 
@@ -74,3 +76,35 @@ def test_alpha_is_traced_over_training_and_saved(tmp_path):
     assert all(0.0 <= a <= 1.0 for entry in trace for a in entry["alpha"]) and 0 <= trace[-1]["biased_share"] <= 1
     model.save(tmp_path / "mix")
     assert AlphaMixSRL.load(tmp_path / "mix").alpha_trace == trace
+
+
+@pytest.mark.slow
+def test_the_harness_keeps_the_alpha_trace_and_the_diagnostic_draws_it(tmp_path, capsys):
+    import alpha_trace
+    import reproduce
+
+    spec = reproduce.RunSpec(
+        env_id="Pendulum-v1",
+        algo="srl",
+        j=2,
+        seed=0,
+        budget=200,
+        learning_starts=100,
+        eval_freq=100,
+        eval_episodes=1,
+        fas_episodes=1,
+        planning=False,
+        out=str(tmp_path),
+        srl_kwargs={"batch_size": 16},
+        candidate="alphamix",
+    )
+    (path,) = reproduce.train_and_evaluate(spec)
+    trace = json.loads(Path(path).read_text())["alpha_trace"]
+    assert trace and all(len(entry["alpha"]) == 2 and 0 <= min(entry["alpha"]) <= max(entry["alpha"]) <= 1 for entry in trace)
+    alpha_trace.main([str(tmp_path)])
+    out = capsys.readouterr().out
+    means, _ = alpha_trace.late_means(trace)
+    assert f"srl-2-alphamix-s0: j = 0..1: {means[0]:.2f} {means[1]:.2f};" in out
+    assert (tmp_path / "alpha_trace.png").read_bytes().startswith(b"\x89PNG")
+    with pytest.raises(SystemExit, match=r"No run in .* has an alpha trace"):
+        alpha_trace.main([str(tmp_path / "models")])

@@ -209,6 +209,10 @@ class AlphaMixSRL(SRL):
         reported = losses[0] + entropy_loss.detach()
         return reported + surrogate - surrogate.detach(), log_prob
 
+    def run_record(self) -> dict[str, Any]:
+        """:return: What the harness adds to the run's JSON: the alpha trace (``benchmarks/diagnostics/alpha_trace.py``)"""
+        return {"alpha_trace": self.alpha_trace}
+
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         super().train(gradient_steps, batch_size)
         if self.alpha_trace:
