@@ -1,26 +1,28 @@
 """
-How saved SRL models' episodes end: length (primitive steps), return and final x position (MuJoCo locomotion
-envs report ``x_position``), when the model observes every k steps and plays k actions open loop in between.
-A return can come from a long walk or from one lunge and a fall; this tells them apart.
+How saved models' episodes end: length (primitive steps), return and final x position (MuJoCo locomotion envs
+report ``x_position``), when the model observes every k steps and plays k actions open loop in between (SRL its
+sequence, any other algorithm its action held k times, as FAS evaluates them). A return can come from a long
+walk, from standing still or from one lunge and a fall; this tells them apart.
 
     python benchmarks/diagnostics/episode_lengths.py --env Hopper-v5 --ks 1 16 \\
         --models benchmarks/results/Hopper-v5/models/srl-16-bf16-s0/final_model.zip \\
-                 benchmarks/results/Hopper-v5/models/srl-16-bptm-bf16-s0/final_model.zip
+                 sac:benchmarks/results/Hopper-v5/models/sac-16-bf16-s0/final_model.zip
 """
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch as th
 
-from sb3_srl import SRL
+from sb3_srl.fas.__main__ import algorithm_classes
 
 
-def play(model: SRL, env: gym.Env, k: int, seed: int) -> tuple[int, float, float]:
+def play(model: Any, env: gym.Env, k: int, seed: int) -> tuple[int, float, float]:
     """
-    :param model: A trained SRL model
+    :param model: A trained model: SRL plays its sequence of k actions, any other its action k times
     :param env: A single (not vectorised) env
     :param k: Primitive steps per observation (the ASL)
     :param seed: Reset seed of the episode
@@ -29,7 +31,11 @@ def play(model: SRL, env: gym.Env, k: int, seed: int) -> tuple[int, float, float
     obs, info = env.reset(seed=seed)
     length, episode_return = 0, 0.0
     while True:
-        for action in model.predict_sequence(obs[None], n_actions=k)[0]:
+        if hasattr(model, "predict_sequence"):
+            actions = model.predict_sequence(obs[None], n_actions=k)[0]
+        else:
+            actions = [model.predict(obs, deterministic=True)[0]] * k
+        for action in actions:
             obs, reward, terminated, truncated, info = env.step(action)
             length += 1
             episode_return += float(reward)
@@ -40,7 +46,7 @@ def play(model: SRL, env: gym.Env, k: int, seed: int) -> tuple[int, float, float
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="Hopper-v5")
-    parser.add_argument("--models", nargs="+", required=True, help="saved SRL models (.zip)")
+    parser.add_argument("--models", nargs="+", required=True, help="saved models, [ALGO:]PATH (ALGO as in the FAS CLI; srl)")
     parser.add_argument("--ks", nargs="+", type=int, default=[1, 16], help="primitive steps per observation")
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--seed", type=int, default=1000, help="reset seed of the first episode (then +1 each)")
@@ -49,8 +55,10 @@ def main() -> None:
     env = gym.make(args.env)
     print(f"{args.env}, deterministic, {args.episodes} episodes per row (reset seeds {args.seed}...)")
     print(f"{'model':<40} {'k':>3} {'length':>15} {'return':>17} {'final x':>13}")
-    for path in args.models:
-        model = SRL.load(path, device="cpu")
+    classes = algorithm_classes()
+    for model_spec in args.models:
+        algo, _, path = model_spec.rpartition(":") if model_spec.split(":", 1)[0] in classes else ("", "", model_spec)
+        model = classes[algo or "srl"].load(path, device="cpu")
         name = f"{Path(path).parent.name}/{Path(path).stem}"
         for k in args.ks:
             rows = np.array([play(model, env, k, args.seed + episode) for episode in range(args.episodes)])
