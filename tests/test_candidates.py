@@ -2,6 +2,7 @@
 
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -83,21 +84,10 @@ def test_the_harness_keeps_the_alpha_trace_and_the_diagnostic_draws_it(tmp_path,
     import alpha_trace
     import reproduce
 
-    spec = reproduce.RunSpec(
-        env_id="Pendulum-v1",
-        algo="srl",
-        j=2,
-        seed=0,
-        budget=200,
-        learning_starts=100,
-        eval_freq=100,
-        eval_episodes=1,
-        fas_episodes=1,
-        planning=False,
-        out=str(tmp_path),
-        srl_kwargs={"batch_size": 16},
-        candidate="alphamix",
-    )
+    from tests.test_reproduce import tiny_spec
+
+    spec = replace(tiny_spec(tmp_path), algo="srl", j=2, budget=200, eval_freq=100, candidate="alphamix")
+    spec = replace(spec, srl_kwargs={"batch_size": 16})
     (path,) = reproduce.train_and_evaluate(spec)
     trace = json.loads(Path(path).read_text())["alpha_trace"]
     assert trace and all(len(entry["alpha"]) == 2 and 0 <= min(entry["alpha"]) <= max(entry["alpha"]) <= 1 for entry in trace)
