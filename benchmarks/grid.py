@@ -43,7 +43,7 @@ class GridProgress:
         self.budgets, self.steps = dict(budgets), dict.fromkeys(budgets, 0)
         self.total, self.slots, self.done, self.failed, self.skipped = len(budgets), max(1, slots), 0, 0, 0
         self.log = open(log_path, "a")
-        # smoothing=0: the ETA from the average rate since the start, which a run's hour-long evaluation cannot swing
+        # smoothing=0: the ETA from the average rate since the start, which the runs' pauses to evaluate cannot swing
         self.bar = tqdm(total=sum(self.budgets.values()), desc=desc, unit="step", unit_scale=True, smoothing=0)
         self._refresh()
 
