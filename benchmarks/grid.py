@@ -15,6 +15,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import replace
 from multiprocessing import get_context
+from queue import Empty
 from typing import Any
 
 from checkpoints import RunInProgress
@@ -41,14 +42,14 @@ class GridProgress:
         from tqdm.auto import tqdm
 
         self.budgets, self.steps = dict(budgets), dict.fromkeys(budgets, 0)
-        self.total, self.slots, self.done, self.failed, self.skipped = len(budgets), max(1, slots), 0, 0, 0
+        self.slots, self.done, self.failed, self.skipped = max(1, slots), 0, 0, 0
         self.log = open(log_path, "a")
         # smoothing=0: the ETA from the average rate since the start, which the runs' pauses to evaluate cannot swing
         self.bar = tqdm(total=sum(self.budgets.values()), desc=desc, unit="step", unit_scale=True, smoothing=0)
         self._refresh()
 
     def _refresh(self) -> None:
-        left = self.total - self.done - self.failed - self.skipped
+        left = len(self.budgets) - self.done - self.failed - self.skipped
         counts = f"runs done {self.done}, running {min(self.slots, left)}, failed {self.failed}"
         self.bar.set_postfix_str(counts + (f", skipped {self.skipped}" if self.skipped else "") + f", left {left}")
 
@@ -86,11 +87,12 @@ class GridProgress:
 
     def drain(self, queue: Any) -> None:
         """:param queue: Where the runs put their progress (a manager's or Ray's queue): report all it holds"""
-        while not queue.empty():
+        while True:
             try:
-                self.report(queue.get_nowait())
-            except Exception:  # emptied meanwhile (Empty), or its owner gone at a shutdown
+                message = queue.get_nowait()
+            except Empty:  # Ray's queue raises a subclass of it
                 return
+            self.report(message)
 
     def finished(self, name: str, written: list[str] | None, error: BaseException | None = None) -> None:
         """
@@ -120,7 +122,7 @@ class GridProgress:
         self.log.close()
 
 
-def progress_message(run: str, step: int, resumed: bool = False, evaluation: dict[str, float] | None = None) -> dict:
+def progress_message(run: str, step: int, resumed: bool = False, evaluation: dict[str, float] | None = None) -> dict[str, Any]:
     """
     What a run tells the driver's :class:`GridProgress` through its queue.
 

@@ -16,25 +16,28 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
+from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_srl.fas.__main__ import algorithm_classes
+from sb3_srl.fas.__main__ import load_model, parse_models
 
 
-def play(model: Any, env: gym.Env, k: int, seed: int) -> tuple[int, float, float]:
+def play(model: Any, env: gym.Env, k: int, seed: int, vec_normalize: VecNormalize | None = None) -> tuple[int, float, float]:
     """
     :param model: A trained model: SRL plays its sequence of k actions, any other its action k times
     :param env: A single (not vectorised) env
     :param k: Primitive steps per observation (the ASL)
     :param seed: Reset seed of the episode
+    :param vec_normalize: The statistics the model was trained with, which normalise what it observes (rewards stay raw)
     :return: Episode length in primitive steps, return, final ``x_position`` (NaN where the env reports none)
     """
     obs, info = env.reset(seed=seed)
     length, episode_return = 0, 0.0
     while True:
+        seen = obs if vec_normalize is None else vec_normalize.normalize_obs(obs[None])[0]
         if hasattr(model, "predict_sequence"):
-            actions = model.predict_sequence(obs[None], n_actions=k)[0]
+            actions = model.predict_sequence(seen[None], n_actions=k)[0]
         else:
-            actions = [model.predict(obs, deterministic=True)[0]] * k
+            actions = [model.predict(seen, deterministic=True)[0]] * k
         for action in actions:
             obs, reward, terminated, truncated, info = env.step(action)
             length += 1
@@ -46,7 +49,9 @@ def play(model: Any, env: gym.Env, k: int, seed: int) -> tuple[int, float, float
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="Hopper-v5")
-    parser.add_argument("--models", nargs="+", required=True, help="saved models, [ALGO:]PATH (ALGO as in the FAS CLI; srl)")
+    parser.add_argument(
+        "--models", nargs="+", required=True, help="saved models as the FAS CLI takes them, [ALGO:]PATH (default ALGO: srl)"
+    )
     parser.add_argument("--ks", nargs="+", type=int, default=[1, 16], help="primitive steps per observation")
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--seed", type=int, default=1000, help="reset seed of the first episode (then +1 each)")
@@ -55,13 +60,17 @@ def main() -> None:
     env = gym.make(args.env)
     print(f"{args.env}, deterministic, {args.episodes} episodes per row (reset seeds {args.seed}...)")
     print(f"{'model':<40} {'k':>3} {'length':>15} {'return':>17} {'final x':>13}")
-    classes = algorithm_classes()
-    for model_spec in args.models:
-        algo, _, path = model_spec.rpartition(":") if model_spec.split(":", 1)[0] in classes else ("", "", model_spec)
-        model = classes[algo or "srl"].load(path, device="cpu")
-        name = f"{Path(path).parent.name}/{Path(path).stem}"
+    # The FAS CLI's parsing and loading: zips and RL Zoo folders, the baselines wrapped, VecNormalize statistics found
+    cli = dict(algo="srl", labels=None, vecnormalize=None, env=args.env, which="last")
+    try:
+        specs = parse_models(argparse.Namespace(models=args.models, **cli))
+    except (ValueError, FileNotFoundError) as error:
+        raise SystemExit(str(error)) from None
+    for spec in specs:
+        model, vec_normalize = load_model(spec, "cpu", args.env)
+        name = f"{Path(spec.path).parent.name}/{Path(spec.path).stem}"
         for k in args.ks:
-            rows = np.array([play(model, env, k, args.seed + episode) for episode in range(args.episodes)])
+            rows = np.array([play(model, env, k, args.seed + episode, vec_normalize) for episode in range(args.episodes)])
             mean, std = rows.mean(axis=0), rows.std(axis=0)
             print(
                 f"{name:<40} {k:>3} {mean[0]:>7.0f} +- {std[0]:<5.0f} {mean[1]:>8.0f} +- {std[1]:<5.0f} "
