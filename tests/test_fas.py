@@ -406,6 +406,16 @@ def test_evaluate_fas_any_sb3_model():
         assert result.decisions_per_episode == [200, 20] and np.isfinite(result.fas)
 
 
+def test_cli_a_model_of_another_env_fails_before_the_others_are_evaluated(tmp_path, srl_model, capsys, monkeypatch):
+    path, other = tmp_path / "srl.zip", tmp_path / "mountain_car.zip"
+    srl_model.save(path)
+    SAC("MlpPolicy", "MountainCarContinuous-v0", policy_kwargs=dict(net_arch=[8])).save(other)
+    monkeypatch.setattr(fas_cli, "evaluate_fas", lambda *a, **k: pytest.fail("evaluated before checking every model"))
+    assert fas_main([str(path), f"sac:{other}", "--env", "Pendulum-v1", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert f"{other}: Observation spaces do not match" in err and "trained on another env" in err
+
+
 @pytest.mark.parametrize("out", ["afile", "afile/sub"])
 def test_cli_output_in_the_way_of_a_file_fails_before_evaluating(tmp_path, srl_model, capsys, monkeypatch, out):
     path = tmp_path / "srl.zip"

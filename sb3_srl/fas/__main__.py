@@ -258,6 +258,33 @@ def check_env_id(env_id: str) -> None:
         ) from None
 
 
+def check_spaces(specs: list[ModelSpec], models: list[tuple[Any, VecNormalize | None]], env_id: str) -> None:
+    """
+    Every model's observation and action spaces against the env's, before any evaluation, so that a model trained
+    on another env does not fail after the models before it were evaluated, taking their results with it.
+
+    :param specs: The models as given
+    :param models: The loaded models (with their VecNormalize), as :func:`load_model` returns them
+    :param env_id: The ``--env`` argument
+    :raises ValueError: naming the first model whose spaces differ from the env's
+    """
+    import gymnasium as gym
+    from stable_baselines3.common.utils import check_for_correct_spaces
+
+    env = gym.make(env_id)
+    try:
+        for spec, (model, _) in zip(specs, models):
+            try:
+                check_for_correct_spaces(env, model.observation_space, model.action_space)
+            except ValueError as error:
+                raise ValueError(
+                    f"{spec.path}: {error}. The model was trained on another env: give that env as --env, "
+                    "or evaluate the models of each env in a separate command."
+                ) from None
+    finally:
+        env.close()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m sb3_srl.fas", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -324,6 +351,7 @@ def main(argv: list[str] | None = None) -> int:
         check_writable_folder(args.out, "--out")
         specs = parse_models(args)
         models = [load_model(spec, args.device, args.env) for spec in specs]
+        check_spaces(specs, models, args.env)
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
