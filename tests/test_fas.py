@@ -282,6 +282,18 @@ def test_callback_bad_input():
         FASEvalCallback(asls=[])
 
 
+def test_a_callback_on_another_env_or_an_unwritable_folder_fails_before_training(tmp_path, monkeypatch):
+    monkeypatch.setattr(SRL, "train", lambda *a, **k: pytest.fail("trained before the callback's checks"))
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=0, batch_size=16, **SMALL)
+    other_env = FASEvalCallback("MountainCarContinuous-v0", offset=0, max_reward=100, eval_freq=10_000, verbose=0)
+    with pytest.raises(ValueError, match=r"evaluates on MountainCarContinuous-v0, which is not the env the model trains on"):
+        model.learn(100, callback=other_env)
+    (tmp_path / "afile").write_text("")
+    unwritable = FASEvalCallback("Pendulum-v1", eval_freq=10_000, save_path=str(tmp_path / "afile" / "sub"), verbose=0)
+    with pytest.raises(ValueError, match=r"FASEvalCallback's save_path .* a file is in the way"):
+        model.learn(100, callback=unwritable)
+
+
 def test_cli(tmp_path, srl_model, sac_model, capsys):
     srl_path, sac_path = tmp_path / "srl.zip", tmp_path / "sac.zip"
     srl_model.save(srl_path)

@@ -7,9 +7,10 @@ from collections.abc import Callable, Sequence
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EventCallback
+from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from sb3_srl.common.utils import check_positive_int
+from sb3_srl.common.utils import check_positive_int, check_writable_folder
 from sb3_srl.fas.evaluation import _spec_id, evaluate_fas, make_eval_env
 from sb3_srl.fas.score import DEFAULT_ASLS, check_asls, fas_constants
 
@@ -108,12 +109,19 @@ class FASEvalCallback(EventCallback):
             self._eval_vec_normalize = source
             source = source.venv
         self.eval_env, _ = make_eval_env(source, self.n_envs, self.seed, self.env_kwargs)
-        # Missing constants are an error now, not after the first evaluation
+        # Missing constants, an env of other spaces and an unwritable save_path are errors now, not after the first evaluation
         fas_constants(self.env_id, self.offset, self.max_reward)
+        try:
+            check_for_correct_spaces(self.eval_env, self.model.observation_space, self.model.action_space)
+        except ValueError as error:
+            raise ValueError(
+                f"FASEvalCallback evaluates on {self.env_id}, which is not the env the model trains on: {error}. "
+                "Give the training env's id as env_id (or its eval_env)."
+            ) from None
         if self.save_path is None:
             self.save_path = self.logger.get_dir()
         if self.save_path is not None:
-            os.makedirs(self.save_path, exist_ok=True)
+            check_writable_folder(self.save_path, "FASEvalCallback's save_path")
         self._last_eval_timesteps = self.num_timesteps
 
     def _on_step(self) -> bool:
