@@ -793,6 +793,11 @@ def main() -> None:
     s.add_argument("--out", required=True)
     args = parser.parse_args()
     if args.command == "run":
+        if args.candidate is not None:
+            from candidates import CANDIDATES
+
+            if args.candidate not in CANDIDATES:
+                parser.error(f"--candidate {args.candidate!r} is not one of benchmarks/candidates': {', '.join(CANDIDATES)}")
         # Schedulers and `timeout` stop a job with SIGTERM: the same as Ctrl-C
         signal.signal(signal.SIGTERM, signal.default_int_handler)
         if args.ray is not None:

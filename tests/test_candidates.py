@@ -69,11 +69,29 @@ def test_alpha_weighs_each_gradient_by_its_inverse_variance_and_the_bias_check_f
     assert biased.tolist() == [False, True] and alpha[1] == 0 and alpha[0] > 0
 
 
-def test_alpha_is_traced_over_training_and_saved(tmp_path):
-    model = trained(AlphaMixSRL, trace_every=20)
+def test_per_update_alpha_pools_the_positions_variances_and_bias_check():
+    model = AlphaMixSRL("MlpSequencePolicy", CadenceEnv(), seq_len=2, per_update=True, **SMALL)
+    assert CANDIDATES["alphamix_update"] == (AlphaMixSRL, {"per_update": True})
+    gen = th.Generator().manual_seed(0)
+    d0 = th.randn(4000, 2, 2, generator=gen) * th.tensor([1.0, 3.0]).view(1, 2, 1)  # variances 1 and 9 per entry
+    d1 = 2.0 * th.randn(4000, 2, 2, generator=gen)  # 4 at both positions
+    alpha, biased = model.mix_alpha(d0, d1)
+    # per position it would be 0.2 and 0.69; pooled, (2 + 18) / (2 + 18 + 8 + 8) at both
+    th.testing.assert_close(alpha, th.full((2,), 20 / 36), atol=0.02, rtol=0)
+    assert not biased.any()
+    d1[:, 1] += 1.0  # one position's bias fails the whole sequence's check
+    alpha, biased = model.mix_alpha(d0, d1)
+    assert biased.tolist() == [True, True] and alpha.tolist() == [0.0, 0.0]
+
+
+@pytest.mark.parametrize("per_update", [False, True])
+def test_alpha_is_traced_over_training_and_saved(tmp_path, per_update):
+    model = trained(AlphaMixSRL, trace_every=20, per_update=per_update)
     assert CANDIDATES["alphamix"][0] is AlphaMixSRL
     trace = model.alpha_trace
     assert len(trace) >= 2 and all(len(entry["alpha"]) == 4 for entry in trace)
+    if per_update:  # one alpha for the whole sequence, in every update and so in every mean
+        assert all(np.allclose(entry["alpha"], entry["alpha"][0]) for entry in trace)
     assert all(0.0 <= a <= 1.0 for entry in trace for a in entry["alpha"]) and 0 <= trace[-1]["biased_share"] <= 1
     model.save(tmp_path / "mix")
     assert AlphaMixSRL.load(tmp_path / "mix").alpha_trace == trace
@@ -98,3 +116,13 @@ def test_the_harness_keeps_the_alpha_trace_and_the_diagnostic_draws_it(tmp_path,
     assert (tmp_path / "alpha_trace.png").read_bytes().startswith(b"\x89PNG")
     with pytest.raises(SystemExit, match=r"No run in .* has an alpha trace"):
         alpha_trace.main([str(tmp_path / "models")])
+
+
+def test_an_unknown_candidate_is_a_usage_error_that_lists_them(tmp_path):
+    import subprocess
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "reproduce.py"
+    argv = [sys.executable, str(script), "run", *"--env Pendulum-v1 --algos srl --js 4 --candidate alphamx".split()]
+    run = subprocess.run([*argv, "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and "--candidate 'alphamx' is not one of" in run.stderr
+    assert all(name in run.stderr for name in CANDIDATES) and not list(tmp_path.iterdir())

@@ -150,15 +150,20 @@ class AlphaMixSRL(SRL):
     backward pass), and the actor's parameters get J^T g plus the entropy term's own gradient. The termination
     model's weights are constants of both (as with ``termination_model``).
 
+    With ``per_update`` one alpha serves the whole sequence: the variances and the bias check pooled over the J
+    positions (the issue asks which of the two granularities works; ``alphamix_update`` screens this one).
+
     ``alpha_trace`` keeps, every ``trace_every`` primitive steps, the mean alpha_j per position over the updates
     since the last entry, and the share of updates where the bias check fired: it is saved with the model.
 
     :param bias_z: The bias check's threshold, in standard errors of the two means' difference (inf: no check)
+    :param per_update: One alpha per update, from the variances over all positions, instead of one per position
     :param trace_every: Primitive steps between the entries of ``alpha_trace``
     """
 
-    def __init__(self, *args: Any, bias_z: float = 3.0, trace_every: int = 1000, **kwargs: Any):
+    def __init__(self, *args: Any, bias_z: float = 3.0, per_update: bool = False, trace_every: int = 1000, **kwargs: Any):
         self.bias_z = float(bias_z)
+        self.per_update = bool(per_update)
         self.trace_every = int(trace_every)
         self.alpha_trace: list[dict[str, Any]] = []
         # Per position, the alphas summed since the last trace entry, then the count of updates the bias check fired
@@ -172,9 +177,13 @@ class AlphaMixSRL(SRL):
         """
         :param d0: Per-sample gradients of the paper's loss with respect to the actions, shape (batch, J, action_dim)
         :param d1: The same of the through-the-model loss
-        :return: alpha_j, shape (J,), and which positions failed the bias check, shape (J,)
+        :return: alpha_j, shape (J,), and which positions failed the bias check, shape (J,) (with ``per_update``
+            the same value at every position)
         """
-        batch = d0.shape[0]
+        batch, positions = d0.shape[0], d0.shape[1]
+        if self.per_update:
+            # One "position" holding the whole sequence's gradient
+            d0, d1 = d0.reshape(batch, 1, -1), d1.reshape(batch, 1, -1)
         var0 = d0.var(dim=0, unbiased=True).sum(dim=-1)
         var1 = d1.var(dim=0, unbiased=True).sum(dim=-1)
         alpha = var0 / (var0 + var1).clamp_min(th.finfo(var0.dtype).tiny)
@@ -182,7 +191,8 @@ class AlphaMixSRL(SRL):
         difference = d1 - d0
         gap = difference.mean(dim=0).norm(dim=-1)
         biased = gap > self.bias_z * (difference.var(dim=0, unbiased=True).sum(dim=-1) / batch).sqrt()
-        return th.where(biased, th.zeros_like(alpha), alpha), biased
+        alpha = th.where(biased, th.zeros_like(alpha), alpha)
+        return alpha.expand(positions), biased.expand(positions)
 
     def actor_loss(self, replay_data: Any, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         states = self.policy.encode(replay_data.observations)
@@ -234,4 +244,5 @@ CANDIDATES: dict[str, tuple[type[SRL], dict[str, Any]]] = {
     "dreamer": (DreamerSRL, {}),
     "ensemble3": (EnsembleSRL, {"n_models": 3}),
     "alphamix": (AlphaMixSRL, {}),
+    "alphamix_update": (AlphaMixSRL, {"per_update": True}),
 }
