@@ -104,8 +104,9 @@ def test_the_harness_keeps_the_alpha_trace_and_the_diagnostic_draws_it(tmp_path,
 
     from tests.test_reproduce import tiny_spec
 
-    spec = replace(tiny_spec(tmp_path), algo="srl", j=2, budget=200, eval_freq=100, candidate="alphamix")
-    spec = replace(spec, srl_kwargs={"batch_size": 16})
+    spec = replace(
+        tiny_spec(tmp_path), algo="srl", j=2, budget=200, eval_freq=100, candidate="alphamix", srl_kwargs={"batch_size": 16}
+    )
     (path,) = reproduce.train_and_evaluate(spec)
     trace = json.loads(Path(path).read_text())["alpha_trace"]
     assert trace and all(len(entry["alpha"]) == 2 and 0 <= min(entry["alpha"]) <= max(entry["alpha"]) <= 1 for entry in trace)

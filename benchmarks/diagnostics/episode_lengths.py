@@ -19,6 +19,7 @@ import torch as th
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_srl.fas.__main__ import load_model, parse_models
+from sb3_srl.fas.evaluation import uses_sequences
 
 
 def play(model: Any, env: gym.Env, k: int, seed: int, vec_normalize: VecNormalize | None = None) -> tuple[int, float, float]:
@@ -34,7 +35,7 @@ def play(model: Any, env: gym.Env, k: int, seed: int, vec_normalize: VecNormaliz
     length, episode_return = 0, 0.0
     while True:
         seen = obs if vec_normalize is None else vec_normalize.normalize_obs(obs[None])[0]
-        if hasattr(model, "predict_sequence"):
+        if uses_sequences(model):
             actions = model.predict_sequence(seen[None], n_actions=k)[0]
         else:
             actions = [model.predict(seen, deterministic=True)[0]] * k
