@@ -11,7 +11,13 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_srl import SRL
-from sb3_srl.common.utils import check_writable_folder, non_negative_int_arg, positive_int_arg, sigterm_as_interrupt
+from sb3_srl.common.utils import (
+    check_writable_folder,
+    help_text,
+    non_negative_int_arg,
+    positive_int_arg,
+    sigterm_as_interrupt,
+)
 
 
 def check_save_path(path: str) -> None:
@@ -40,7 +46,7 @@ def save(model: SRL, path: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """:return: The exit status: 0, or 130 after an interrupt (Ctrl-C or SIGTERM), which keeps what was trained"""
-    parser = argparse.ArgumentParser(prog="python -m sb3_srl", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m sb3_srl", description=help_text(__doc__))
     parser.add_argument("--env", default="Pendulum-v1", help="Gymnasium env id (default: Pendulum-v1)")
     parser.add_argument("--seq-len", type=positive_int_arg, default=4, help="J, actions per decision (default: 4)")
     parser.add_argument(

@@ -10,13 +10,15 @@ For setups where the automatic hook (``sb3_srl_zoo.pth``, see ``zoo_plugin``) is
 
 import sys
 
+from sb3_srl.common.utils import help_text
+
 COMMANDS = ("train", "enjoy")
 
 
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] not in COMMANDS:
-        print(__doc__.strip(), file=sys.stderr)
+        print(help_text(__doc__), file=sys.stderr)
         raise SystemExit(2)
     try:
         from zoo_plugin.registration import register

@@ -1,5 +1,6 @@
 """The training CLI, ``python -m sb3_srl``: what it does with a user's arguments, interruptions and paths."""
 
+import importlib
 import json
 import re
 import signal
@@ -106,6 +107,22 @@ def test_the_help_names_the_command(capsys):
     with pytest.raises(SystemExit):
         main(["--help"])
     assert capsys.readouterr().out.startswith("usage: python -m sb3_srl ")
+
+
+@pytest.mark.parametrize("module", ["sb3_srl.__main__", "sb3_srl.fas.__main__", "sb3_srl.export.__main__", "sb3_srl.zoo"])
+def test_the_help_is_plain_text(module, capsys):
+    # The CLIs' descriptions are their reST docstrings: the terminal shows them without the markup
+    cli = importlib.import_module(module)
+    with pytest.raises(SystemExit):
+        cli.main([] if module == "sb3_srl.zoo" else ["--help"])
+    shown = capsys.readouterr()
+    text = shown.out + shown.err
+    first_line = cli.__doc__.strip().splitlines()[0].replace("``", "")
+    assert (
+        " ".join(first_line.split()[:6]) in " ".join(text.split())
+        and "``" not in text
+        and not re.search(r"::$", text, re.MULTILINE)
+    ), text
 
 
 class Output:

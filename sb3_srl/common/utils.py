@@ -4,6 +4,7 @@ import argparse
 import os
 import pathlib
 import pickle
+import re
 import signal
 import threading
 from typing import Any
@@ -50,6 +51,16 @@ def sigterm_as_interrupt() -> None:
     """
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, signal.default_int_handler)
+
+
+def help_text(docstring: str) -> str:
+    """
+    :param docstring: A CLI module's reST docstring
+    :return: It as a terminal shows it: inline literals without their double backquotes, a literal block's ``::`` as
+        ``:``
+    """
+    text = re.sub(r"``(.+?)``", r"\1", docstring.strip())
+    return re.sub(r"::$", ":", text, flags=re.MULTILINE)
 
 
 def _int_arg(text: str, minimum: int) -> int:

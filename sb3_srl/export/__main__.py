@@ -17,10 +17,12 @@ import os
 import sys
 import zipfile
 
+from sb3_srl.common.utils import help_text
+
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m sb3_srl.export", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="python -m sb3_srl.export", description=help_text(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("model", help="a saved SRL model (.zip)")
     parser.add_argument("--out", required=True, help="output file (actor.onnx, or actor.pt for TorchScript)")

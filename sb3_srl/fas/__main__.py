@@ -24,7 +24,13 @@ import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_srl.common.utils import check_writable_folder, non_negative_int_arg, positive_int_arg, sigterm_as_interrupt
+from sb3_srl.common.utils import (
+    check_writable_folder,
+    help_text,
+    non_negative_int_arg,
+    positive_int_arg,
+    sigterm_as_interrupt,
+)
 from sb3_srl.fas.callbacks import BEST_FAS_VEC_NORMALIZE
 from sb3_srl.fas.evaluation import evaluate_fas, make_eval_env, observation_normalizer, run_episodes
 from sb3_srl.fas.plotting import Curve, plot_fas_curves
@@ -287,7 +293,7 @@ def check_spaces(specs: list[ModelSpec], models: list[tuple[Any, VecNormalize | 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m sb3_srl.fas", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="python -m sb3_srl.fas", description=help_text(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument(
         "models",
