@@ -313,6 +313,13 @@ def test_unsupported_spaces(observation_space, action_space, match):
         SRL("MlpSequencePolicy", SpacesEnv(observation_space, action_space))
 
 
+@pytest.mark.parametrize("policy", ["MultiInputPolicy", "CnnPolicy", "MlpSequencePolicyy"])
+def test_unknown_policy_names(policy):
+    # SB3's own message ("Policy MultiInputPolicy unknown") names neither SRL's policies nor what to do instead
+    with pytest.raises(ValueError, match=r"'MlpSequencePolicy', 'MlpPolicy', 'LatentMlpSequencePolicy'.*FlattenObservation"):
+        SRL(policy, SpacesEnv(FLAT, ACT))
+
+
 @pytest.mark.parametrize("name", ["seq_len", "policy_delay", "actor_micro_batch_size"])
 @pytest.mark.parametrize("value", [0, -1, 2.5, "4", True, None])
 def test_bad_integers(name, value):

@@ -12,6 +12,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.save_util import json_to_data, open_path
 from stable_baselines3.common.type_aliases import GymEnv
@@ -53,6 +54,23 @@ def check_srl_args(**kwargs: Any) -> None:
             valid, takes = SRL_ARGS[name]
             if not valid(value):
                 raise ValueError(f"`{name}` must be {takes}, got {value!r}.")
+
+
+def policy_from_name(aliases: dict[str, type[BasePolicy]], policy_name: str) -> type[BasePolicy]:
+    """
+    :param aliases: The algorithm's ``policy_aliases``
+    :param policy_name: The policy named in the constructor
+    :return: Its class
+    :raises ValueError: for a name SRL has no policy of (SB3's ``MultiInputPolicy`` and ``CnnPolicy`` among them),
+        naming SRL's policies and what to do with Dict and image observations
+    """
+    if policy_name not in aliases:
+        raise ValueError(
+            f"SRL has no policy {policy_name!r}; its policies are {', '.join(map(repr, aliases))}, or a SequencePolicy "
+            "subclass. It takes flat Box observations only: flatten Dict observations with "
+            "gymnasium.wrappers.FlattenObservation and use 'MlpSequencePolicy'; image observations are not supported."
+        )
+    return aliases[policy_name]
 
 
 def check_sac_args(use_sde: bool, n_steps: int, replay_buffer_class: type | None) -> None:

@@ -30,6 +30,7 @@ from sb3_srl.srl.checks import (
     check_spaces,
     check_srl_args,
     make_env_or_explain,
+    policy_from_name,
 )
 from sb3_srl.srl.dynamics import DynamicsModelTrainer
 from sb3_srl.srl.latent import LatentDynamicsTrainer, LatentSequencePolicy
@@ -228,6 +229,9 @@ class SRL(SAC):
         )
         if _init_setup_model:
             self._setup_model()
+
+    def _get_policy_from_name(self, policy_name: str) -> type[BasePolicy]:
+        return policy_from_name(self.policy_aliases, policy_name)
 
     def _setup_model(self) -> None:
         # OffPolicyAlgorithm adds SAC's gSDE flag, which the sequence policy does not take
