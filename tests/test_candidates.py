@@ -93,6 +93,10 @@ def test_alpha_is_traced_over_training_and_saved(tmp_path, per_update):
     if per_update:  # one alpha for the whole sequence, in every update and so in every mean
         assert all(np.allclose(entry["alpha"], entry["alpha"][0]) for entry in trace)
     assert all(0.0 <= a <= 1.0 for entry in trace for a in entry["alpha"]) and 0 <= trace[-1]["biased_share"] <= 1
+    # The state-path terms reach every action but the last, whose own Q is the only term that depends on it
+    for entry in trace:
+        assert len(entry["own_norm"]) == len(entry["model_norm"]) == 4 and min(entry["own_norm"]) > 0
+        assert min(entry["model_norm"][:-1]) > 0 and entry["model_norm"][-1] < 1e-6 * entry["own_norm"][-1]
     model.save(tmp_path / "mix")
     assert AlphaMixSRL.load(tmp_path / "mix").alpha_trace == trace
 
@@ -112,8 +116,9 @@ def test_the_harness_keeps_the_alpha_trace_and_the_diagnostic_draws_it(tmp_path,
     assert trace and all(len(entry["alpha"]) == 2 and 0 <= min(entry["alpha"]) <= max(entry["alpha"]) <= 1 for entry in trace)
     alpha_trace.main([str(tmp_path)])
     out = capsys.readouterr().out
-    means, _ = alpha_trace.late_means(trace)
+    means, _, ratio = alpha_trace.late_means(trace)
     assert f"srl-2-alphamix-s0: j = 0..1: {means[0]:.2f} {means[1]:.2f};" in out
+    assert f"norm ratio: {ratio[0]:.2g} {ratio[1]:.2g}" in out and ratio[0] > 0 and ratio[1] < 1e-6
     assert (tmp_path / "alpha_trace.png").read_bytes().startswith(b"\x89PNG")
     with pytest.raises(SystemExit, match=r"No run in .* has an alpha trace"):
         alpha_trace.main([str(tmp_path / "models")])

@@ -153,8 +153,11 @@ class AlphaMixSRL(SRL):
     With ``per_update`` one alpha serves the whole sequence: the variances and the bias check pooled over the J
     positions (the issue asks which of the two granularities works; ``alphamix_update`` screens this one).
 
-    ``alpha_trace`` keeps, every ``trace_every`` primitive steps, the mean alpha_j per position over the updates
-    since the last entry, and the share of updates where the bias check fired: it is saved with the model.
+    ``alpha_trace`` keeps, every ``trace_every`` primitive steps, the means over the updates since the last entry of
+    alpha_j per position, of the norms of the two parts of the through-the-model gradient at a_j (its own Q's term,
+    the paper's gradient, and the state-path terms of the later Q's that reach it through the model's states: the
+    batch means' norms, ``own_norm`` and ``model_norm``), and the share of updates where the bias check fired: it is
+    saved with the model.
 
     :param bias_z: The bias check's threshold, in standard errors of the two means' difference (inf: no check)
     :param per_update: One alpha per update, from the variances over all positions, instead of one per position
@@ -211,7 +214,7 @@ class AlphaMixSRL(SRL):
             gradients.append(th.autograd.grad(value_loss, leaf)[0] * actions.shape[0])
         d0, d1 = gradients
         alpha, biased = self.mix_alpha(d0, d1)
-        self._record_alpha(alpha, biased)
+        self._record_alpha(alpha, biased, d0.mean(dim=0).norm(dim=-1), (d1 - d0).mean(dim=0).norm(dim=-1))
         mixed = (d0 + alpha.view(1, -1, 1) * (d1 - d0)) / actions.shape[0]
         entropy_loss = (alive.detach() * ent_coef * log_prob).mean(dim=0).sum()
         surrogate = (actions * mixed.detach()).sum() + entropy_loss
@@ -228,14 +231,25 @@ class AlphaMixSRL(SRL):
         if self.alpha_trace:
             self.logger.record("train/alpha_mean", float(np.mean(self.alpha_trace[-1]["alpha"])))
 
-    def _record_alpha(self, alpha: th.Tensor, biased: th.Tensor) -> None:
+    def _record_alpha(self, alpha: th.Tensor, biased: th.Tensor, own_norm: th.Tensor, model_norm: th.Tensor) -> None:
         # Summed on the device: one transfer per trace entry, not per actor update
-        alpha, biased = alpha.detach().float(), biased.any().float()
-        self._alpha_sums = th.cat([alpha, biased[None]]) + (0 if self._alpha_sums is None else self._alpha_sums)
+        row = th.cat(
+            [alpha.detach().float(), own_norm.detach().float(), model_norm.detach().float(), biased.any().float()[None]]
+        )
+        self._alpha_sums = row + (0 if self._alpha_sums is None else self._alpha_sums)
         self._alpha_count += 1
         if not self.alpha_trace or self.num_timesteps - self.alpha_trace[-1]["step"] >= self.trace_every:
-            *mean, biased_share = (self._alpha_sums / self._alpha_count).tolist()
-            self.alpha_trace.append({"step": self.num_timesteps, "alpha": mean, "biased_share": biased_share})
+            *means, biased_share = (self._alpha_sums / self._alpha_count).tolist()
+            n = len(alpha)
+            self.alpha_trace.append(
+                {
+                    "step": self.num_timesteps,
+                    "alpha": means[:n],
+                    "own_norm": means[n : 2 * n],
+                    "model_norm": means[2 * n :],
+                    "biased_share": biased_share,
+                }
+            )
             self._alpha_sums, self._alpha_count = None, 0
 
 
