@@ -153,11 +153,11 @@ class AlphaMixSRL(SRL):
     With ``per_update`` one alpha serves the whole sequence: the variances and the bias check pooled over the J
     positions (the issue asks which of the two granularities works; ``alphamix_update`` screens this one).
 
-    ``alpha_trace`` keeps, every ``trace_every`` primitive steps, the means over the updates since the last entry of
-    alpha_j per position, of the norms of the two parts of the through-the-model gradient at a_j (its own Q's term,
-    the paper's gradient, and the state-path terms of the later Q's that reach it through the model's states: the
-    batch means' norms, ``own_norm`` and ``model_norm``), and the share of updates where the bias check fired: it is
-    saved with the model.
+    ``alpha_trace`` keeps, every ``trace_every`` primitive steps, means over the updates since its last entry: per
+    position, ``alpha``, and the norms of the batch-mean gradient at a_j of its own Q's term (``own_norm``, the
+    paper's gradient) and of the later Q's terms that reach a_j through the model's states (``model_norm``, the
+    through-the-model gradient less the paper's); and the share of updates where the bias check fired. It is saved
+    with the model.
 
     :param bias_z: The bias check's threshold, in standard errors of the two means' difference (inf: no check)
     :param per_update: One alpha per update, from the variances over all positions, instead of one per position
@@ -213,9 +213,10 @@ class AlphaMixSRL(SRL):
             # The batch mean's gradient times the batch size: each row's own gradient
             gradients.append(th.autograd.grad(value_loss, leaf)[0] * actions.shape[0])
         d0, d1 = gradients
+        state_path = d1 - d0
         alpha, biased = self.mix_alpha(d0, d1)
-        self._record_alpha(alpha, biased, d0.mean(dim=0).norm(dim=-1), (d1 - d0).mean(dim=0).norm(dim=-1))
-        mixed = (d0 + alpha.view(1, -1, 1) * (d1 - d0)) / actions.shape[0]
+        self._record_alpha(alpha, biased, d0.mean(dim=0).norm(dim=-1), state_path.mean(dim=0).norm(dim=-1))
+        mixed = (d0 + alpha.view(1, -1, 1) * state_path) / actions.shape[0]
         entropy_loss = (alive.detach() * ent_coef * log_prob).mean(dim=0).sum()
         surrogate = (actions * mixed.detach()).sum() + entropy_loss
         # The value reported is the paper's loss; the gradient is the mix's
