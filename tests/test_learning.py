@@ -1,4 +1,5 @@
-"""SRL-4 learns Pendulum-v1 with a modest budget; latent SRL-4, TempoRL and GPM learn a point mass (tests/envs.py).
+"""SRL-4 learns Pendulum-v1 with a modest budget; SRL-4 in bf16, latent SRL-4, TempoRL and GPM learn a point mass
+(tests/envs.py).
 
 Pendulum-v1: mean deterministic return over 10 episodes > -700, where a uniform random policy scores about -1200
 (measured in the test). Observed when the test was written (5,000 steps, 1 torch thread): SRL-4 seed 0 -218 +- 125
@@ -11,7 +12,9 @@ latent SRL-4 at 2,000 steps -2.0, -4.2, -2.3, -3.0 (at 1,500 steps, or with a 64
 TempoRL at 1,500 steps -2.6, -3.2, -3.5 (seeds 0-2); GPM at 1,500 steps -4.0, -4.1, -4.1, -2.4. On this task SRL-4
 without temporal recall (every action scored at the sequence's first state) learned as well (-2.3, against -2.0 with
 it, seed 0), so these tests check that each system learns at all; what the model's states add is checked by the unit
-tests of the losses and measured in docs/results.md.
+tests of the losses and measured in docs/results.md. SRL-4 in bf16 (where the CPU has it natively) learns the point
+mass too, with the same small networks (seeds 0-3 at 2,000 steps: -2.4, -1.8, -1.9, -1.9; at 1,500 some seeds fail),
+through the same bf16 code path as a Pendulum-v1 run at a sixteenth of its cost.
 """
 
 import numpy as np
@@ -42,19 +45,12 @@ class IdlePolicy(RandomPolicy):
         return np.zeros((len(obs), *self.action_space.shape), np.float32), state
 
 
-@pytest.mark.parametrize(
-    "precision",
-    [
-        "fp32",
-        pytest.param("bf16", marks=pytest.mark.skipif(not bf16_supported(th.device("cpu")), reason="no native bf16 here")),
-    ],
-)
 @pytest.mark.slow
-def test_srl4_beats_random_on_pendulum(precision):
+def test_srl4_beats_random_on_pendulum():
     threads = th.get_num_threads()
     th.set_num_threads(1)
     try:
-        model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=1000, seed=0, precision=precision)
+        model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=1000, seed=0)
         model.learn(5000)
         eval_env = make_vec_env("Pendulum-v1", n_envs=1, seed=100)
         srl_mean, _ = evaluate_policy(model, eval_env, n_eval_episodes=10, deterministic=True)
@@ -62,7 +58,7 @@ def test_srl4_beats_random_on_pendulum(precision):
         random_mean, _ = evaluate_policy(RandomPolicy(eval_env.action_space), eval_env, n_eval_episodes=10)
     finally:
         th.set_num_threads(threads)
-    print(f"SRL-4 ({precision}) {srl_mean:.0f}, random {random_mean:.0f}")
+    print(f"SRL-4 {srl_mean:.0f}, random {random_mean:.0f}")
     assert random_mean < -900
     assert srl_mean > THRESHOLD, f"SRL-4 mean return {srl_mean:.0f} <= {THRESHOLD} (random policy: {random_mean:.0f})"
 
@@ -74,6 +70,22 @@ SMALL_NETS = dict(net_arch=[32, 32], gru_hidden_size=32)
 @pytest.mark.parametrize(
     "name, make, steps",
     [
+        pytest.param(
+            "SRL-4 bf16",
+            lambda env: SRL(
+                "MlpSequencePolicy",
+                env,
+                seq_len=4,
+                policy_kwargs=SMALL_NETS,
+                dynamics_net_arch=(32, 32),
+                termination_model=False,
+                learning_starts=300,
+                seed=0,
+                precision="bf16",
+            ),
+            2000,
+            marks=pytest.mark.skipif(not bf16_supported(th.device("cpu")), reason="no native bf16 here"),
+        ),
         # The task never terminates: a termination model would add cost and test nothing the unit tests do not
         (
             "latent SRL-4",
@@ -98,7 +110,7 @@ SMALL_NETS = dict(net_arch=[32, 32], gru_hidden_size=32)
         ),
         ("GPM", lambda env: GPM("MlpPolicy", env, policy_kwargs=SMALL_NETS, learning_starts=300, seed=0), 1500),
     ],
-    ids=["latent SRL-4", "TempoRL", "GPM"],
+    ids=["SRL-4 bf16", "latent SRL-4", "TempoRL", "GPM"],
 )
 @pytest.mark.slow
 def test_the_other_systems_learn_the_point_mass(name, make, steps):
