@@ -67,40 +67,32 @@ def test_srl4_beats_random_on_pendulum():
 SMALL_NETS = dict(net_arch=[32, 32], gru_hidden_size=32)
 
 
+def small_srl4(policy, **kwargs):
+    """SRL-4 of ``policy`` on small networks, without a termination model: the point mass never terminates, so one
+    would add cost and test nothing the unit tests do not."""
+    return lambda env: SRL(
+        policy,
+        env,
+        seq_len=4,
+        policy_kwargs=SMALL_NETS,
+        dynamics_net_arch=(32, 32),
+        termination_model=False,
+        learning_starts=300,
+        seed=0,
+        **kwargs,
+    )
+
+
 @pytest.mark.parametrize(
     "name, make, steps",
     [
         pytest.param(
             "SRL-4 bf16",
-            lambda env: SRL(
-                "MlpSequencePolicy",
-                env,
-                seq_len=4,
-                policy_kwargs=SMALL_NETS,
-                dynamics_net_arch=(32, 32),
-                termination_model=False,
-                learning_starts=300,
-                seed=0,
-                precision="bf16",
-            ),
+            small_srl4("MlpSequencePolicy", precision="bf16"),
             2000,
             marks=pytest.mark.skipif(not bf16_supported(th.device("cpu")), reason="no native bf16 here"),
         ),
-        # The task never terminates: a termination model would add cost and test nothing the unit tests do not
-        (
-            "latent SRL-4",
-            lambda env: SRL(
-                "LatentMlpSequencePolicy",
-                env,
-                seq_len=4,
-                policy_kwargs=SMALL_NETS,
-                dynamics_net_arch=(32, 32),
-                termination_model=False,
-                learning_starts=300,
-                seed=0,
-            ),
-            2000,
-        ),
+        ("latent SRL-4", small_srl4("LatentMlpSequencePolicy"), 2000),
         (
             "TempoRL",
             lambda env: TempoRL(
@@ -113,7 +105,7 @@ SMALL_NETS = dict(net_arch=[32, 32], gru_hidden_size=32)
     ids=["SRL-4 bf16", "latent SRL-4", "TempoRL", "GPM"],
 )
 @pytest.mark.slow
-def test_the_other_systems_learn_the_point_mass(name, make, steps):
+def test_each_system_learns_the_point_mass(name, make, steps):
     threads = th.get_num_threads()
     th.set_num_threads(1)
     try:
