@@ -78,7 +78,9 @@ def plot(traces: dict[str, list[dict[str, Any]]], path: str) -> None:
         top.set_ylabel("position j in the sequence")
         fig.colorbar(image, ax=top, label="alpha_j (1: through the model)")
         ratio = np.log10(np.maximum(norm_ratio(trace).T, 1e-3))
-        image = middle.imshow(ratio, aspect="auto", origin="lower", vmin=-2, vmax=2, cmap="coolwarm", extent=extent)
+        ratio[-1] = np.nan  # no later state depends on the last action: left blank
+        limit = max(2.0, float(np.ceil(np.nanmax(np.abs(ratio), initial=0.0))))  # the colours span every ratio drawn
+        image = middle.imshow(ratio, aspect="auto", origin="lower", vmin=-limit, vmax=limit, cmap="coolwarm", extent=extent)
         middle.set_ylabel("position j in the sequence")
         fig.colorbar(image, ax=middle, label="log10 |state-path terms| / |own Q term|")
         for axis in (top, middle):
