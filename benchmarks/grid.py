@@ -234,7 +234,7 @@ def run_ray(
     train: Callable[..., list[str]], specs: list[Any], address: str | None, progress_factory: Callable[[int], GridProgress]
 ) -> int:
     """
-    Every run as one Ray task (one CPU, one torch thread): on a local Ray instance of this machine's cores (``address``
+    Every run as one Ray task (a CPU per torch thread of the run): on a local Ray instance of this machine's cores (``address``
     None), or on the cluster at ``address`` (``"auto"``: the one this node belongs to). Results come back to the driver,
     which writes them under each run's ``out`` as they finish. A node lost is retried by Ray (``max_retries``); a run's
     own exception is not retried.
@@ -261,7 +261,7 @@ def run_ray(
     from ray.util.queue import Queue
 
     queue = Queue(actor_options={"num_cpus": 0})  # an actor that holds no CPU a run could use
-    pending = {task.remote(train, spec, command, queue): spec for spec in specs}
+    pending = {task.options(num_cpus=spec.torch_threads).remote(train, spec, command, queue): spec for spec in specs}
 
     def stop() -> None:
         for ref in pending:

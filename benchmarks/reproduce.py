@@ -9,8 +9,8 @@ final model (the one ``learn()`` returns) and the checkpoint with the best retur
 checkpoint; benchmarks/checkpoints.py) under ``--checkpoint-dir``; the same command started again resumes each
 unfinished run from its last checkpoint, and its JSON says where (``resumed_at``). A run is trained by one process at
 a time: two invocations of one grid (two terminals, two machines sharing ``--out`` and ``--checkpoint-dir``) divide its
-runs between them, each skipping those the other holds. ``--jobs`` runs that many
-single-threaded runs side by side, with glibc told to keep freed memory (``MALLOC_TUNING``, docs/performance.md).
+runs between them, each skipping those the other holds. ``--jobs`` runs that many runs side by side, each with
+``--threads`` torch threads (default one), with glibc told to keep freed memory (``MALLOC_TUNING``, docs/performance.md).
 Each JSON records the resolved configuration of the model (``config``: every constructor argument with its value),
 the package version and the git commit of each sitting. SIGTERM is treated as Ctrl-C: the runs stop (to resume
 from their checkpoints) and the command exits with status 130.
@@ -118,6 +118,7 @@ class RunSpec:
     candidate: str | None = None
     checkpoint_every: int = 0
     checkpoint_dir: str | None = None
+    torch_threads: int = 1
 
     @property
     def planning_algo(self) -> str:
@@ -393,7 +394,7 @@ def _train_and_evaluate(spec: RunSpec, command: str | None, report: Any) -> list
         evaluate_own_replanning,
     )
 
-    th.set_num_threads(1)
+    th.set_num_threads(spec.torch_threads)
     run_dir = os.path.join(spec.out, "models", spec.name)
     os.makedirs(run_dir, exist_ok=True)
     venv = make_vec_env(spec.env_id, n_envs=1, seed=spec.seed)
@@ -610,6 +611,7 @@ def run(args: argparse.Namespace) -> None:
                         args.candidate if algo in SRL_POLICIES else None,
                         checkpoint_every,
                         args.checkpoint_dir,
+                        args.threads,
                     )
                 )
     todo = [spec for spec in specs if spec.finished() is None]
@@ -766,7 +768,13 @@ def main() -> None:
     p.add_argument(
         "--precision", choices=["fp32", "bf16"], default="fp32", help="SRL's and SAC's matrix products (docs/performance.md)"
     )
-    p.add_argument("--jobs", type=int, default=2, help="runs side by side, one torch thread each")
+    p.add_argument("--jobs", type=int, default=2, help="runs side by side")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads per run (a lone long run on an idle machine: one per core, docs/performance.md)",
+    )
     p.add_argument(
         "--srl-kwargs", type=json.loads, default={}, help="extra SRL arguments as JSON, e.g. '{\"policy_delay\": 2}'"
     )
@@ -793,6 +801,8 @@ def main() -> None:
     s.add_argument("--out", required=True)
     args = parser.parse_args()
     if args.command == "run":
+        if args.threads < 1:
+            parser.error(f"--threads {args.threads}: a run needs at least one torch thread")
         if args.candidate is not None:
             from candidates import CANDIDATES
 

@@ -109,6 +109,7 @@ class Spec:
     name: str
     out: str
     checkpoint_dir: str | None = None
+    torch_threads: int = 1
 
 def train(spec, command=None, report=None):
     path = os.path.join(spec.out, spec.name + ".json")

@@ -167,6 +167,18 @@ def test_a_run_reports_its_steps_and_evaluations_and_trains_on_without_its_queue
         assert reproduce.train_and_evaluate(spec, report=RecordingQueue(broken=True)) == [spec.path()]
 
 
+@pytest.mark.slow
+def test_a_run_trains_with_the_torch_threads_asked_for(tmp_path):
+    argv = [sys.executable, str(ROOT / "benchmarks" / "reproduce.py"), "run", "--out", str(tmp_path)]
+    argv += "--env Pendulum-v1 --algos sac --js 1 --seeds 0 --budget 300 --learning-starts 100 --eval-freq 150".split()
+    argv += "--eval-episodes 1 --fas-episodes 1 --jobs 1".split()
+    refused = subprocess.run([*argv, "--threads", "0"], capture_output=True, text=True, timeout=HANG_TIMEOUT)
+    assert refused.returncode == 2 and "--threads 0: a run needs at least one torch thread" in refused.stderr
+    run = subprocess.run([*argv, "--threads", "2"], capture_output=True, text=True, timeout=HANG_TIMEOUT)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert json.loads((tmp_path / "sac-1-s0.json").read_text())["torch_threads"] == 2
+
+
 def test_records_keep_the_resolved_configuration():
     srl = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, **SMALL)  # two action dimensions
     config = reproduce.resolved_config(srl)
