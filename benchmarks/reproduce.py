@@ -773,7 +773,7 @@ def main() -> None:
         "--threads",
         type=int,
         default=1,
-        help="torch threads per run (a lone long run on an idle machine: one per core, docs/performance.md)",
+        help="torch threads per run; --jobs x --threads at most the cores (a lone run: one per core, docs/performance.md)",
     )
     p.add_argument(
         "--srl-kwargs", type=json.loads, default={}, help="extra SRL arguments as JSON, e.g. '{\"policy_delay\": 2}'"
