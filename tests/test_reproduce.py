@@ -174,9 +174,11 @@ def test_a_run_trains_with_the_torch_threads_asked_for(tmp_path):
     argv += "--eval-episodes 1 --fas-episodes 1 --jobs 1".split()
     refused = subprocess.run([*argv, "--threads", "0"], capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert refused.returncode == 2 and "--threads 0: a run needs at least one torch thread" in refused.stderr
-    run = subprocess.run([*argv, "--threads", "2"], capture_output=True, text=True, timeout=HANG_TIMEOUT)
+    # One more than the cores: neither the old fixed setting (1) nor torch's default (the cores)
+    threads = (os.cpu_count() or 1) + 1
+    run = subprocess.run([*argv, "--threads", str(threads)], capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert run.returncode == 0, run.stderr[-3000:]
-    assert json.loads((tmp_path / "sac-1-s0.json").read_text())["torch_threads"] == 2
+    assert json.loads((tmp_path / "sac-1-s0.json").read_text())["torch_threads"] == threads
 
 
 def test_records_keep_the_resolved_configuration():
