@@ -78,6 +78,8 @@ class GridProgress:
         if message.get("resumed"):
             # Steps trained in an earlier sitting: done, but not by this grid, so not in its rate
             self.bar.initial += max(0, min(step, self.budgets[name]) - self.steps[name])
+            # The bar takes those steps before it is drawn again: drawn between, it would show a negative rate
+            self._advance(name, step)
             self.say(f"{name}: resumed at {step:,} of {self.budgets[name]:,} steps")
         evaluation = message.get("evaluation")
         if evaluation is not None:

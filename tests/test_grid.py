@@ -38,6 +38,9 @@ def test_ray_without_the_extra_names_the_install_command(tmp_path):
 def test_the_bar_counts_primitive_steps_and_the_log_tells_each_evaluation(tmp_path):
     progress = grid.GridProgress({"a": 1000, "b": 1000, "c": 500}, 2, str(tmp_path / "progress.log"), "test")
     bar = progress.bar
+    # Whenever the bar is drawn, its steps since the start are this grid's own: never a negative rate
+    drawn, say = [], progress.say
+    progress.say = lambda message: (drawn.append(bar.n - bar.initial), say(message))
     runs = queue.Queue()
     runs.put(grid.progress_message("a", 400, resumed=True))
     runs.put(grid.progress_message("b", 300, evaluation={"return at J=4": -130.4, "at ASL 1": -121.6}))
@@ -45,7 +48,7 @@ def test_the_bar_counts_primitive_steps_and_the_log_tells_each_evaluation(tmp_pa
     progress.drain(runs)
     assert runs.empty() and (bar.n, bar.total) == (700, 2500)
     # Steps from an earlier sitting are done, but not this grid's work: they stay out of its rate and ETA
-    assert bar.initial == 400
+    assert bar.initial == 400 and min(drawn) >= 0
     progress.finished("a", [str(tmp_path / "a.json")])
     progress.report(grid.progress_message("a", 900))  # told after its end: the bar never goes back
     assert bar.n == 1300
