@@ -524,6 +524,15 @@ def test_a_missing_physics_engine_names_the_install_command(monkeypatch):
         SRL("MlpSequencePolicy", "LunarLanderContinuous-v3")
 
 
+def test_gymnasiums_vector_env_is_refused_with_sb3s_vec_env_as_the_fix():
+    import gymnasium
+
+    envs = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make("Pendulum-v1")] * 2)
+    with pytest.raises(TypeError, match=r"not Gymnasium's vector env \(SyncVectorEnv\).*make_vec_env\(env_id, n_envs=N\)"):
+        SRL("MlpSequencePolicy", envs)
+    envs.close()
+
+
 def test_a_run_that_never_reaches_learning_starts_says_it_is_untrained():
     model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, learning_starts=50, **TINY)
     with pytest.warns(UserWarning, match=r"learn\(\) ended at 20 steps, before learning_starts=50: no gradient step"):

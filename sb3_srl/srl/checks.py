@@ -103,7 +103,15 @@ def make_env_or_explain(env: GymEnv | str, verbose: int = 0) -> GymEnv:
     :return: SB3's ``maybe_make_env(env)``
     :raises ImportError: where the env's physics engine is not installed, with the command that installs it
     :raises ValueError: for an env id Gymnasium does not know
+    :raises TypeError: for Gymnasium's own vector env, which SB3 does not take
     """
+    if isinstance(env, gym.vector.VectorEnv):
+        # Its batched spaces would otherwise fail the space checks with advice that does not apply
+        raise TypeError(
+            f"SRL, like SB3, takes SB3's VecEnv, not Gymnasium's vector env ({type(env).__name__}). Make the envs with "
+            "stable_baselines3.common.env_util.make_vec_env(env_id, n_envs=N), or wrap the env functions in DummyVecEnv "
+            "or SubprocVecEnv."
+        )
     try:
         return maybe_make_env(env, verbose)
     except gym.error.DependencyNotInstalled as error:
