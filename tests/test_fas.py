@@ -8,12 +8,13 @@ import pickle
 import shutil
 import warnings
 
+import gymnasium
 import numpy as np
 import pytest
 from stable_baselines3 import SAC
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import VecNormalize
+from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
 from sb3_srl import DEFAULT_ASLS, SRL, FASEvalCallback, evaluate_fas, fas
 from sb3_srl.fas import __main__ as fas_cli
@@ -147,6 +148,14 @@ def test_evaluate_fas_bad_input(srl_model):
         evaluate_fas(srl_model, "Pendulum-v1", n_eval_episodes=0)
     with pytest.raises(ValueError, match="`n_envs` must be an integer >= 1, got 0"):
         evaluate_fas(srl_model, "Pendulum-v1", n_envs=0)
+    with pytest.raises(TypeError, match=r"needs a plain DummyVecEnv or SubprocVecEnv, got VecFrameStack"):
+        evaluate_fas(srl_model, VecFrameStack(make_vec_env("Pendulum-v1"), 1), asls=(1, 2))
+    with pytest.raises(TypeError, match=r"takes an env id, a gymnasium Env, an env factory .*got int"):
+        evaluate_fas(srl_model, 42, asls=(1, 2))
+    envs = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make("Pendulum-v1")])
+    with pytest.raises(TypeError, match=r"FAS evaluation, like SB3, .*not Gymnasium's vector env .*make_vec_env"):
+        evaluate_fas(srl_model, envs, asls=(1, 2))
+    envs.close()
 
 
 class RecordingPolicy:

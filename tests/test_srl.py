@@ -528,7 +528,8 @@ def test_gymnasiums_vector_env_is_refused_with_sb3s_vec_env_as_the_fix():
     import gymnasium
 
     envs = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make("Pendulum-v1")] * 2)
-    with pytest.raises(TypeError, match=r"not Gymnasium's vector env \(SyncVectorEnv\).*make_vec_env\(env_id, n_envs=N\)"):
+    message = r"SRL, like SB3, takes SB3's VecEnv, not Gymnasium's vector env \(SyncVectorEnv\).*make_vec_env\(env_id"
+    with pytest.raises(TypeError, match=message):
         SRL("MlpSequencePolicy", envs)
     envs.close()
 

@@ -9,6 +9,7 @@ import signal
 import threading
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 
@@ -41,6 +42,20 @@ def check_finite_input(name: str, value: Any) -> None:
         raise ValueError(
             f"`{name}` holds NaN or inf values: {np.array2string(array, threshold=20)}. "
             "Check the env or the observation pipeline."
+        )
+
+
+def check_not_gymnasium_vector_env(env: Any, user: str) -> None:
+    """
+    :param env: The env a user passed
+    :param user: Who takes it, for the error message (``"SRL"``, ``"FAS evaluation"``)
+    :raises TypeError: for Gymnasium's own vector env, which SB3 does not take, with how to make SB3's VecEnv instead
+    """
+    if isinstance(env, gym.vector.VectorEnv):
+        raise TypeError(
+            f"{user}, like SB3, takes SB3's VecEnv, not Gymnasium's vector env ({type(env).__name__}). Make the envs "
+            "with stable_baselines3.common.env_util.make_vec_env(env_id, n_envs=N), or wrap the env functions in "
+            "DummyVecEnv or SubprocVecEnv."
         )
 
 

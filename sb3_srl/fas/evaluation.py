@@ -11,7 +11,7 @@ from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
 from sb3_srl.common.type_aliases import SequencePredictor
-from sb3_srl.common.utils import check_positive_int, load_vec_normalize
+from sb3_srl.common.utils import check_not_gymnasium_vector_env, check_positive_int, load_vec_normalize
 from sb3_srl.fas.score import DEFAULT_ASLS, FASResult, check_asls, fas, fas_constants
 from sb3_srl.fas.sequence_wrapper import SequenceVecWrapper, StepSampler
 
@@ -42,6 +42,12 @@ def make_eval_env(
         return env, False
     if isinstance(env, gym.Env):
         return DummyVecEnv([lambda: env]), True
+    check_not_gymnasium_vector_env(env, "FAS evaluation")
+    if not (isinstance(env, str) or callable(env)):
+        raise TypeError(
+            f"FAS evaluation takes an env id, a gymnasium Env, an env factory or a DummyVecEnv / SubprocVecEnv, "
+            f"got {type(env).__name__}."
+        )
     return make_vec_env(env, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs), True  # type: ignore[arg-type]
 
 

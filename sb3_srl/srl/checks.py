@@ -18,7 +18,7 @@ from stable_baselines3.common.save_util import json_to_data, open_path
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_srl.common.precision import PRECISIONS
-from sb3_srl.common.utils import is_positive_int
+from sb3_srl.common.utils import check_not_gymnasium_vector_env, is_positive_int
 from sb3_srl.srl.buffers import SequenceReplayBuffer
 from sb3_srl.srl.policies import SequencePolicy
 
@@ -105,13 +105,8 @@ def make_env_or_explain(env: GymEnv | str, verbose: int = 0) -> GymEnv:
     :raises ValueError: for an env id Gymnasium does not know
     :raises TypeError: for Gymnasium's own vector env, which SB3 does not take
     """
-    if isinstance(env, gym.vector.VectorEnv):
-        # Its batched spaces would otherwise fail the space checks with advice that does not apply
-        raise TypeError(
-            f"SRL, like SB3, takes SB3's VecEnv, not Gymnasium's vector env ({type(env).__name__}). Make the envs with "
-            "stable_baselines3.common.env_util.make_vec_env(env_id, n_envs=N), or wrap the env functions in DummyVecEnv "
-            "or SubprocVecEnv."
-        )
+    # Its batched spaces would otherwise fail the space checks with advice that does not apply
+    check_not_gymnasium_vector_env(env, "SRL")
     try:
         return maybe_make_env(env, verbose)
     except gym.error.DependencyNotInstalled as error:
