@@ -45,7 +45,7 @@ def make_eval_env(
     check_not_gymnasium_vector_env(env, "FAS evaluation")
     if not (isinstance(env, str) or callable(env)):
         raise TypeError(
-            f"FAS evaluation takes an env id, a gymnasium Env, an env factory or a DummyVecEnv / SubprocVecEnv, "
+            "FAS evaluation takes an env id, a gymnasium Env, an env factory or a DummyVecEnv / SubprocVecEnv, "
             f"got {type(env).__name__}."
         )
     return make_vec_env(env, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs), True  # type: ignore[arg-type]
