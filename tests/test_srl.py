@@ -1,8 +1,10 @@
 """The SRL algorithm: shapes, decision cadence, save/load, determinism, logging, and bad input to each."""
 
+import copy
 import io
 import os
 import pathlib
+import pickle
 import subprocess
 import sys
 import warnings
@@ -14,6 +16,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
@@ -140,6 +143,19 @@ def test_save_load_round_trip(tmp_path):
     loaded.learn(40, reset_num_timesteps=False)
     assert loaded.num_timesteps == 190
     assert any(not th.equal(a, b) for a, b in zip(before, loaded.dynamics.parameters())), "training did not continue"
+
+
+def test_a_trained_model_can_be_copied_and_pickled():
+    """As SAC can: learn() keeps no reference to its callbacks, which hold learn()'s globals (modules, not picklable)."""
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=50, batch_size=16, seed=0, **TINY)
+    model.learn(80, callback=CheckpointCallback(1000, "unused"), progress_bar=False)
+    obs = model.get_env().reset()
+    copied = copy.deepcopy(model)
+    np.testing.assert_array_equal(copied.predict_sequence(obs, 6), model.predict_sequence(obs, 6))
+    unpickled = pickle.loads(pickle.dumps(model))
+    np.testing.assert_array_equal(unpickled.predict_sequence(obs, 6), model.predict_sequence(obs, 6))
+    copied.learn(20, reset_num_timesteps=False)
+    assert copied.num_timesteps == 100 and model.num_timesteps == 80
 
 
 def test_load_on_cpu_from_other_device(tmp_path):

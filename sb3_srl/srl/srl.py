@@ -549,15 +549,19 @@ class SRL(SAC):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfSRL:
-        with close_progress_bars(lambda: getattr(self, "_learn_callback", None)):
-            super().learn(
-                total_timesteps=total_timesteps,
-                callback=callback,
-                log_interval=log_interval,
-                tb_log_name=tb_log_name,
-                reset_num_timesteps=reset_num_timesteps,
-                progress_bar=progress_bar,
-            )
+        try:
+            with close_progress_bars(lambda: getattr(self, "_learn_callback", None)):
+                super().learn(
+                    total_timesteps=total_timesteps,
+                    callback=callback,
+                    log_interval=log_interval,
+                    tb_log_name=tb_log_name,
+                    reset_num_timesteps=reset_num_timesteps,
+                    progress_bar=progress_bar,
+                )
+        finally:
+            # SB3's callbacks keep learn()'s globals (modules): held on, they would make the model impossible to copy
+            self._learn_callback = None
         if self._n_updates == 0:
             warnings.warn(
                 f"learn() ended at {self.num_timesteps} steps, before learning_starts={self.learning_starts}: no "
