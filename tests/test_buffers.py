@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3 import SAC
+from stable_baselines3.common.save_util import save_to_pkl
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_srl import SRL, SequenceReplayBuffer
@@ -135,6 +136,21 @@ def test_a_buffer_of_other_spaces_is_refused_and_the_current_one_kept(tmp_path):
     assert model.replay_buffer is current
     model.learn(10, reset_num_timesteps=False)  # and training goes on with it
     assert current.size() == 20
+
+
+def test_a_memory_efficient_buffer_is_refused_and_the_current_one_kept(tmp_path):
+    """Saved by a version that allowed it: its episode-ending transitions hold the reset observation as next one."""
+    env = CadenceEnv()
+    old = SequenceReplayBuffer(
+        64, env.observation_space, env.action_space, optimize_memory_usage=True, handle_timeout_termination=False
+    )
+    save_to_pkl(tmp_path / "efficient.pkl", old)
+    model = SRL("MlpSequencePolicy", env, seq_len=3, learning_starts=5, **TINY, batch_size=8)
+    model.learn(10)
+    current = model.replay_buffer
+    with pytest.raises(ValueError, match=r"optimize_memory_usage=True, which SRL no longer supports.*current buffer is kept"):
+        model.load_replay_buffer(tmp_path / "efficient.pkl")
+    assert model.replay_buffer is current and current.size() == 10
 
 
 @pytest.mark.filterwarnings("ignore:learn\\(\\) ended")

@@ -363,6 +363,13 @@ def test_unsupported_options():
         SRL("MlpSequencePolicy", CadenceEnv(), n_steps=3)
     with pytest.raises(TypeError, match="SequenceReplayBuffer"):
         SRL("MlpSequencePolicy", CadenceEnv(), replay_buffer_class=ReplayBuffer)
+    with pytest.raises(ValueError, match=r"optimize_memory_usage=True.*overwritten by the reset observation"):
+        SRL(
+            "MlpSequencePolicy",
+            CadenceEnv(),
+            optimize_memory_usage=True,
+            replay_buffer_kwargs=dict(handle_timeout_termination=False),
+        )
     with pytest.raises(ValueError, match="tau"):
         SRL("MlpSequencePolicy", CadenceEnv(), dynamics_tau=0.0)
     with pytest.raises(ValueError, match="gru_hidden_size"):
@@ -458,6 +465,18 @@ def test_load_overrides_are_checked_and_a_new_seq_len_is_announced():
         buffer.seek(0)
         with pytest.raises(ValueError, match=f"`{name}` must be"):
             SRL.load(buffer, custom_objects={name: value})
+
+
+def test_a_model_saved_with_the_memory_efficient_buffer_loads_with_the_standard_one(tmp_path):
+    """Versions before SRL refused it saved the flag: the weights load, the buffer SB3 builds for them is the standard."""
+    model = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, **TINY)
+    model.optimize_memory_usage = True  # as such a version saved it
+    model.save(tmp_path / "efficient.zip")
+    with pytest.warns(UserWarning, match="saved with optimize_memory_usage=True.*standard replay buffer"):
+        loaded = SRL.load(tmp_path / "efficient.zip", env=CadenceEnv())
+    assert not loaded.optimize_memory_usage and not loaded.replay_buffer.optimize_memory_usage
+    with pytest.raises(ValueError, match="does not support `optimize_memory_usage=True`"):
+        SRL.load(tmp_path / "efficient.zip", optimize_memory_usage=True)
 
 
 def test_loading_a_model_of_another_algorithm_says_what_it_is(tmp_path):

@@ -26,6 +26,14 @@ from sb3_srl.srl.policies import SequencePolicy
 MAX_SEQ_LEN = 1024
 
 
+#: Why SRL refuses SB3's memory-efficient replay buffer
+MEMORY_EFFICIENT_BUFFER = (
+    "SB3's memory-efficient buffer keeps one array of observations, so the next observation of a transition that "
+    "ends an episode is overwritten by the reset observation, and SRL's dynamics and termination models would learn "
+    "a step into the reset state."
+)
+
+
 def _is_bool(value: Any) -> bool:
     return isinstance(value, (bool, np.bool_))
 
@@ -73,18 +81,24 @@ def policy_from_name(aliases: dict[str, type[BasePolicy]], policy_name: str) -> 
     return aliases[policy_name]
 
 
-def check_sac_args(use_sde: bool, n_steps: int, replay_buffer_class: type | None) -> None:
+def check_sac_args(use_sde: bool, n_steps: int, replay_buffer_class: type | None, optimize_memory_usage: bool = False) -> None:
     """
     :param use_sde: SAC's gSDE flag
     :param n_steps: SAC's n-step returns
     :param replay_buffer_class: The replay buffer class asked for, or None
-    :raises ValueError: for gSDE or n_steps > 1, which SRL does not support
+    :param optimize_memory_usage: SAC's memory-efficient replay buffer flag
+    :raises ValueError: for gSDE, n_steps > 1 or the memory-efficient buffer, which SRL does not support
     :raises TypeError: for a replay buffer that does not store previous actions
     """
     if use_sde:
         raise ValueError("SRL does not support gSDE (`use_sde=True`): its exploration noise is sampled per action.")
     if n_steps != 1:
         raise ValueError(f"SRL supports only `n_steps=1` (got {n_steps}): the critic learns from single transitions.")
+    if optimize_memory_usage:
+        raise ValueError(
+            f"SRL does not support `optimize_memory_usage=True`: {MEMORY_EFFICIENT_BUFFER} To use less memory, give a "
+            "smaller `buffer_size`."
+        )
     if replay_buffer_class is not None and not issubclass(replay_buffer_class, SequenceReplayBuffer):
         raise TypeError(
             f"SRL needs a replay buffer that stores previous actions; `replay_buffer_class` must be "
@@ -185,13 +199,19 @@ def check_replay_buffer(loaded: Any, current: Any, path: Any) -> None:
     :param current: The model's buffer, which it replaces
     :param path: Where it was read from, for the messages
     :raises TypeError: for a buffer that does not store previous actions (SAC's)
-    :raises ValueError: for a buffer of other observation or action shapes, or of another number of envs
+    :raises ValueError: for a memory-efficient buffer (``optimize_memory_usage``), or one of other observation or
+        action shapes, or of another number of envs
     """
     if not isinstance(loaded, SequenceReplayBuffer):
         raise TypeError(
             f"{path} holds a {type(loaded).__name__}, not a SequenceReplayBuffer: SRL's actor needs the previous "
             "action of every transition, which other buffers do not store. The current buffer is kept; collect new "
             "data with SRL (or load a buffer saved by an SRL model)."
+        )
+    if loaded.optimize_memory_usage:
+        raise ValueError(
+            f"{path} was saved with optimize_memory_usage=True, which SRL no longer supports: {MEMORY_EFFICIENT_BUFFER} "
+            "Its transitions that end an episode are already overwritten. The current buffer is kept; collect new data."
         )
     if (loaded.obs_shape, loaded.action_dim, loaded.n_envs) != (current.obs_shape, current.action_dim, current.n_envs):
         raise ValueError(
@@ -203,7 +223,7 @@ def check_replay_buffer(loaded: Any, current: Any, path: Any) -> None:
 
 def check_load(
     path: str | pathlib.Path | io.BufferedIOBase, custom_objects: dict[str, Any] | None, kwargs: dict[str, Any]
-) -> None:
+) -> dict[str, Any]:
     """
     What :meth:`SRL.load` checks before SB3 loads the file: the file is an SRL model, and the overrides (``kwargs``
     and ``custom_objects``) are valid SRL arguments; it reads the attributes and the members' names, not the weights.
@@ -211,11 +231,13 @@ def check_load(
     :param path: The saved model (``.zip`` added where missing, as SB3 does), or a file-like, left at its start
     :param custom_objects: Replacements for saved attributes, as for SB3's ``load``
     :param kwargs: The load-time overrides
+    :return: The saved attributes (SB3's ``data``)
     :raises ValueError: for a bad override, a file that is not a zip, a model of another algorithm, one whose dynamics
         model is missing, or an override that switches the termination model; each message says what to do
     """
     overrides = {**(custom_objects or {}), **kwargs}
     check_srl_args(**overrides)
+    check_sac_args(False, 1, None, bool(overrides.get("optimize_memory_usage", False)))
     file = open_path(path, "r", suffix="zip")
     try:
         with zipfile.ZipFile(file) as archive:
@@ -255,3 +277,4 @@ def check_load(
             "keep the saved one.",
             stacklevel=3,
         )
+    return data

@@ -23,6 +23,7 @@ from sb3_srl.common.progress import close_progress_bars
 from sb3_srl.common.utils import check_finite_input
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
 from sb3_srl.srl.checks import (
+    MEMORY_EFFICIENT_BUFFER,
     check_finite_transition,
     check_load,
     check_replay_buffer,
@@ -75,7 +76,8 @@ class SRL(SAC):
     :param replay_buffer_class: Replay buffer class to use: :class:`~sb3_srl.srl.buffers.SequenceReplayBuffer`
         (the default) or a subclass of it, since the actor needs the previous actions.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
-    :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
+    :param optimize_memory_usage: Only False is supported: SB3's memory-efficient buffer overwrites the next
+        observation of every transition that ends an episode, which the dynamics and termination models learn from
     :param n_steps: Only 1 is supported (the critic is trained on single primitive transitions)
     :param ent_coef: Entropy regularization coefficient; ``'auto'`` to learn it (``'auto_0.1'`` for 0.1 as initial value)
     :param target_update_interval: update the target critics every ``target_update_interval`` gradient steps.
@@ -181,7 +183,7 @@ class SRL(SAC):
         )
         # A copy: SB3 writes into the policy's keyword arguments, which must not reach a dict the caller shares
         policy_kwargs = dict(policy_kwargs or {})
-        check_sac_args(use_sde, n_steps, replay_buffer_class)
+        check_sac_args(use_sde, n_steps, replay_buffer_class, optimize_memory_usage)
         if env is not None:
             # SB3's base class would only assert on the action space: check every space here, with the fix
             env = make_env_or_explain(env, verbose)
@@ -600,7 +602,15 @@ class SRL(SAC):
         :param kwargs: extra arguments to change the model when loading
         :return: new model instance with loaded parameters
         """
-        check_load(path, custom_objects, kwargs)
+        saved = check_load(path, custom_objects, kwargs)
+        if saved.get("optimize_memory_usage") and "optimize_memory_usage" not in kwargs:
+            # Saved before SRL refused it: the weights are sound, the buffer it would train on from here is not
+            warnings.warn(
+                f"{path} was saved with optimize_memory_usage=True, which SRL no longer supports ({MEMORY_EFFICIENT_BUFFER}) "
+                "It loads with SB3's standard replay buffer.",
+                stacklevel=2,
+            )
+            kwargs["optimize_memory_usage"] = False
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         # Saved by the versions that had C++ training kernels: it never changed the maths
         model.__dict__.pop("training_kernels", None)
