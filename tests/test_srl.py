@@ -145,10 +145,10 @@ def test_save_load_round_trip(tmp_path):
     assert any(not th.equal(a, b) for a, b in zip(before, loaded.dynamics.parameters())), "training did not continue"
 
 
-def test_a_trained_model_can_be_copied_and_pickled():
+def test_a_trained_model_can_be_copied_and_pickled(tmp_path):
     """As SAC can: learn() keeps no reference to its callbacks, which hold learn()'s globals (modules, not picklable)."""
     model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=50, batch_size=16, seed=0, **TINY)
-    model.learn(80, callback=CheckpointCallback(1000, "unused"), progress_bar=False)
+    model.learn(80, callback=CheckpointCallback(1000, str(tmp_path)))
     obs = model.get_env().reset()
     copied = copy.deepcopy(model)
     np.testing.assert_array_equal(copied.predict_sequence(obs, 6), model.predict_sequence(obs, 6))
@@ -477,6 +477,14 @@ def test_a_model_saved_with_the_memory_efficient_buffer_loads_with_the_standard_
     assert not loaded.optimize_memory_usage and not loaded.replay_buffer.optimize_memory_usage
     with pytest.raises(ValueError, match="does not support `optimize_memory_usage=True`"):
         SRL.load(tmp_path / "efficient.zip", optimize_memory_usage=True)
+    # the other SAC options SRL refuses at construction are refused as load overrides too
+    for override, error, match in [
+        (dict(n_steps=3), ValueError, "n_steps=1"),
+        (dict(use_sde=True), ValueError, "gSDE"),
+        (dict(replay_buffer_class=ReplayBuffer), TypeError, "SequenceReplayBuffer"),
+    ]:
+        with pytest.raises(error, match=match):
+            SRL.load(tmp_path / "efficient.zip", **override)
 
 
 def test_loading_a_model_of_another_algorithm_says_what_it_is(tmp_path):

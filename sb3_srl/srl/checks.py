@@ -231,13 +231,20 @@ def check_load(
     :param path: The saved model (``.zip`` added where missing, as SB3 does), or a file-like, left at its start
     :param custom_objects: Replacements for saved attributes, as for SB3's ``load``
     :param kwargs: The load-time overrides
-    :return: The saved attributes (SB3's ``data``)
+    :return: Overrides for SB3's ``load`` to apply too: ``optimize_memory_usage=False`` (with a warning) for a model
+        saved with it before SRL refused it, whose weights are sound but whose buffer would not be
     :raises ValueError: for a bad override, a file that is not a zip, a model of another algorithm, one whose dynamics
         model is missing, or an override that switches the termination model; each message says what to do
+    :raises TypeError: for a ``replay_buffer_class`` override that does not store previous actions
     """
     overrides = {**(custom_objects or {}), **kwargs}
     check_srl_args(**overrides)
-    check_sac_args(False, 1, None, bool(overrides.get("optimize_memory_usage", False)))
+    check_sac_args(
+        use_sde=bool(overrides.get("use_sde", False)),
+        n_steps=overrides.get("n_steps", 1),
+        replay_buffer_class=overrides.get("replay_buffer_class"),
+        optimize_memory_usage=bool(overrides.get("optimize_memory_usage", False)),
+    )
     file = open_path(path, "r", suffix="zip")
     try:
         with zipfile.ZipFile(file) as archive:
@@ -277,4 +284,11 @@ def check_load(
             "keep the saved one.",
             stacklevel=3,
         )
-    return data
+    if data.get("optimize_memory_usage") and "optimize_memory_usage" not in overrides:
+        warnings.warn(
+            f"{path} was saved with optimize_memory_usage=True, which SRL no longer supports ({MEMORY_EFFICIENT_BUFFER}) "
+            "It loads with SB3's standard replay buffer.",
+            stacklevel=3,
+        )
+        return {"optimize_memory_usage": False}
+    return {}

@@ -23,7 +23,6 @@ from sb3_srl.common.progress import close_progress_bars
 from sb3_srl.common.utils import check_finite_input
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
 from sb3_srl.srl.checks import (
-    MEMORY_EFFICIENT_BUFFER,
     check_finite_transition,
     check_load,
     check_replay_buffer,
@@ -602,15 +601,7 @@ class SRL(SAC):
         :param kwargs: extra arguments to change the model when loading
         :return: new model instance with loaded parameters
         """
-        saved = check_load(path, custom_objects, kwargs)
-        if saved.get("optimize_memory_usage") and "optimize_memory_usage" not in kwargs:
-            # Saved before SRL refused it: the weights are sound, the buffer it would train on from here is not
-            warnings.warn(
-                f"{path} was saved with optimize_memory_usage=True, which SRL no longer supports ({MEMORY_EFFICIENT_BUFFER}) "
-                "It loads with SB3's standard replay buffer.",
-                stacklevel=2,
-            )
-            kwargs["optimize_memory_usage"] = False
+        kwargs.update(check_load(path, custom_objects, kwargs))
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         # Saved by the versions that had C++ training kernels: it never changed the maths
         model.__dict__.pop("training_kernels", None)
