@@ -129,6 +129,7 @@ class SRL(SAC):
     actor: SequenceActor  # type: ignore[assignment]
     replay_buffer: SequenceReplayBuffer  # type: ignore[assignment]
     dynamics_trainer: DynamicsModelTrainer
+    _learn_callback: BaseCallback | None
 
     def __init__(
         self,
@@ -572,8 +573,9 @@ class SRL(SAC):
         return self
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
-        self._learn_callback = super()._init_callback(callback, progress_bar)
-        return self._learn_callback
+        learn_callback = super()._init_callback(callback, progress_bar)
+        self._learn_callback = learn_callback
+        return learn_callback
 
     @classmethod
     def load(  # type: ignore[override]
