@@ -370,6 +370,11 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
             f"is an SRL model (its policy is SequencePolicy): use srl:{path}",
         ),
         ([f"chunked:{tmp_path / 'sac.zip'}", "--env", "Pendulum-v1"], "so it is a plain SAC model: evaluate it as sac:"),
+        (
+            [f"gpm:{tmp_path / 'sac.zip'}", "--env", "Pendulum-v1"],
+            f"sac and temporl models have SACPolicy: try sac:{tmp_path / 'sac.zip'} or temporl:",
+        ),
+        ([f"sca:{path}", "--env", "Pendulum-v1"], "('sca' is not an algorithm either: use one of a2c,"),
         ([str(path), "--env", "Pendulum-v1", "--max-reward", "nan"], "`max_reward` must be a finite number"),
         ([str(path), "--env", "Pendulum-v1", "--offset", "inf"], "`offset` must be a finite number"),
         ([str(path), "--env", "Pendulum-v1", "--vecnormalize", "a.pkl", "b.pkl"], "Got 2 --vecnormalize files for 1 models"),

@@ -127,7 +127,8 @@ def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
         if os.path.isdir(path):
             path, vec_normalize = latest_zoo_model(path, WRAPPED.get(algo, algo), args.env, args.which)
         elif not os.path.isfile(path):
-            raise FileNotFoundError(f"Model file {path!r} does not exist.")
+            not_an_algo = f" ({head!r} is not an algorithm either: use one of {', '.join(sorted(known))})" if sep else ""
+            raise FileNotFoundError(f"Model file {path!r} does not exist{not_an_algo}.")
         if args.vecnormalize and args.vecnormalize[i] != "-":
             vec_normalize = args.vecnormalize[i]
         label = args.labels[i] if args.labels else f"{algo}:{os.path.splitext(os.path.basename(path))[0]}"
@@ -181,8 +182,14 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> tuple[Any, VecNorma
     try:
         model = cls.load(spec.path, device=device)
     except Exception as error:
+        classes = algorithm_classes()
+        others = sorted(name for name, other in classes.items() if other is not cls and saved_policy in policy_names(other))
+        tries = " or ".join(f"{other}:{spec.path}" for other in others)
+        too = " too" if saved_policy in policy_names(cls) else ""
+        hint = f" {' and '.join(others)} models have {saved_policy}{too}: try {tries}."
         raise ValueError(
-            f"Could not load {spec.path} as a {spec.algo} model (its policy is {saved_policy or 'unknown'}): {error}"
+            f"Could not load {spec.path} as a {spec.algo} model (its policy is {saved_policy or 'unknown'}): {error}."
+            + (hint if others else "")
         ) from error
     vec_normalize = None if spec.vec_normalize is None else observation_normalizer(model, None, spec.vec_normalize)
     if spec.algo == "planning":
@@ -206,6 +213,11 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> tuple[Any, VecNorma
             )
         return ChunkedPolicy(model, action_space), vec_normalize
     return model, vec_normalize
+
+
+def policy_names(cls: type[BaseAlgorithm]) -> set[str]:
+    """:return: The class names of the policies an algorithm names in its ``policy_aliases``"""
+    return {policy.__name__ for policy in cls.policy_aliases.values()}
 
 
 def saved_policy_name(path: str) -> str | None:
@@ -298,11 +310,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "models",
         nargs="+",
-        help="saved models: [ALGO:]PATH, PATH a .zip file or an RL Zoo log folder; ALGO one of srl, sac, td3, tqc, crossq, "
-        "ppo, ... or planning (online planning with an SRL model's dynamics model) or chunked (a chunked-SAC zip)",
+        help="saved models: [ALGO:]PATH, PATH a .zip file or an RL Zoo log folder; ALGO one of srl, temporl (each action "
+        "held k steps at ASL k), gpm, sac, td3, tqc, crossq, ppo, ... or planning (online planning with an SRL model's "
+        "dynamics model) or chunked (a chunked-SAC zip)",
     )
     parser.add_argument("--env", required=True, help="Gymnasium env id to evaluate on (also selects the FAS constants)")
-    parser.add_argument("--algo", default="srl", help="algorithm of models given without ALGO: (default: srl)")
+    parser.add_argument("--algo", default="srl", help="algorithm of the models given without ALGO (default: srl)")
     parser.add_argument("--labels", nargs="+", default=None, help="one label per model for the table and plot")
     parser.add_argument(
         "--vecnormalize",
