@@ -125,6 +125,7 @@ def test_bad_input(model, tmp_path, capsys):
     for argv, message in [
         ([str(tmp_path / "sac.zip")], "is not an SRL model"),
         ([str(tmp_path / "junk.zip")], "is not a saved model"),
+        ([f"srl:{tmp_path / 'sac.zip'}"], f"does not exist (give the path alone: {tmp_path / 'sac.zip'})"),
         ([str(tmp_path / "sac.zip"), "--n-actions", "0"], "`n_actions` must be an integer >= 1"),
     ]:
         assert export_main([*argv, "--out", str(tmp_path / "x.onnx")]) == 2

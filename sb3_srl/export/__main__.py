@@ -44,6 +44,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         # The output and K first: nothing is loaded or traced for a command that cannot succeed
         check_export_args(args.out, args.n_actions, fmt, seq_len=1)
+        if not os.path.exists(args.model):
+            # "srl:PATH" is the FAS CLI's syntax; this CLI exports SRL models only and takes the path alone
+            rest = args.model.partition(":")[2]
+            hint = f" (give the path alone: {rest})" if os.path.isfile(rest) else ""
+            raise FileNotFoundError(f"Model file {args.model!r} does not exist{hint}.")
         if not os.path.isfile(args.model) or not zipfile.is_zipfile(args.model):
             raise ValueError(f"{args.model} is not a saved model (.zip).")
         beside = [
@@ -66,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         if n_actions >= 100:
             print(f"Tracing the {n_actions}-action graph (one GRU step per action; this can take a while)...", flush=True)
         written = export_actor(model, args.out, args.n_actions, fmt, args.vecnormalize, args.steps)
-    except (ValueError, TypeError) as error:
+    except (ValueError, TypeError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     for path in written:

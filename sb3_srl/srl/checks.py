@@ -261,8 +261,9 @@ def check_load(
     if not (isinstance(policy_class, type) and issubclass(policy_class, SequencePolicy)):
         name = getattr(policy_class, "__name__", repr(policy_class))
         raise ValueError(
-            f"{path} is not an SRL model: its policy is {name} (a SAC model has SACPolicy). Load it with its own class "
-            "(e.g. stable_baselines3.SAC.load); sb3_srl's FAS and export CLIs take a SAC model as sac:PATH."
+            f"{path} is not an SRL model: its policy is {name}. Load it with the class that trained it (a model with "
+            "SACPolicy: stable_baselines3.SAC.load); python -m sb3_srl.fas evaluates it as ALGO:PATH (sac:PATH for SAC), "
+            "and python -m sb3_srl.export exports SRL models only."
         )
     missing = [name for name in ("dynamics_trainer.dynamics", "dynamics_trainer.dynamics_target") if name not in members]
     if missing:
