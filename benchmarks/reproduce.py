@@ -755,25 +755,33 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("run", help="train and evaluate a grid of runs (resumable)")
-    p.add_argument("--env", default="Pendulum-v1")
-    p.add_argument("--algos", nargs="+", choices=ALGOS, default=["srl", "sac"])
-    p.add_argument("--js", nargs="+", type=int, default=[1, 2, 4, 8, 16], help="J values (SRL and chunked skip J=1)")
-    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--env", default="Pendulum-v1", help="Gymnasium env id (default: Pendulum-v1)")
+    p.add_argument("--algos", nargs="+", choices=ALGOS, default=["srl", "sac"], help="(default: srl sac)")
+    p.add_argument(
+        "--js", nargs="+", type=int, default=[1, 2, 4, 8, 16], help="J values; SRL and chunked skip J=1 (default: 1 2 4 8 16)"
+    )
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="(default: 0 1 2)")
     p.add_argument("--planning-js", nargs="*", type=int, default=[], help="also evaluate online planning for SRL-J runs")
     p.add_argument("--budget", type=int, default=None, help="primitive steps per run (default: the paper's for the env)")
     p.add_argument("--learning-starts", type=int, default=None, help="default: 1000 for Pendulum, else 10000")
-    p.add_argument("--eval-freq", type=int, default=None, help="primitive steps between evaluations at J")
-    p.add_argument("--eval-episodes", type=int, default=10)
-    p.add_argument("--fas-episodes", type=int, default=10)
+    p.add_argument(
+        "--eval-freq",
+        type=int,
+        default=None,
+        help="primitive steps between learning-curve evaluations (default: 2500 for Pendulum and LunarLander, else 5000)",
+    )
+    p.add_argument("--eval-episodes", type=int, default=10, help="episodes per learning-curve evaluation (default: 10)")
+    p.add_argument("--fas-episodes", type=int, default=10, help="episodes per ASL in the FAS evaluations (default: 10)")
     p.add_argument(
         "--precision", choices=["fp32", "bf16"], default="fp32", help="SRL's and SAC's matrix products (docs/performance.md)"
     )
-    p.add_argument("--jobs", type=int, default=2, help="runs side by side")
+    p.add_argument("--jobs", type=int, default=2, help="runs side by side (default: 2)")
     p.add_argument(
         "--threads",
         type=int,
         default=1,
-        help="torch threads per run; --jobs x --threads at most the cores (a lone run: one per core, docs/performance.md)",
+        help="torch threads per run (default: 1); --jobs x --threads at most the cores (a lone run: one per core, "
+        "docs/performance.md)",
     )
     p.add_argument(
         "--srl-kwargs", type=json.loads, default={}, help="extra SRL arguments as JSON, e.g. '{\"policy_delay\": 2}'"
