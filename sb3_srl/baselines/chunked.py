@@ -107,6 +107,16 @@ class ChunkedPolicy:
         held = np.repeat(chunk[:, -1:], n_actions - self.chunk_len, axis=1)
         return np.concatenate([chunk, held], axis=1)
 
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True):
-        """The first action of the chunk."""
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, Any]:
+        """
+        The first action of the chunk, one per observation.
+
+        :param observation: The input observation(s)
+        :param state: Unused (returned as given): each call decides from its observation alone
+        :param episode_start: Unused: no state is carried
+        :param deterministic: Deterministic actions
+        :return: The actions (env units), and ``state``
+        """
         return self.predict_sequence(observation, 1, deterministic)[:, 0], state

@@ -52,6 +52,16 @@ class OnlinePlanningPolicy:
         scaled_actions = th.stack(actions, dim=1).cpu().numpy()
         return policy.unscale_action(scaled_actions.reshape(batch, n_actions, *self.action_space.shape))
 
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True):
-        """One action per observation (planning one step ahead is the actor itself)."""
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, Any]:
+        """
+        One action per observation (planning one step ahead is the actor itself).
+
+        :param observation: The input observation(s)
+        :param state: Unused (returned as given): each call decides from its observation alone
+        :param episode_start: Unused: no state is carried
+        :param deterministic: Deterministic actions
+        :return: The actions (env units), and ``state``
+        """
         return self.predict_sequence(observation, 1, deterministic)[:, 0], state

@@ -371,7 +371,15 @@ class ForcedRepeatPolicy:
     def predict(
         self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
     ) -> tuple[np.ndarray, None]:
-        """:return: The action the model chooses at each observation (env units), and no state"""
+        """
+        The action the model chooses at each observation, whatever repeat length it would pick (FAS forces it).
+
+        :param observation: The input observation(s)
+        :param state: Unused: the repeat is the caller's (the forced ASL)
+        :param episode_start: Unused: no state is carried
+        :param deterministic: Deterministic actions
+        :return: The actions (env units), and no state
+        """
         return self.model.predict_skip(observation, deterministic)[0], None
 
 
