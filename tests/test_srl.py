@@ -487,6 +487,13 @@ def test_a_model_saved_with_the_memory_efficient_buffer_loads_with_the_standard_
             SRL.load(tmp_path / "efficient.zip", **override)
 
 
+def test_loading_onto_an_env_id_says_to_make_the_env(tmp_path):
+    SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, **TINY).save(tmp_path / "srl.zip")
+    with pytest.raises(TypeError, match=r"got the env id 'Pendulum-v1'.*gymnasium.make\('Pendulum-v1'\)"):
+        SRL.load(tmp_path / "srl.zip", env="Pendulum-v1")
+    assert SRL.load(tmp_path / "srl.zip", env=CadenceEnv()).seq_len == 3
+
+
 def test_loading_a_model_of_another_algorithm_says_what_it_is(tmp_path):
     SAC("MlpPolicy", CadenceEnv(), policy_kwargs=dict(net_arch=[8])).save(tmp_path / "sac.zip")
     with pytest.raises(ValueError, match=r"not an SRL model: its policy is SACPolicy.*SAC.load.*sac:PATH"):

@@ -603,6 +603,12 @@ class SRL(SAC):
         :param kwargs: extra arguments to change the model when loading
         :return: new model instance with loaded parameters
         """
+        if isinstance(env, str):
+            # SB3's load wraps env as an Env and would fail on a string with a message about OpenAI Gym
+            raise TypeError(
+                f"`env` must be an environment (a gymnasium Env or a VecEnv), got the env id {env!r}: load does not make "
+                f"envs from ids, as SAC.load does not. Pass gymnasium.make({env!r}) or make_vec_env({env!r})."
+            )
         kwargs.update(check_load(path, custom_objects, kwargs))
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         # Saved by the versions that had C++ training kernels: it never changed the maths
