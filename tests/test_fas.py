@@ -375,6 +375,7 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
             f"sac and temporl models have SACPolicy: try sac:{tmp_path / 'sac.zip'} or temporl:",
         ),
         ([f"sca:{path}", "--env", "Pendulum-v1"], "('sca' is not an algorithm either: use one of a2c,"),
+        ([f"sac:{tmp_path / 'missing.zip'}", "--env", "Pendulum-v1"], "missing.zip' does not exist."),
         ([str(path), "--env", "Pendulum-v1", "--max-reward", "nan"], "`max_reward` must be a finite number"),
         ([str(path), "--env", "Pendulum-v1", "--offset", "inf"], "`offset` must be a finite number"),
         ([str(path), "--env", "Pendulum-v1", "--vecnormalize", "a.pkl", "b.pkl"], "Got 2 --vecnormalize files for 1 models"),

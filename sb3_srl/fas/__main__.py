@@ -127,7 +127,9 @@ def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
         if os.path.isdir(path):
             path, vec_normalize = latest_zoo_model(path, WRAPPED.get(algo, algo), args.env, args.which)
         elif not os.path.isfile(path):
-            not_an_algo = f" ({head!r} is not an algorithm either: use one of {', '.join(sorted(known))})" if sep else ""
+            # A one-letter head is a Windows drive, not a mistyped algorithm
+            mistyped = sep and head.lower() not in known and len(head) > 1
+            not_an_algo = f" ({head!r} is not an algorithm either: use one of {', '.join(sorted(known))})" if mistyped else ""
             raise FileNotFoundError(f"Model file {path!r} does not exist{not_an_algo}.")
         if args.vecnormalize and args.vecnormalize[i] != "-":
             vec_normalize = args.vecnormalize[i]
@@ -173,7 +175,8 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> tuple[Any, VecNorma
     """
     from sb3_srl.baselines import ChunkedPolicy, OnlinePlanningPolicy
 
-    cls = algorithm_classes()[WRAPPED.get(spec.algo, spec.algo)]
+    classes = algorithm_classes()
+    cls = classes[WRAPPED.get(spec.algo, spec.algo)]
     if not zipfile.is_zipfile(spec.path):
         raise ValueError(f"{spec.path} is not a saved SB3 model (not a zip file, or corrupt).")
     saved_policy = saved_policy_name(spec.path)
@@ -182,14 +185,11 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> tuple[Any, VecNorma
     try:
         model = cls.load(spec.path, device=device)
     except Exception as error:
-        classes = algorithm_classes()
         others = sorted(name for name, other in classes.items() if other is not cls and saved_policy in policy_names(other))
         tries = " or ".join(f"{other}:{spec.path}" for other in others)
-        too = " too" if saved_policy in policy_names(cls) else ""
-        hint = f" {' and '.join(others)} models have {saved_policy}{too}: try {tries}."
+        hint = f" {' and '.join(others)} models have {saved_policy}: try {tries}." if others else ""
         raise ValueError(
-            f"Could not load {spec.path} as a {spec.algo} model (its policy is {saved_policy or 'unknown'}): {error}."
-            + (hint if others else "")
+            f"Could not load {spec.path} as a {spec.algo} model (its policy is {saved_policy or 'unknown'}): {error}.{hint}"
         ) from error
     vec_normalize = None if spec.vec_normalize is None else observation_normalizer(model, None, spec.vec_normalize)
     if spec.algo == "planning":
