@@ -11,7 +11,7 @@ import warnings
 import gymnasium
 import numpy as np
 import pytest
-from stable_baselines3 import SAC
+from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
@@ -152,6 +152,10 @@ def test_evaluate_fas_bad_input(srl_model):
         evaluate_fas(srl_model, VecFrameStack(make_vec_env("Pendulum-v1"), 1), asls=(1, 2))
     with pytest.raises(TypeError, match=r"takes an env id, a gymnasium Env, an env factory .*got int"):
         evaluate_fas(srl_model, 42, asls=(1, 2))
+    discrete = PPO("MlpPolicy", "CartPole-v1", n_steps=16, batch_size=16)
+    # before the FAS constants, which a user of a discrete task would otherwise be asked for first
+    with pytest.raises(TypeError, match=r"needs a model with continuous \(Box\) actions.*this PPO has Discrete\(2\)"):
+        evaluate_fas(discrete, "CartPole-v1", asls=(1, 2))
     envs = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make("Pendulum-v1")])
     with pytest.raises(TypeError, match=r"FAS evaluation, like SB3, .*not Gymnasium's vector env .*make_vec_env"):
         evaluate_fas(srl_model, envs, asls=(1, 2))
@@ -297,6 +301,12 @@ def test_a_callback_on_another_env_or_an_unwritable_folder_fails_before_training
     other_env = FASEvalCallback("MountainCarContinuous-v0", offset=0, max_reward=100, eval_freq=10_000, verbose=0)
     with pytest.raises(ValueError, match=r"evaluates on MountainCarContinuous-v0, which is not the env the model trains on"):
         model.learn(100, callback=other_env)
+    discrete = PPO("MlpPolicy", "CartPole-v1", n_steps=16, batch_size=16)
+    monkeypatch.setattr(PPO, "train", lambda *a, **k: pytest.fail("trained before the callback's checks"))
+    on_discrete = FASEvalCallback("CartPole-v1", offset=0, max_reward=500, eval_freq=10, verbose=0)
+    with pytest.raises(TypeError, match=r"FASEvalCallback needs a model with continuous \(Box\) actions"):
+        discrete.learn(16, callback=on_discrete)
+    assert discrete.num_timesteps == 0
     (tmp_path / "afile").write_text("")
     unwritable = FASEvalCallback("Pendulum-v1", eval_freq=10_000, save_path=str(tmp_path / "afile" / "sub"), verbose=0)
     with pytest.raises(ValueError, match=r"FASEvalCallback's save_path .* a file is in the way"):
@@ -376,6 +386,10 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
         ),
         ([f"sca:{path}", "--env", "Pendulum-v1"], "('sca' is not an algorithm either: use one of a2c,"),
         ([f"sac:{tmp_path / 'missing.zip'}", "--env", "Pendulum-v1"], "missing.zip' does not exist."),
+        (
+            [f"ppo:{tmp_path / 'ppo.zip'}", "--env", "CartPole-v1", "--offset", "0", "--max-reward", "500"],
+            "ppo.zip: FAS evaluation needs a model with continuous (Box) actions",
+        ),
         ([str(path), "--env", "Pendulum-v1", "--max-reward", "nan"], "`max_reward` must be a finite number"),
         ([str(path), "--env", "Pendulum-v1", "--offset", "inf"], "`offset` must be a finite number"),
         ([str(path), "--env", "Pendulum-v1", "--vecnormalize", "a.pkl", "b.pkl"], "Got 2 --vecnormalize files for 1 models"),
@@ -385,6 +399,7 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
     with open(tmp_path / "dict.pkl", "wb") as f:
         pickle.dump({"obs_mean": [0.0]}, f)  # a valid pickle of something else
     SAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8])).save(tmp_path / "sac.zip")
+    PPO("MlpPolicy", "CartPole-v1", n_steps=16, batch_size=16, policy_kwargs=dict(net_arch=[8])).save(tmp_path / "ppo.zip")
     for argv, message in cases:
         assert fas_main([*argv, "--out", str(tmp_path / "o")]) == 2, argv
         assert message in capsys.readouterr().err, message

@@ -32,7 +32,7 @@ from sb3_srl.common.utils import (
     sigterm_as_interrupt,
 )
 from sb3_srl.fas.callbacks import BEST_FAS_VEC_NORMALIZE
-from sb3_srl.fas.evaluation import evaluate_fas, make_eval_env, observation_normalizer, run_episodes
+from sb3_srl.fas.evaluation import check_box_actions, evaluate_fas, make_eval_env, observation_normalizer, run_episodes
 from sb3_srl.fas.plotting import Curve, plot_fas_curves
 from sb3_srl.fas.score import DEFAULT_ASLS, FAS_CONSTANTS, check_asls, fas_constants
 from sb3_srl.fas.sequence_wrapper import uniform_steps
@@ -292,6 +292,10 @@ def check_spaces(specs: list[ModelSpec], models: list[tuple[Any, VecNormalize | 
     env = gym.make(env_id)
     try:
         for spec, (model, _) in zip(specs, models):
+            try:
+                check_box_actions(model)
+            except TypeError as error:
+                raise ValueError(f"{spec.path}: {error}") from None
             try:
                 check_for_correct_spaces(env, model.observation_space, model.action_space)
             except ValueError as error:

@@ -11,7 +11,7 @@ from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_srl.common.utils import check_positive_int, check_writable_folder
-from sb3_srl.fas.evaluation import _spec_id, evaluate_fas, make_eval_env
+from sb3_srl.fas.evaluation import _spec_id, check_box_actions, evaluate_fas, make_eval_env
 from sb3_srl.fas.score import DEFAULT_ASLS, check_asls, fas_constants
 
 #: The VecNormalize statistics saved beside ``best_fas_model.zip``, where training normalised observations
@@ -96,6 +96,7 @@ class FASEvalCallback(EventCallback):
         self._eval_vec_normalize: VecNormalize | None = None
 
     def _init_callback(self) -> None:
+        check_box_actions(self.model, "FASEvalCallback")
         if self.env_id is None:
             self.env_id = _spec_id(self.eval_env) if isinstance(self.eval_env, (VecEnv, gym.Env)) else None
         if self.env_id is None:

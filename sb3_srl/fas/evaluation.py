@@ -21,6 +21,20 @@ def uses_sequences(model: Any) -> bool:
     return isinstance(model, SequencePredictor)
 
 
+def check_box_actions(model: Any, what: str = "FAS evaluation") -> None:
+    """
+    :param model: The model to evaluate
+    :param what: Who asks, for the message
+    :raises TypeError: where the model's actions are not a Box: FAS repeats or unrolls continuous actions
+    """
+    action_space = getattr(model, "action_space", None)
+    if not isinstance(action_space, gym.spaces.Box):
+        raise TypeError(
+            f"{what} needs a model with continuous (Box) actions, which it repeats or unrolls k at a time; "
+            f"this {type(model).__name__} has {action_space}. FAS is defined for continuous control only."
+        )
+
+
 def make_eval_env(
     env: VecEnv | gym.Env | str | Callable[[], gym.Env], n_envs: int = 1, seed: int | None = 0, env_kwargs: dict | None = None
 ) -> tuple[VecEnv, bool]:
@@ -207,6 +221,7 @@ def evaluate_fas(
     :param vec_normalize: The VecNormalize (or the path of its pickle) the model was trained with (default above)
     :return: Mean and std of the returns per ASL, decisions per episode, and the FAS
     """
+    check_box_actions(model)
     asls = check_asls(asls)
     check_positive_int("n_eval_episodes", n_eval_episodes)
     check_positive_int("n_envs", n_envs)
