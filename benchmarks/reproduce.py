@@ -46,6 +46,8 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
+from sb3_srl.common.utils import check_env_id, non_negative_int_arg, positive_int_arg
+
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from checkpoints import delete_checkpoints, latest_checkpoint, run_lock, save_checkpoint
 from grid import GridProgress, import_ray, progress_message, run_local, run_ray
@@ -575,6 +577,12 @@ def run(args: argparse.Namespace) -> None:
         args.learning_starts if args.learning_starts is not None else (1000 if args.env == "Pendulum-v1" else 10_000)
     )
     eval_freq = args.eval_freq or (2500 if args.env in ("Pendulum-v1", "LunarLanderContinuous-v3") else 5000)
+    if eval_freq > budget:
+        # The best checkpoint and the learning curve need one evaluation at least
+        raise SystemExit(
+            f"--eval-freq {eval_freq} is more than the budget of {budget} steps: no evaluation would run. "
+            "Give a smaller --eval-freq or a larger --budget."
+        )
     out = args.out or os.path.join("benchmarks", "results", args.env)
     os.makedirs(out, exist_ok=True)
     checkpoint_every = args.checkpoint_every
@@ -646,6 +654,8 @@ def run(args: argparse.Namespace) -> None:
 
 def summary(args: argparse.Namespace) -> None:
     """Table (mean +- population std over seeds), FAS-vs-ASL plot and learning curves of the finished runs in ``args.out``."""
+    if not os.path.isdir(args.out):
+        raise SystemExit(f"--out {args.out}: no such folder (the --out of a reproduce.py run).")
     records = []
     for name in sorted(os.listdir(args.out)):
         if name.endswith(".json"):
@@ -751,6 +761,34 @@ def plot_curves(groups: dict, order: list, env_id: str, path: str) -> None:
     plot_learning_curves(curves, f"{env_id}: learning curves (mean +- std over seeds)", path)
 
 
+def check_srl_kwargs(parser: argparse.ArgumentParser, srl_kwargs: Any, srl_class: Any = None) -> None:
+    """
+    ``--srl-kwargs`` before any run starts: a JSON object of arguments the SRL class (or the candidate) takes,
+    rather than the same TypeError from every run of the grid.
+
+    :param parser: The ``run`` parser, for the usage error
+    :param srl_kwargs: The parsed JSON
+    :param srl_class: The candidate's class (default: SRL)
+    """
+    from sb3_srl import SRL
+
+    if not isinstance(srl_kwargs, dict):
+        parser.error(f"--srl-kwargs takes a JSON object of SRL arguments, e.g. '{{\"policy_delay\": 2}}'; got {srl_kwargs!r}")
+    # What the harness sets for each run, and the option that sets it
+    own = {"policy": "--algos", "env": "--env", "seq_len": "--js", "seed": "--seeds"}
+    own.update(learning_starts="--learning-starts", precision="--precision")
+    for name in sorted(set(srl_kwargs) & set(own)):
+        parser.error(f"--srl-kwargs: {name} is set by {own[name]}, not in --srl-kwargs")
+    known = set(inspect.signature(SRL).parameters) | set(inspect.signature(srl_class or SRL).parameters)
+    known -= set(own) | {"args", "kwargs", "_init_setup_model"}
+    unknown = sorted(set(srl_kwargs) - known)
+    if unknown:
+        parser.error(
+            f"--srl-kwargs: {', '.join(unknown)} {'is not an argument' if len(unknown) == 1 else 'are not arguments'} of "
+            f"{(srl_class or SRL).__name__}; those it takes: {', '.join(sorted(known))}"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -758,27 +796,39 @@ def main() -> None:
     p.add_argument("--env", default="Pendulum-v1", help="Gymnasium env id (default: Pendulum-v1)")
     p.add_argument("--algos", nargs="+", choices=ALGOS, default=["srl", "sac"], help="(default: srl sac)")
     p.add_argument(
-        "--js", nargs="+", type=int, default=[1, 2, 4, 8, 16], help="J values; SRL and chunked skip J=1 (default: 1 2 4 8 16)"
+        "--js",
+        nargs="+",
+        type=positive_int_arg,
+        default=[1, 2, 4, 8, 16],
+        help="J values; SRL and chunked skip J=1 (default: 1 2 4 8 16)",
     )
-    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="(default: 0 1 2)")
-    p.add_argument("--planning-js", nargs="*", type=int, default=[], help="also evaluate online planning for SRL-J runs")
-    p.add_argument("--budget", type=int, default=None, help="primitive steps per run (default: the paper's for the env)")
-    p.add_argument("--learning-starts", type=int, default=None, help="default: 1000 for Pendulum, else 10000")
+    p.add_argument("--seeds", nargs="+", type=non_negative_int_arg, default=[0, 1, 2], help="(default: 0 1 2)")
+    p.add_argument(
+        "--planning-js", nargs="*", type=positive_int_arg, default=[], help="also evaluate online planning for SRL-J runs"
+    )
+    p.add_argument(
+        "--budget", type=positive_int_arg, default=None, help="primitive steps per run (default: the paper's for the env)"
+    )
+    p.add_argument("--learning-starts", type=non_negative_int_arg, default=None, help="default: 1000 for Pendulum, else 10000")
     p.add_argument(
         "--eval-freq",
-        type=int,
+        type=positive_int_arg,
         default=None,
         help="primitive steps between learning-curve evaluations (default: 2500 for Pendulum and LunarLander, else 5000)",
     )
-    p.add_argument("--eval-episodes", type=int, default=10, help="episodes per learning-curve evaluation (default: 10)")
-    p.add_argument("--fas-episodes", type=int, default=10, help="episodes per ASL in the FAS evaluations (default: 10)")
+    p.add_argument(
+        "--eval-episodes", type=positive_int_arg, default=10, help="episodes per learning-curve evaluation (default: 10)"
+    )
+    p.add_argument(
+        "--fas-episodes", type=positive_int_arg, default=10, help="episodes per ASL in the FAS evaluations (default: 10)"
+    )
     p.add_argument(
         "--precision", choices=["fp32", "bf16"], default="fp32", help="SRL's and SAC's matrix products (docs/performance.md)"
     )
-    p.add_argument("--jobs", type=int, default=2, help="runs side by side (default: 2)")
+    p.add_argument("--jobs", type=positive_int_arg, default=2, help="runs side by side (default: 2)")
     p.add_argument(
         "--threads",
-        type=int,
+        type=positive_int_arg,
         default=1,
         help="torch threads per run (default: 1); --jobs x --threads at most the cores (a lone run: one per core, "
         "docs/performance.md)",
@@ -789,7 +839,7 @@ def main() -> None:
     p.add_argument("--candidate", default=None, help="an actor-loss candidate of benchmarks/candidates (SRL runs only)")
     p.add_argument(
         "--checkpoint-every",
-        type=int,
+        type=non_negative_int_arg,
         default=None,
         help=f"primitive steps between checkpoints, 0: none (default {DEFAULT_CHECKPOINT_EVERY} for budgets of 100k and more)",
     )
@@ -809,13 +859,18 @@ def main() -> None:
     s.add_argument("--out", required=True)
     args = parser.parse_args()
     if args.command == "run":
-        if args.threads < 1:
-            parser.error(f"--threads {args.threads}: a run needs at least one torch thread")
+        try:
+            check_env_id(args.env)
+        except ValueError as error:
+            p.error(str(error))
+        srl_class: Any = None
         if args.candidate is not None:
             from candidates import CANDIDATES
 
             if args.candidate not in CANDIDATES:
-                parser.error(f"--candidate {args.candidate!r} is not one of benchmarks/candidates': {', '.join(CANDIDATES)}")
+                p.error(f"--candidate {args.candidate!r} is not one of benchmarks/candidates': {', '.join(CANDIDATES)}")
+            srl_class = CANDIDATES[args.candidate][0]
+        check_srl_kwargs(p, args.srl_kwargs, srl_class)
         # Schedulers and `timeout` stop a job with SIGTERM: the same as Ctrl-C
         signal.signal(signal.SIGTERM, signal.default_int_handler)
         if args.ray is not None:

@@ -17,9 +17,11 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
 from sb3_srl import DEFAULT_ASLS, SRL, FASEvalCallback, evaluate_fas, fas
+from sb3_srl.common.utils import check_env_id
 from sb3_srl.fas import __main__ as fas_cli
 from sb3_srl.fas import evaluation as fas_evaluation
 from sb3_srl.fas.__main__ import main as fas_main
+from sb3_srl.fas.score import fas_constants
 from tests.conftest import SMALL
 
 
@@ -403,6 +405,16 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
     for argv, message in cases:
         assert fas_main([*argv, "--out", str(tmp_path / "o")]) == 2, argv
         assert message in capsys.readouterr().err, message
+
+
+def test_cli_takes_an_env_id_with_the_module_that_registers_it(tmp_path, srl_model):
+    """gymnasium.make's "module:Env-v0" (the CLI's error suggests it) imports the module; the FAS constants are the env's."""
+    srl_model.save(tmp_path / "srl.zip")
+    argv = [str(tmp_path / "srl.zip"), "--env", "gymnasium.envs.classic_control:Pendulum-v1", "--asls", "1", "2"]
+    assert fas_main([*argv, "--n-eval-episodes", "1", "--no-plot", "--out", str(tmp_path / "out")]) == 0
+    assert fas_constants("gymnasium.envs.classic_control:Pendulum-v1") == fas_constants("Pendulum-v1")
+    with pytest.raises(ValueError, match=r"--env 'no_such_module:MyEnv-v0': cannot import 'no_such_module'"):
+        check_env_id("no_such_module:MyEnv-v0")
 
 
 def test_cli_csv_quotes_labels_and_zoo_runs_get_distinct_labels(tmp_path, srl_model):

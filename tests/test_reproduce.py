@@ -173,12 +173,49 @@ def test_a_run_trains_with_the_torch_threads_asked_for(tmp_path):
     argv += "--env Pendulum-v1 --algos sac --js 1 --seeds 0 --budget 300 --learning-starts 100 --eval-freq 150".split()
     argv += "--eval-episodes 1 --fas-episodes 1 --jobs 1".split()
     refused = subprocess.run([*argv, "--threads", "0"], capture_output=True, text=True, timeout=HANG_TIMEOUT)
-    assert refused.returncode == 2 and "--threads 0: a run needs at least one torch thread" in refused.stderr
+    assert refused.returncode == 2 and "argument --threads: expected an integer >= 1, got 0" in refused.stderr
     # One more than the cores: neither the old fixed setting (1) nor torch's default (the cores)
     threads = (os.cpu_count() or 1) + 1
     run = subprocess.run([*argv, "--threads", str(threads)], capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert run.returncode == 0, run.stderr[-3000:]
     assert json.loads((tmp_path / "sac-1-s0.json").read_text())["torch_threads"] == threads
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        ("--env Pendulm-v1", "unknown env 'Pendulm-v1'"),
+        ("--env no_such_module:MyEnv-v0", "cannot import 'no_such_module', the module before the ':'"),
+        ("--budget 0", "argument --budget: expected an integer >= 1, got 0"),
+        ("--js 4 0", "argument --js: expected an integer >= 1, got 0"),
+        ("--seeds -1", "argument --seeds: expected an integer >= 0, got -1"),
+        ("--eval-freq 0", "argument --eval-freq: expected an integer >= 1, got 0"),
+        ("--checkpoint-every -5", "argument --checkpoint-every: expected an integer >= 0, got -5"),
+        ("--srl-kwargs [2]", "--srl-kwargs takes a JSON object of SRL arguments"),
+        ('--srl-kwargs {"polcy_delay":2}', "polcy_delay is not an argument of SRL; those it takes: action_noise,"),
+        ('--srl-kwargs {"learning_starts":5}', "learning_starts is set by --learning-starts, not in --srl-kwargs"),
+        ('--candidate share50 --srl-kwargs {"model_shar":1}', "model_shar is not an argument of ShareSRL"),
+    ],
+)
+def test_bad_run_arguments_are_usage_errors_before_any_run(tmp_path, monkeypatch, capsys, argv, message):
+    """Each would otherwise fail every run of the grid alike, or (a budget of 0) run the paper's budget instead."""
+    monkeypatch.setattr(reproduce, "run", lambda args: pytest.fail("a run started"))
+    monkeypatch.setattr(sys, "argv", ["reproduce.py", "run", "--out", str(tmp_path), *argv.split()])
+    with pytest.raises(SystemExit) as exit_info:
+        reproduce.main()
+    assert exit_info.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_a_budget_without_evaluations_or_a_missing_summary_folder_is_refused_before_any_run(tmp_path, monkeypatch):
+    monkeypatch.setattr(reproduce, "run_local", lambda *a, **k: pytest.fail("a run started"))
+    monkeypatch.setattr(reproduce.signal, "signal", lambda *a: None)  # main's SIGTERM handler, not for pytest's process
+    argv = "run --env Pendulum-v1 --algos srl --js 4 --seeds 0 --budget 100 --eval-freq 1000".split()
+    monkeypatch.setattr(sys, "argv", ["reproduce.py", *argv, "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="--eval-freq 1000 is more than the budget of 100 steps: no evaluation would run"):
+        reproduce.main()
+    monkeypatch.setattr(sys, "argv", ["reproduce.py", "summary", "--out", str(tmp_path / "none")])
+    with pytest.raises(SystemExit, match="no such folder"):
+        reproduce.main()
 
 
 def test_records_keep_the_resolved_configuration():

@@ -1,6 +1,7 @@
 """Argument checks and loaders shared by the algorithm, the FAS stack, the baselines, export and the CLIs."""
 
 import argparse
+import importlib
 import os
 import pathlib
 import pickle
@@ -57,6 +58,32 @@ def check_not_gymnasium_vector_env(env: Any, user: str) -> None:
             "with stable_baselines3.common.env_util.make_vec_env(env_id, n_envs=N), or wrap the env functions in "
             "DummyVecEnv or SubprocVecEnv."
         )
+
+
+def check_env_id(env_id: str, name: str = "--env") -> None:
+    """
+    Check a Gymnasium id as ``gymnasium.make`` reads it, without making the env: ``"module:EnvName-v0"`` imports
+    ``module`` first (which registers the env), as ``make`` does.
+
+    :param env_id: The id
+    :param name: The argument that gave it, for the message
+    :raises ValueError: in one line with the fix, where the module cannot be imported or Gymnasium does not know the id
+    """
+    module, _, env_name = env_id.rpartition(":")
+    if module:
+        try:
+            importlib.import_module(module)
+        except ImportError as error:
+            raise ValueError(
+                f"{name} {env_id!r}: cannot import {module!r}, the module before the ':' that registers the env ({error})."
+            ) from None
+    try:
+        gym.spec(env_name)
+    except gym.error.Error as error:
+        raise ValueError(
+            f'unknown env {env_id!r} ({error}). Check the id (python -c "import gymnasium; gymnasium.pprint_registry()" '
+            f"lists them) or register your env, e.g. {name} my_package.envs:MyEnv-v0 (imports my_package.envs first)."
+        ) from None
 
 
 def sigterm_as_interrupt() -> None:

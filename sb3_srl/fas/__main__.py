@@ -25,6 +25,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_srl.common.utils import (
+    check_env_id,
     check_writable_folder,
     help_text,
     non_negative_int_arg,
@@ -258,22 +259,6 @@ def print_table(results: list[dict[str, Any]], stochastic: bool) -> None:
             row.append(f"{res['stochastic']['mean']:.1f} +- {res['stochastic']['std']:.1f}")
         table.add_row(*row)
     Console(width=max(100, 12 * (len(shown) + 3))).print(table)
-
-
-def check_env_id(env_id: str) -> None:
-    """
-    :param env_id: The ``--env`` argument
-    :raises ValueError: in one line with the fix, where Gymnasium does not know the id
-    """
-    import gymnasium as gym
-
-    try:
-        gym.spec(env_id)
-    except gym.error.Error as error:
-        raise ValueError(
-            f'unknown env {env_id!r} ({error}). Check the id (python -c "import gymnasium; gymnasium.pprint_registry()" '
-            "lists them) or register your env, e.g. --env my_package.envs:MyEnv-v0."
-        ) from None
 
 
 def check_spaces(specs: list[ModelSpec], models: list[tuple[Any, VecNormalize | None]], env_id: str) -> None:

@@ -69,7 +69,8 @@ def fas_constants(
     :param max_reward: Normaliser (overrides the known value)
     :return: (offset, max_reward)
     """
-    known = FAS_CONSTANTS.get(env_id) if env_id is not None else None
+    # "module:Hopper-v5" (gymnasium.make's form for an env registered on import) is Hopper-v5
+    known = FAS_CONSTANTS.get(env_id.rpartition(":")[2]) if env_id is not None else None
     if offset is None or max_reward is None:
         if known is None:
             missing = " and ".join(name for name, v in (("offset", offset), ("max_reward", max_reward)) if v is None)
