@@ -387,7 +387,6 @@ def _train_and_evaluate(spec: RunSpec, command: str | None, report: Any) -> list
         GPM,
         ChunkedPolicy,
         ChunkReplayBuffer,
-        ForcedRepeatPolicy,
         MixedPrecisionSAC,
         OnlinePlanningPolicy,
         RandomFrameSkip,
@@ -448,8 +447,6 @@ def _train_and_evaluate(spec: RunSpec, command: str | None, report: Any) -> list
         )
 
     def as_policy(m: Any) -> Any:
-        if spec.algo == "temporl":
-            return ForcedRepeatPolicy(m)  # at ASL k the action chosen at each observation is held for k steps
         return ChunkedPolicy(m, venv.action_space) if spec.algo == "chunked" else m
 
     config = resolved_config(model)

@@ -133,7 +133,7 @@ def test_bad_max_skip(max_skip):
 
 def test_evaluation_with_its_own_repeats_and_at_forced_intervals():
     from sb3_srl import evaluate_fas
-    from sb3_srl.baselines import ForcedRepeatPolicy, evaluate_own_repeats
+    from sb3_srl.baselines import evaluate_own_repeats
 
     model = always_repeat(TempoRL("MlpPolicy", CadenceEnv(), max_skip=3, learning_starts=0, **TINY), 3)
     model.learn(30)
@@ -142,8 +142,30 @@ def test_evaluation_with_its_own_repeats_and_at_forced_intervals():
     # CadenceEnv's first four episodes last 3, 4, 5 and 6 steps: 1, 2, 2 and 2 decisions of 3 steps each
     assert result["decisions_per_episode"] == pytest.approx(7 / 4) and result["mean_repeat"] == 3.0
     assert np.isnan(result["mean_repeat_ms"])  # CadenceEnv has no dt
-    forced = ForcedRepeatPolicy(model)
-    fas = evaluate_fas(forced, CadenceEnv(), asls=(1, 2, 4), n_eval_episodes=2, offset=100.0, max_reward=100.0)
-    assert fas.decisions_per_episode[0] > fas.decisions_per_episode[2]  # one decision per forced interval
-    with pytest.raises(TypeError, match="takes a TempoRL model"):
-        ForcedRepeatPolicy(object())
+    # FAS forces the interval: its own repeat length (3 here) is ignored, an action is chosen at every decision
+    chosen = []
+    policy_predict = model.policy.predict
+    model.policy.predict = lambda *args, **kwargs: chosen.append(1) or policy_predict(*args, **kwargs)
+    fas = evaluate_fas(model, CadenceEnv(), asls=(1, 2, 4), n_eval_episodes=2, offset=100.0, max_reward=100.0)
+    model.policy.predict = policy_predict
+    assert len(chosen) == 2 * sum(fas.decisions_per_episode)
+    assert fas.decisions_per_episode[0] > fas.decisions_per_episode[2]
+
+    class HeldAtEachObservation:
+        """What FAS must measure: the action chosen at each observation, repeated by the wrapper for the ASL"""
+
+        observation_space, action_space = model.observation_space, model.action_space
+
+        def predict(self, observation, state=None, episode_start=None, deterministic=True):
+            return model.predict_skip(observation, deterministic)[0], None
+
+    held = evaluate_fas(
+        HeldAtEachObservation(), CadenceEnv(), asls=(1, 2, 4), n_eval_episodes=2, offset=100.0, max_reward=100.0
+    )
+    assert held.mean_returns == fas.mean_returns and held.decisions_per_episode == fas.decisions_per_episode
+    obs = np.zeros((2, *model.observation_space.shape), np.float32)
+    plans = model.predict_sequence(obs, n_actions=5)
+    assert plans.shape == (2, 5, *model.action_space.shape) and (plans == plans[:, :1]).all()
+    assert model.predict_sequence(obs[0], n_actions=5).shape == (5, *model.action_space.shape)
+    with pytest.raises(ValueError, match="`n_actions` must be an integer >= 1"):
+        model.predict_sequence(obs, n_actions=0)

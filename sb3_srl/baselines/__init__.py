@@ -19,13 +19,12 @@ from sb3_srl.baselines.frame_skip import RandomFrameSkip
 from sb3_srl.baselines.gpm import GPM, GPMPolicy, evaluate_own_replanning
 from sb3_srl.baselines.planning import OnlinePlanningPolicy
 from sb3_srl.baselines.sac import MixedPrecisionSAC, MixedPrecisionSACPolicy
-from sb3_srl.baselines.temporl import ForcedRepeatPolicy, SkipReplayBuffer, TempoRL, evaluate_own_repeats
+from sb3_srl.baselines.temporl import SkipReplayBuffer, TempoRL, evaluate_own_repeats
 
 __all__ = [
     "GPM",
     "ChunkReplayBuffer",
     "ChunkedPolicy",
-    "ForcedRepeatPolicy",
     "GPMPolicy",
     "MixedPrecisionSAC",
     "MixedPrecisionSACPolicy",

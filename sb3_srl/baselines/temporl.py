@@ -213,8 +213,8 @@ class TempoRL(SAC):
         """
         One primitive action per call, choosing a new action and its repeat length when the last one has been held
         for its length and at every episode start; the held action and the steps left travel in ``state``. Works
-        with SB3's ``evaluate_policy``. (FAS evaluation calls it without a state: the action chosen at each
-        observation, held for the forced ASL.)
+        with SB3's ``evaluate_policy``. (FAS evaluation uses :meth:`predict_sequence` instead: the action chosen at
+        each observation, held for the forced ASL.)
 
         :param observation: The input observation(s)
         :param state: The state returned by the previous call (None at the start)
@@ -239,6 +239,34 @@ class TempoRL(SAC):
             actions[due], remaining[due] = new_actions, repeats
         remaining -= 1
         return (actions if vectorized else actions[0]), RepeatState(actions, remaining)
+
+    def predict_sequence(
+        self,
+        observation: np.ndarray,
+        n_actions: int,
+        deterministic: bool = True,
+        prev_action: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """
+        :meth:`~sb3_srl.common.type_aliases.SequencePredictor.predict_sequence`, which FAS evaluation calls: the
+        action chosen at the observation, held for ``n_actions`` steps whatever repeat length the skip network would
+        pick, so that FAS forces the interval. (The paper gives TempoRL no FAS, since it picks its own durations;
+        this puts it in the FAS tables, named as such.) ``prev_action`` is ignored.
+
+        :param observation: The input observation(s)
+        :param n_actions: How many steps to hold the action
+        :param deterministic: SAC's mean action instead of a sample
+        :param prev_action: Unused (SRL's GRU input)
+        :return: The action repeated, shape (n_envs, n_actions, *action_shape) (no batch dimension for one
+            unbatched observation), env units
+        """
+        check_positive_int("n_actions", n_actions)
+        actions, _ = super().predict(observation, deterministic=deterministic)
+        action_shape = self.action_space.shape
+        assert action_shape is not None
+        batch = actions.reshape(-1, *action_shape)
+        held = np.repeat(batch[:, None], n_actions, axis=1)
+        return held if actions.ndim > len(action_shape) else held[0]
 
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
@@ -349,38 +377,6 @@ class TempoRL(SAC):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
         return [*state_dicts, "skip_net", "skip_optimizer"], variables
-
-
-class ForcedRepeatPolicy:
-    """
-    A TempoRL model at a forced decision interval, for :func:`~sb3_srl.fas.evaluate_fas` and ``python -m sb3_srl.fas``:
-    at each observation it picks its action as usual and ignores its own repeat length, so that FAS evaluation holds
-    the action for the ASL being evaluated. (The paper does not give TempoRL a FAS, since it picks its own
-    durations; this puts it in the FAS tables, named as such.)
-
-    :param model: A trained :class:`TempoRL`
-    """
-
-    def __init__(self, model: TempoRL):
-        if not isinstance(model, TempoRL):
-            raise TypeError(f"ForcedRepeatPolicy takes a TempoRL model, got {type(model).__name__}.")
-        self.model = model
-        self.observation_space = model.observation_space
-        self.action_space = model.action_space
-
-    def predict(
-        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
-    ) -> tuple[np.ndarray, None]:
-        """
-        The action the model chooses at each observation, whatever repeat length it would pick (FAS forces it).
-
-        :param observation: The input observation(s)
-        :param state: Unused: the repeat is the caller's (the forced ASL)
-        :param episode_start: Unused: no state is carried
-        :param deterministic: Deterministic actions
-        :return: The actions (env units), and no state
-        """
-        return self.model.predict_skip(observation, deterministic)[0], None
 
 
 def evaluate_own_repeats(model: TempoRL, env: Any, n_eval_episodes: int = 10) -> dict[str, float]:

@@ -195,11 +195,6 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> tuple[Any, VecNorma
     vec_normalize = None if spec.vec_normalize is None else observation_normalizer(model, None, spec.vec_normalize)
     if spec.algo == "planning":
         return OnlinePlanningPolicy(model), vec_normalize
-    if spec.algo == "temporl":
-        from sb3_srl.baselines import ForcedRepeatPolicy
-
-        # at ASL k, each observation's action held k steps
-        return ForcedRepeatPolicy(model), vec_normalize  # type: ignore[arg-type]
     if spec.algo == "chunked":
         import gymnasium as gym
 
