@@ -48,6 +48,17 @@ def test_dynamics_learner_next_to_sac(tmp_path, monkeypatch):
     np.testing.assert_array_equal(learner.predict(obs, act), other.predict(obs, act))
 
 
+def test_dynamics_learner_refuses_what_it_cannot_fit_before_training(monkeypatch):
+    from stable_baselines3 import PPO
+
+    with pytest.raises(ValueError, match="`batch_size` must be an integer >= 1 \\(or None for the algorithm's\\), got 0"):
+        DynamicsModelLearner(batch_size=0)
+    ppo = PPO("MlpPolicy", "Pendulum-v1", n_steps=16, batch_size=16, policy_kwargs=dict(net_arch=[8]))
+    monkeypatch.setattr(PPO, "collect_rollouts", lambda *a, **k: pytest.fail("collected a rollout before the check"))
+    with pytest.raises(TypeError, match=r"an off-policy algorithm's replay buffer .*PPO has none"):
+        ppo.learn(16, callback=DynamicsModelLearner())
+
+
 def test_termination_model_learns_terminations_and_round_trips(tmp_path):
     box = spaces.Box(-1, 1, (3,))
     trainer = DynamicsModelTrainer(

@@ -21,7 +21,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_srl.common.precision import matmul_precision
-from sb3_srl.common.utils import is_positive_int
+from sb3_srl.common.utils import check_positive_int, is_positive_int
 
 
 def check_dynamics_args(net_arch: Sequence[int], learning_rate: float, tau: float) -> tuple[int, ...]:
@@ -326,7 +326,9 @@ class DynamicsModelLearner(BaseCallback):
         self.net_arch = check_dynamics_args(net_arch, learning_rate, tau)
         self.learning_rate = learning_rate
         self.tau = tau
-        self.batch_size = batch_size
+        self.batch_size = (
+            None if batch_size is None else check_positive_int("batch_size", batch_size, "or None for the algorithm's")
+        )
         self.trainer = None
         self._rollout_steps = 0
 
@@ -341,6 +343,12 @@ class DynamicsModelLearner(BaseCallback):
         return None if self.trainer is None else self.trainer.dynamics_target
 
     def _init_callback(self) -> None:
+        if not isinstance(self.model, OffPolicyAlgorithm):
+            # Before training, not at the end of the first rollout
+            raise TypeError(
+                "DynamicsModelLearner fits its model on an off-policy algorithm's replay buffer (SAC, TD3, DDPG, TQC, ...); "
+                f"{type(self.model).__name__} has none."
+            )
         if self.trainer is None:
             self.trainer = DynamicsModelTrainer(
                 self.model.observation_space,
@@ -358,7 +366,7 @@ class DynamicsModelLearner(BaseCallback):
     def _on_rollout_end(self) -> None:
         # The algorithm trains right after this: as many model updates, so that the model follows its schedule
         model = self.model
-        assert isinstance(model, OffPolicyAlgorithm), "DynamicsModelLearner fits a model next to an off-policy algorithm"
+        assert isinstance(model, OffPolicyAlgorithm)
         rollout_steps, self._rollout_steps = self._rollout_steps, 0
         if self.trainer is None or model.replay_buffer is None or model.num_timesteps <= model.learning_starts:
             return
