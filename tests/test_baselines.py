@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 import pytest
 import torch as th
@@ -75,8 +76,12 @@ def test_chunked_policy_holds_the_last_action_past_j():
     np.testing.assert_array_equal(long[:, 3:], np.repeat(chunk[:, -1:], 4, axis=1))
     result = evaluate_fas(policy, "Pendulum-v1", asls=(1, 6), n_eval_episodes=1)
     assert result.decisions_per_episode == [200, 34]
-    with pytest.raises(ValueError, match="not a chunk"):
+    with pytest.raises(
+        ValueError, match=r"not a chunk of .*: a chunked-SAC model's action is J of the env's actions, shape \(J, 1\)"
+    ):
         ChunkedPolicy(SAC("MlpPolicy", "Pendulum-v1"), venv.action_space)
+    with pytest.raises(TypeError, match="ChunkedPolicy takes the env's Box action space, got Discrete"):
+        ChunkedPolicy(model, gymnasium.spaces.Discrete(2))
 
 
 def test_online_planning_uses_the_model_between_actions():
@@ -286,6 +291,8 @@ def test_sac_r_holds_each_action_for_a_random_number_of_steps():
     SAC("MlpPolicy", env, learning_starts=10, batch_size=16, policy_kwargs=dict(net_arch=[8])).learn(30)
     with pytest.raises(ValueError, match="`max_steps` must be an integer >= 1"):
         RandomFrameSkip(DummyVecEnv([lambda: CadenceEnv()]), max_steps=0)
+    with pytest.raises(TypeError, match="RandomFrameSkip must wrap a DummyVecEnv or SubprocVecEnv directly, got CadenceEnv"):
+        RandomFrameSkip(CadenceEnv(), max_steps=4)
 
 
 def test_sequence_predictors_act_open_loop_and_sac_repeats():

@@ -1,5 +1,6 @@
 """SequenceVecWrapper: per-env primitive loops, mid-sequence episode ends, modes, delay."""
 
+import gymnasium
 import numpy as np
 import pytest
 from stable_baselines3.common.monitor import Monitor
@@ -152,6 +153,8 @@ def test_bad_input():
     venv = DummyVecEnv([make_env(i) for i in range(N_ENVS)])
     with pytest.raises(TypeError, match="DummyVecEnv or SubprocVecEnv directly"):
         SequenceVecWrapper(VecNormalize(venv), steps_per_decision=2)
+    with pytest.raises(TypeError, match=r"got TimeLimit: make one with stable_baselines3.common.env_util.make_vec_env"):
+        SequenceVecWrapper(gymnasium.make("Pendulum-v1"), steps_per_decision=2)
     with pytest.raises(ValueError, match="Unknown mode"):
         SequenceVecWrapper(venv, steps_per_decision=2, mode="hold")
     with pytest.raises(ValueError, match="`steps_per_decision` must be an integer >= 1"):

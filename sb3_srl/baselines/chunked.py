@@ -82,9 +82,15 @@ class ChunkedPolicy:
     """
 
     def __init__(self, model: Any, action_space: spaces.Box):
+        if not isinstance(action_space, spaces.Box):
+            raise TypeError(f"ChunkedPolicy takes the env's Box action space, got {action_space}.")
         chunk_shape = model.action_space.shape
         if len(chunk_shape) != 1 + len(action_space.shape) or chunk_shape[1:] != action_space.shape:
-            raise ValueError(f"The model's action space {model.action_space} is not a chunk of {action_space}.")
+            raise ValueError(
+                f"The model's action space {model.action_space} is not a chunk of {action_space}: a chunked-SAC model's "
+                f"action is J of the env's actions, shape (J, {', '.join(map(str, action_space.shape))}) (trained on "
+                "SequenceVecWrapper(venv, J, mode='sequence'))."
+            )
         self.model = model
         self.chunk_len = chunk_shape[0]
         self.observation_space = model.observation_space

@@ -77,14 +77,19 @@ class SequenceVecWrapper(VecEnvWrapper):
         seed: int | None = None,
     ):
         if not isinstance(venv, (DummyVecEnv, SubprocVecEnv)):
+            # Named as the user knows it (RandomFrameSkip is one), and with the fix for a gymnasium Env
+            fix = (
+                "make one with stable_baselines3.common.env_util.make_vec_env(env_id) or DummyVecEnv([lambda: env])"
+                if not isinstance(venv, VecEnv)
+                else "it steps the sub-envs itself. Put VecEnv wrappers such as VecNormalize outside it"
+            )
             raise TypeError(
-                f"SequenceVecWrapper must wrap a DummyVecEnv or SubprocVecEnv directly, got {type(venv).__name__}: "
-                "it steps the sub-envs itself. Put VecEnv wrappers such as VecNormalize outside it."
+                f"{type(self).__name__} must wrap a DummyVecEnv or SubprocVecEnv directly, got {type(venv).__name__}: {fix}."
             )
         if mode not in MODES:
             raise ValueError(f"Unknown mode {mode!r}: use one of {MODES}.")
         if not isinstance(venv.action_space, spaces.Box):
-            raise TypeError(f"SequenceVecWrapper needs a Box action space, got {venv.action_space}.")
+            raise TypeError(f"{type(self).__name__} needs a Box action space, got {venv.action_space}.")
         if steps_per_decision is None:
             steps_per_decision = getattr(step_sampler, "max_steps", None)
             if steps_per_decision is None:
