@@ -52,6 +52,8 @@ def test_the_policy_is_the_encoder_and_sequence_actor_with_a_critic_on_latents()
         SRL("LatentMlpSequencePolicy", CadenceEnv(), policy_kwargs=dict(share_features_extractor=True))
     with pytest.raises(ValueError, match="`latent_dim` must be an integer >= 1"):
         SRL("LatentMlpSequencePolicy", CadenceEnv(), policy_kwargs=dict(latent_dim=0))
+    with pytest.raises(ValueError, match=r"policy_kwargs encoder_net_arch, latent_dim are latent SRL's: use SRL\("):
+        SRL("MlpSequencePolicy", CadenceEnv(), policy_kwargs=dict(latent_dim=8, encoder_net_arch=[16]))
 
 
 def windows_by_hand(model, windows):

@@ -238,6 +238,13 @@ class SRL(SAC):
     def _setup_model(self) -> None:
         # OffPolicyAlgorithm adds SAC's gSDE flag, which the sequence policy does not take
         self.policy_kwargs.pop("use_sde", None)
+        latent_only = sorted({"latent_dim", "encoder_net_arch"} & set(self.policy_kwargs))
+        if latent_only and not issubclass(self.policy_class, LatentSequencePolicy):
+            # Rather than Python's "unexpected keyword argument" from deep in SB3
+            raise ValueError(
+                f'policy_kwargs {", ".join(latent_only)} are latent SRL\'s: use SRL("LatentMlpSequencePolicy", env, '
+                f"policy_kwargs=...), not {self.policy_class.__name__}."
+            )
         super()._setup_model()
         self.precision = resolve_precision(self.precision, self.device)
         model_args = (self.dynamics_net_arch, self.dynamics_learning_rate, self.dynamics_tau, self.device)
