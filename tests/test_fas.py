@@ -261,6 +261,30 @@ def test_callback_in_training(tmp_path):
     assert SRL.load(tmp_path / "best_fas_model.zip").seq_len == 4
 
 
+@pytest.mark.parametrize("stop", ["threshold", "no_improvement"])
+def test_sb3s_stop_training_callbacks_read_the_fas(tmp_path, monkeypatch, stop):
+    """As with SB3's EvalCallback: StopTrainingOnRewardThreshold on a new best, StopTrainingOnNoModelImprovement after each."""
+    from stable_baselines3.common.callbacks import StopTrainingOnNoModelImprovement, StopTrainingOnRewardThreshold
+
+    from sb3_srl.fas import callbacks as fas_callbacks
+    from sb3_srl.fas.score import FASResult
+
+    scores = iter([0.1, 0.3, 0.2, 0.2, 0.2, 0.2])
+    monkeypatch.setattr(
+        fas_callbacks, "evaluate_fas", lambda *a, **k: FASResult([1, 2], [0.0, 0.0], [0.0, 0.0], [1, 1], next(scores))
+    )
+    if stop == "threshold":
+        kwargs = dict(callback_on_new_best=StopTrainingOnRewardThreshold(reward_threshold=0.25))
+    else:
+        kwargs = dict(callback_after_eval=StopTrainingOnNoModelImprovement(max_no_improvement_evals=1))
+    callback = FASEvalCallback("Pendulum-v1", eval_freq=100, asls=(1, 2), save_path=str(tmp_path), verbose=0, **kwargs)
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=50, batch_size=16, **SMALL)
+    model.learn(600, callback=callback)
+    # the threshold is met by the second FAS; the best (0.3, the second) is not improved on by the third and fourth
+    assert model.num_timesteps == (200 if stop == "threshold" else 400)
+    assert callback.best_mean_reward == callback.best_fas == 0.3 and callback.last_mean_reward == callback.last_fas
+
+
 def test_a_callback_that_never_evaluated_says_so(tmp_path):
     callback = FASEvalCallback("Pendulum-v1", eval_freq=5000, n_eval_episodes=1, save_path=str(tmp_path), verbose=0)
     model = SRL("MlpSequencePolicy", "Pendulum-v1", learning_starts=50, batch_size=16, **SMALL)

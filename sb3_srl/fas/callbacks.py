@@ -46,7 +46,10 @@ class FASEvalCallback(EventCallback):
     :param n_envs: Number of eval envs when built here
     :param env_kwargs: Keyword arguments for ``gymnasium.make`` when the eval env is built here
     :param seed: Seed of the eval envs
-    :param callback_on_new_best: Callback to trigger when there is a new best FAS
+    :param callback_on_new_best: Callback to trigger when there is a new best FAS (e.g. SB3's
+        ``StopTrainingOnRewardThreshold``, whose threshold is then a FAS)
+    :param callback_after_eval: Callback to trigger after every evaluation (e.g. SB3's
+        ``StopTrainingOnNoModelImprovement``, on the best FAS)
     :param verbose: Verbosity level: 0 no output, 1 one line per evaluation
     """
 
@@ -65,9 +68,14 @@ class FASEvalCallback(EventCallback):
         env_kwargs: dict | None = None,
         seed: int = 0,
         callback_on_new_best: BaseCallback | None = None,
+        callback_after_eval: BaseCallback | None = None,
         verbose: int = 1,
     ):
-        super().__init__(callback_on_new_best, verbose=verbose)
+        # As SB3's EvalCallback: the event callback runs after every evaluation, the other on a new best
+        super().__init__(callback_after_eval, verbose=verbose)
+        self.callback_on_new_best = callback_on_new_best
+        if callback_on_new_best is not None:
+            callback_on_new_best.parent = self
         check_positive_int("eval_freq", eval_freq, "timesteps between evaluations")
         check_positive_int("n_eval_episodes", n_eval_episodes)
         self.asls = check_asls(asls)
@@ -95,8 +103,20 @@ class FASEvalCallback(EventCallback):
         self.evaluations_stds: list[list[float]] = []
         self._eval_vec_normalize: VecNormalize | None = None
 
+    @property
+    def best_mean_reward(self) -> float:
+        """The best FAS so far, under the name SB3's stop-training callbacks read from their parent."""
+        return self.best_fas
+
+    @property
+    def last_mean_reward(self) -> float:
+        """The last FAS (-inf before the first evaluation), under the name SB3's EvalCallback gives it."""
+        return -np.inf if self.last_fas is None else self.last_fas
+
     def _init_callback(self) -> None:
         check_box_actions(self.model, "FASEvalCallback")
+        if self.callback_on_new_best is not None:
+            self.callback_on_new_best.init_callback(self.model)
         if self.env_id is None:
             self.env_id = _spec_id(self.eval_env) if isinstance(self.eval_env, (VecEnv, gym.Env)) else None
         if self.env_id is None:
@@ -179,8 +199,10 @@ class FASEvalCallback(EventCallback):
                 self.model.save(os.path.join(self.save_path, "best_fas_model"))
                 if vec_normalize is not None:
                     vec_normalize.save(os.path.join(self.save_path, BEST_FAS_VEC_NORMALIZE))
-            if self.callback is not None:
-                continue_training = self.callback.on_step()
+            if self.callback_on_new_best is not None:
+                continue_training = self.callback_on_new_best.on_step()
+        if self.callback is not None:
+            continue_training = continue_training and self._on_event()
         self.logger.dump(self.num_timesteps)
         return continue_training
 
