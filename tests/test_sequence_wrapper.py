@@ -153,7 +153,7 @@ def test_bad_input():
     venv = DummyVecEnv([make_env(i) for i in range(N_ENVS)])
     with pytest.raises(TypeError, match="DummyVecEnv or SubprocVecEnv directly"):
         SequenceVecWrapper(VecNormalize(venv), steps_per_decision=2)
-    with pytest.raises(TypeError, match=r"got TimeLimit: make one with stable_baselines3.common.env_util.make_vec_env"):
+    with pytest.raises(TypeError, match=r"got \w*TimeLimit: make one with stable_baselines3.common.env_util.make_vec_env"):
         SequenceVecWrapper(gymnasium.make("Pendulum-v1"), steps_per_decision=2)
     with pytest.raises(ValueError, match="Unknown mode"):
         SequenceVecWrapper(venv, steps_per_decision=2, mode="hold")
