@@ -117,6 +117,11 @@ def test_bad_input(model, tmp_path, capsys):
     sac.save(tmp_path / "sac.zip")
     with pytest.raises(TypeError, match="Only SRL models"):
         export_actor(sac, str(tmp_path / "x.onnx"))
+    from sb3_srl.baselines import GPM, TempoRL
+
+    for baseline in (TempoRL, GPM):  # they have predict_sequence, and no SRL actor
+        with pytest.raises(TypeError, match=f"Only SRL models have a sequence actor to export, got {baseline.__name__}"):
+            export_actor(baseline("MlpPolicy", CadenceEnv(), policy_kwargs=dict(net_arch=[8])), str(tmp_path / "x.onnx"))
     with pytest.raises(ValueError, match="`n_actions` must be an integer >= 1"):
         export_actor(model, str(tmp_path / "x.onnx"), n_actions=0)
     with pytest.raises(ValueError, match="Unknown format"):

@@ -66,7 +66,10 @@ def check_export_args(path: str, n_actions: int | None, fmt: str, seq_len: int) 
 
 
 def _check_model(model: Any) -> None:
-    if not callable(getattr(model, "predict_sequence", None)) or not hasattr(model.policy, "actor"):
+    from sb3_srl.srl import SRL
+
+    # Not "has predict_sequence": TempoRL and GPM have one too, and no SRL actor to export
+    if not isinstance(model, SRL):
         raise TypeError(
             f"Only SRL models have a sequence actor to export, got {type(model).__name__}. For SB3's other "
             "algorithms, see SB3's export guide (https://stable-baselines3.readthedocs.io/en/master/guide/export.html)."
