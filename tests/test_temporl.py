@@ -121,6 +121,14 @@ def test_predict_holds_its_actions_and_save_load_keeps_the_skip_network(tmp_path
     assert np.isfinite(mean)
     with pytest.raises(ValueError, match="`state` must be the state returned"):
         model.predict(obs, state="junk")
+    batch = np.zeros((2, *model.observation_space.shape), np.float32)
+    with pytest.raises(ValueError, match="`episode_start` has 3 entries for 2 observation"):
+        model.predict(batch, episode_start=np.ones(3, dtype=bool))
+    with pytest.raises(ValueError, match="Unexpected observation shape"):
+        model.predict(np.zeros((2, model.observation_space.shape[0] + 2), np.float32))
+    for predict in (model.predict, lambda o: model.predict_sequence(o, n_actions=2)):
+        with pytest.raises(ValueError, match="`observation` holds NaN or inf values"):
+            predict(np.full_like(batch, np.nan))
 
 
 @pytest.mark.parametrize("max_skip", [0, -3, 2.5, True])

@@ -16,12 +16,13 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim, get_flattened_obs_dim
 from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import MaybeCallback
+from stable_baselines3.common.utils import is_vectorized_observation
 from stable_baselines3.common.vec_env import VecNormalize
 from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_srl.common.utils import check_positive_int
+from sb3_srl.common.utils import check_finite_input, check_positive_int
 
 
 class SkipSamples(NamedTuple):
@@ -197,6 +198,7 @@ class TempoRL(SAC):
         :param deterministic: SAC's mean action instead of a sample
         :return: The action (env units) and the greedy repeat length in primitive steps, per observation
         """
+        check_finite_input("observation", observation)
         actions, _ = super().predict(observation, deterministic=deterministic)
         batch_actions = actions.reshape(-1, *self.action_space.shape)  # type: ignore[misc]
         obs = np.asarray(observation).reshape(len(batch_actions), -1)
@@ -223,7 +225,8 @@ class TempoRL(SAC):
         :return: The action(s) in env units and the next state
         """
         obs = np.asarray(observation)
-        vectorized = obs.ndim > 1
+        # SB3's check: a clear error for an observation of another shape
+        vectorized = is_vectorized_observation(obs, self.observation_space)
         obs = obs.reshape(-1, *self.observation_space.shape)  # type: ignore[misc]
         n_envs = len(obs)
         if state is None:
@@ -232,7 +235,10 @@ class TempoRL(SAC):
             raise ValueError("`state` must be the state returned by the previous predict() call of this model (or None).")
         actions, remaining = np.array(state[0]), np.array(state[1])
         if episode_start is not None:
-            remaining[np.asarray(episode_start, dtype=bool).reshape(n_envs)] = 0
+            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if len(starts) != n_envs:
+                raise ValueError(f"`episode_start` has {len(starts)} entries for {n_envs} observation(s).")
+            remaining[starts] = 0
         due = np.flatnonzero(remaining <= 0)
         if len(due) > 0:
             new_actions, repeats = self.predict_skip(obs[due], deterministic)
@@ -261,6 +267,7 @@ class TempoRL(SAC):
             unbatched observation), env units
         """
         check_positive_int("n_actions", n_actions)
+        check_finite_input("observation", observation)
         actions, _ = super().predict(observation, deterministic=deterministic)
         action_shape = self.action_space.shape
         assert action_shape is not None
