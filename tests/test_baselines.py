@@ -84,6 +84,27 @@ def test_chunked_policy_holds_the_last_action_past_j():
         ChunkedPolicy(model, gymnasium.spaces.Discrete(2))
 
 
+def test_the_acting_wrappers_take_single_observations_and_refuse_bad_input_as_srl_does():
+    """SB3's convention, as SRL's: one observation in, no env axis out; NaN observations and n_actions < 1 refused."""
+    venv = make_vec_env("Pendulum-v1", n_envs=1)
+    chunked = ChunkedPolicy(
+        SAC("MlpPolicy", SequenceVecWrapper(venv, steps_per_decision=3), policy_kwargs=dict(net_arch=[8])), venv.action_space
+    )
+    srl = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, **SMALL)
+    obs = np.array([0.5, 0.8, -1.0], dtype=np.float32)
+    for policy in (srl, OnlinePlanningPolicy(srl), chunked):
+        name = type(policy).__name__
+        assert policy.predict_sequence(obs, 2).shape == (2, 1) and policy.predict(obs)[0].shape == (1,), name
+        assert policy.predict_sequence(obs[None].repeat(3, 0), 5).shape == (3, 5, 1), name
+        assert policy.predict(obs[None].repeat(3, 0))[0].shape == (3, 1), name
+        first = policy.predict(obs, deterministic=True)[0]
+        np.testing.assert_allclose(first, policy.predict_sequence(obs, 1)[0], rtol=1e-6, err_msg=name)
+        with pytest.raises(ValueError, match="`n_actions` must be an integer >= 1, got 0"):
+            policy.predict_sequence(obs, 0)
+        with pytest.raises(ValueError, match="`observation` holds NaN or inf values"):
+            policy.predict_sequence(np.full_like(obs, np.nan), 2)
+
+
 def test_online_planning_uses_the_model_between_actions():
     model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, seed=0, **SMALL)
     planner = OnlinePlanningPolicy(model)

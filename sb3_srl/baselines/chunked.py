@@ -10,6 +10,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_srl.common.buffers import sample_columns
+from sb3_srl.common.utils import check_finite_input, check_positive_int
 
 
 class ChunkReplayBuffer(ReplayBuffer):
@@ -107,11 +108,17 @@ class ChunkedPolicy:
         :meth:`~sb3_srl.common.type_aliases.SequencePredictor.predict_sequence`: the chunk's first k actions (its
         last one held beyond the chunk); ``prev_action`` is unused, as a chunk does not depend on it.
         """
+        check_positive_int("n_actions", n_actions)
+        check_finite_input("observation", observation)
         chunk, _ = self.model.predict(observation, deterministic=deterministic)
+        vectorized = chunk.ndim > len(self.model.action_space.shape)
+        chunk = chunk.reshape(-1, *self.model.action_space.shape)
         if n_actions <= self.chunk_len:
-            return chunk[:, :n_actions]
-        held = np.repeat(chunk[:, -1:], n_actions - self.chunk_len, axis=1)
-        return np.concatenate([chunk, held], axis=1)
+            actions = chunk[:, :n_actions]
+        else:
+            held = np.repeat(chunk[:, -1:], n_actions - self.chunk_len, axis=1)
+            actions = np.concatenate([chunk, held], axis=1)
+        return actions if vectorized else actions[0]
 
     def predict(
         self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
@@ -125,4 +132,6 @@ class ChunkedPolicy:
         :param deterministic: Deterministic actions
         :return: The actions (env units), and ``state``
         """
-        return self.predict_sequence(observation, 1, deterministic)[:, 0], state
+        actions = self.predict_sequence(observation, 1, deterministic)
+        # The sequence axis sits before the action's own (there is no env axis for a single observation)
+        return np.take(actions, 0, axis=-1 - len(self.action_space.shape)), state

@@ -5,6 +5,8 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from sb3_srl.common.utils import check_finite_input, check_positive_int
+
 
 class OnlinePlanningPolicy:
     """
@@ -36,9 +38,11 @@ class OnlinePlanningPolicy:
         :meth:`~sb3_srl.common.type_aliases.SequencePredictor.predict_sequence`: each action the actor's first for
         the model's predicted state (``prev_action`` None: zeros in scaled units).
         """
+        check_positive_int("n_actions", n_actions)
+        check_finite_input("observation", observation)
         policy = self.policy
         policy.set_training_mode(False)
-        obs, _ = policy.obs_to_tensor(observation)
+        obs, vectorized = policy.obs_to_tensor(observation)
         batch = obs.shape[0]
         prev = policy.prev_action_tensor(prev_action, batch)
         # The state the model predicts: the observation, or a latent policy's latent
@@ -50,7 +54,8 @@ class OnlinePlanningPolicy:
             actions.append(action)
             state, prev = target_model(state, action), action
         scaled_actions = th.stack(actions, dim=1).cpu().numpy()
-        return policy.unscale_action(scaled_actions.reshape(batch, n_actions, *self.action_space.shape))
+        unscaled = policy.unscale_action(scaled_actions.reshape(batch, n_actions, *self.action_space.shape))
+        return unscaled if vectorized else unscaled[0]
 
     def predict(
         self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
@@ -64,4 +69,6 @@ class OnlinePlanningPolicy:
         :param deterministic: Deterministic actions
         :return: The actions (env units), and ``state``
         """
-        return self.predict_sequence(observation, 1, deterministic)[:, 0], state
+        actions = self.predict_sequence(observation, 1, deterministic)
+        # The sequence axis sits before the action's own (there is no env axis for a single observation)
+        return np.take(actions, 0, axis=-1 - len(self.action_space.shape)), state
