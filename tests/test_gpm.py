@@ -214,6 +214,24 @@ def test_a_bad_predict_state_is_a_clear_error():
         model.predict(np.zeros((2, 3)), episode_start=np.ones(3, dtype=bool))
 
 
+def test_its_own_replanning_is_evaluated_on_one_env_of_a_gpm_model():
+    """It follows one env: more would be stepped with that env's plans and their episodes left uncounted."""
+    from sb3_srl.baselines import TempoRL, evaluate_own_repeats, evaluate_own_replanning
+
+    model = gpm()
+    with pytest.raises(ValueError, match=r"takes a VecEnv of one env, got one of 2: make one with .*make_vec_env"):
+        evaluate_own_replanning(model, DummyVecEnv([lambda: CadenceEnv()] * 2), n_eval_episodes=1)
+    with pytest.raises(TypeError, match="evaluate_own_replanning takes a VecEnv of one env, got CadenceEnv"):
+        evaluate_own_replanning(model, CadenceEnv(), n_eval_episodes=1)
+    with pytest.raises(TypeError, match="evaluate_own_repeats takes a TempoRL model, got GPM"):
+        evaluate_own_repeats(model, DummyVecEnv([lambda: CadenceEnv()]), n_eval_episodes=1)
+    temporl = TempoRL("MlpPolicy", CadenceEnv(), policy_kwargs=dict(net_arch=[8]), skip_net_arch=[8])
+    with pytest.raises(TypeError, match="evaluate_own_replanning takes a GPM model, got TempoRL"):
+        evaluate_own_replanning(temporl, DummyVecEnv([lambda: CadenceEnv()]), n_eval_episodes=1)
+    with pytest.raises(ValueError, match="evaluate_own_repeats takes a VecEnv of one env, got one of 2"):
+        evaluate_own_repeats(temporl, DummyVecEnv([lambda: CadenceEnv()] * 2), n_eval_episodes=1)
+
+
 @pytest.mark.slow
 def test_the_harness_runs_gpm_and_evaluates_its_own_replanning(tmp_path):
     """``reproduce.py --algos gpm``: J is the plan length; the record has FAS and GPM's return with its own replanning."""

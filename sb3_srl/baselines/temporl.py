@@ -22,7 +22,7 @@ from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_srl.common.utils import check_finite_input, check_positive_int
+from sb3_srl.common.utils import check_finite_input, check_positive_int, check_single_vec_env
 
 
 class SkipSamples(NamedTuple):
@@ -396,6 +396,9 @@ def evaluate_own_repeats(model: TempoRL, env: Any, n_eval_episodes: int = 10) ->
     :return: ``mean_return``, ``std_return``, ``mean_repeat`` (primitive steps per decision), ``mean_repeat_ms``
         (nan without ``dt``) and ``decisions_per_episode``
     """
+    if not isinstance(model, TempoRL):
+        raise TypeError(f"evaluate_own_repeats takes a TempoRL model, got {type(model).__name__}.")
+    check_single_vec_env(env, "evaluate_own_repeats")
     check_positive_int("n_eval_episodes", n_eval_episodes)
     returns: list[float] = []
     decisions: list[int] = []

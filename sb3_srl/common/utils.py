@@ -86,6 +86,22 @@ def check_env_id(env_id: str, name: str = "--env") -> None:
         ) from None
 
 
+def check_single_vec_env(env: Any, user: str) -> None:
+    """
+    :param env: The env a user passed
+    :param user: Who takes it, for the message (``"evaluate_own_repeats"``)
+    :raises TypeError: unless ``env`` is an SB3 VecEnv
+    :raises ValueError: where it holds more than one env, which such an evaluation would not follow
+    """
+    from stable_baselines3.common.vec_env import VecEnv
+
+    fix = 'make one with stable_baselines3.common.env_util.make_vec_env("EnvId-v0", n_envs=1)'
+    if not isinstance(env, VecEnv):
+        raise TypeError(f"{user} takes a VecEnv of one env, got {type(env).__name__}: {fix}.")
+    if env.num_envs != 1:
+        raise ValueError(f"{user} takes a VecEnv of one env, got one of {env.num_envs}: {fix}.")
+
+
 def sigterm_as_interrupt() -> None:
     """
     Make SIGTERM what Ctrl-C is (a ``KeyboardInterrupt``), so that a CLI stopped by a scheduler or ``timeout`` keeps

@@ -19,7 +19,7 @@ from torch.nn import functional as F
 
 from sb3_srl.baselines.gpm.policies import GPMPolicy
 from sb3_srl.common.buffers import EpisodeReplayBuffer, WindowSamples
-from sb3_srl.common.utils import check_finite_input, check_positive_int
+from sb3_srl.common.utils import check_finite_input, check_positive_int, check_single_vec_env
 
 #: GPM's rate of the running mean of the steps executed before a switch (the authors' ``averager_update_rate``)
 COMMITMENT_AVERAGING_RATE = 1e-3
@@ -411,6 +411,9 @@ def evaluate_own_replanning(model: GPM, env: Any, n_eval_episodes: int = 10) -> 
     :return: ``mean_return``, ``std_return``, ``steps_per_plan`` (primitive steps per plan started, a plan cut by an
         episode's end counting the steps it ran) and ``plans_per_episode``
     """
+    if not isinstance(model, GPM):
+        raise TypeError(f"evaluate_own_replanning takes a GPM model, got {type(model).__name__}.")
+    check_single_vec_env(env, "evaluate_own_replanning")
     check_positive_int("n_eval_episodes", n_eval_episodes)
     returns: list[float] = []
     plans: list[int] = []
