@@ -774,8 +774,9 @@ def check_srl_kwargs(parser: argparse.ArgumentParser, srl_kwargs: Any, srl_class
     # What the harness sets for each run, and the option that sets it
     own = {"policy": "--algos", "env": "--env", "seq_len": "--js", "seed": "--seeds"}
     own.update(learning_starts="--learning-starts", precision="--precision")
-    for name in sorted(set(srl_kwargs) & set(own)):
-        parser.error(f"--srl-kwargs: {name} is set by {own[name]}, not in --srl-kwargs")
+    clashes = sorted(set(srl_kwargs) & set(own))
+    if clashes:
+        parser.error(f"--srl-kwargs: {', '.join(f'{name} is set by {own[name]}' for name in clashes)}, not in --srl-kwargs")
     known = set(inspect.signature(SRL).parameters) | set(inspect.signature(srl_class or SRL).parameters)
     known -= set(own) | {"args", "kwargs", "_init_setup_model"}
     unknown = sorted(set(srl_kwargs) - known)

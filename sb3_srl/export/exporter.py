@@ -11,6 +11,7 @@ import torch as th
 
 from sb3_srl.common.utils import check_positive_int, check_writable_folder, load_vec_normalize
 from sb3_srl.export.graphs import FirstStepGraph, NextStepGraph, SequenceGraph, _ActorGraph
+from sb3_srl.srl import SRL
 from sb3_srl.srl.checks import MAX_SEQ_LEN
 
 FORMATS = ("onnx", "torchscript")
@@ -66,8 +67,6 @@ def check_export_args(path: str, n_actions: int | None, fmt: str, seq_len: int) 
 
 
 def _check_model(model: Any) -> None:
-    from sb3_srl.srl import SRL
-
     # Not "has predict_sequence": TempoRL and GPM have one too, and no SRL actor to export
     if not isinstance(model, SRL):
         raise TypeError(
