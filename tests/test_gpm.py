@@ -206,12 +206,15 @@ def test_bad_arguments_are_clear_errors(kwargs, match):
         gpm(**kwargs)
 
 
-def test_a_bad_predict_state_is_a_clear_error():
+def test_a_bad_predict_state_or_observation_is_a_clear_error():
     model = gpm()
     with pytest.raises(ValueError, match="state returned by the previous predict"):
         model.predict(np.zeros((2, 3)), state=(np.zeros((3, 3, 2)), np.zeros(3)))
     with pytest.raises(ValueError, match="`episode_start` has 3 entries for 2"):
         model.predict(np.zeros((2, 3)), episode_start=np.ones(3, dtype=bool))
+    # Six numbers for a 3-d observation were read as two observations, and the first's action returned
+    with pytest.raises(ValueError, match="Unexpected observation shape"):
+        model.predict(np.zeros(6))
 
 
 def test_its_own_replanning_is_evaluated_on_one_env_of_a_gpm_model():

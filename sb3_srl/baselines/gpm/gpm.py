@@ -14,7 +14,7 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
-from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.utils import is_vectorized_observation, polyak_update
 from torch.nn import functional as F
 
 from sb3_srl.baselines.gpm.policies import GPMPolicy
@@ -209,7 +209,8 @@ class GPM(SAC):
         """
         check_finite_input("observation", observation)
         obs = np.asarray(observation)
-        vectorized = obs.ndim > len(self.observation_space.shape)  # type: ignore[arg-type]
+        # SB3's check: a clear error for an observation of another shape (a reshape would split it into several)
+        vectorized = is_vectorized_observation(obs, self.observation_space)
         obs = obs.reshape(-1, *self.observation_space.shape)  # type: ignore[misc]
         n_envs = len(obs)
         if state is None:
