@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3 import SAC
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -129,6 +130,42 @@ def test_predict_holds_its_actions_and_save_load_keeps_the_skip_network(tmp_path
     for predict in (model.predict, lambda o: model.predict_sequence(o, n_actions=2)):
         with pytest.raises(ValueError, match="`observation` holds NaN or inf values"):
             predict(np.full_like(batch, np.nan))
+
+
+def test_the_replay_buffer_file_carries_the_skip_buffer(tmp_path):
+    model = TempoRL("MlpPolicy", CadenceEnv(), max_skip=4, learning_starts=0, buffer_size=500, **TINY)
+    model.learn(30)
+    entries = model.skip_buffer.size()
+    assert entries >= 30
+    model.save(tmp_path / "temporl.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    assert not hasattr(model.replay_buffer, "temporl_skip_buffer")
+    # A run continued from the model and its buffer (the RL Zoo's -i with --save-replay-buffer, a checkpoint)
+    resumed = TempoRL.load(tmp_path / "temporl.zip", env=CadenceEnv())
+    resumed.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert resumed.replay_buffer.size() == model.replay_buffer.size() and resumed.skip_buffer.size() == entries
+    for name in ("observations", "actions", "lengths", "next_observations", "rewards", "terminated"):
+        np.testing.assert_array_equal(getattr(resumed.skip_buffer, name), getattr(model.skip_buffer, name))
+    assert not hasattr(resumed.replay_buffer, "temporl_skip_buffer")
+    resumed.learn(10, reset_num_timesteps=False)
+    assert resumed.skip_buffer.size() > entries
+    # SAC reads the file as a plain replay buffer
+    sac = SAC("MlpPolicy", CadenceEnv(), buffer_size=500, policy_kwargs=dict(net_arch=[16]))
+    sac.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert sac.replay_buffer.size() == model.replay_buffer.size()
+    # and a buffer SAC collected loads into TempoRL with an empty skip buffer, saying so
+    sac = SAC("MlpPolicy", CadenceEnv(), buffer_size=500, learning_starts=100, policy_kwargs=dict(net_arch=[16])).learn(20)
+    sac.save_replay_buffer(tmp_path / "sac_buffer.pkl")
+    with pytest.warns(UserWarning, match="holds no skip buffer"):
+        resumed.load_replay_buffer(tmp_path / "sac_buffer.pkl")
+    assert resumed.skip_buffer.size() == 0 and resumed.replay_buffer.size() == 20
+    # a buffer of another env is refused and the current buffers kept
+    other = TempoRL("MlpPolicy", "Pendulum-v1", max_skip=4, buffer_size=100, **TINY)
+    other.save_replay_buffer(tmp_path / "pendulum.pkl")
+    kept = resumed.replay_buffer, resumed.skip_buffer
+    with pytest.raises(ValueError, match="observation shape"):
+        resumed.load_replay_buffer(tmp_path / "pendulum.pkl")
+    assert (resumed.replay_buffer, resumed.skip_buffer) == kept
 
 
 @pytest.mark.parametrize("max_skip", [0, -3, 2.5, True])

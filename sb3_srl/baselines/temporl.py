@@ -3,6 +3,9 @@ TempoRL (Biedenkapp et al., "TempoRL: Learning When to Act", ICML 2021) on SB3's
 agent learns how many primitive steps to hold it.
 """
 
+import io
+import pathlib
+import warnings
 from typing import Any, ClassVar, NamedTuple, cast
 
 import numpy as np
@@ -23,6 +26,9 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_srl.common.utils import check_finite_input, check_positive_int, check_single_vec_env
+
+#: The attribute of the replay buffer that carries the skip buffer in a file written by TempoRL.save_replay_buffer
+SKIP_BUFFER_ATTRIBUTE = "temporl_skip_buffer"
 
 
 class SkipSamples(NamedTuple):
@@ -377,6 +383,54 @@ class TempoRL(SAC):
         self.logger.record("train/skip_loss", float(np.mean(losses)))
 
     # ------------------------------------------------------------------ save / load
+
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """
+        Save the replay buffer and, with it in the same file, the skip buffer: a run continued from them (the RL Zoo's
+        ``--save-replay-buffer``, a checkpoint) trains the skip network on all its data, not on new repetitions only.
+
+        :param path: Where to pickle them
+        """
+        # SB3 pickles the replay buffer object whole, so the skip buffer rides on it (and its spaces are the buffer's);
+        # SAC can still load the file
+        setattr(self.replay_buffer, SKIP_BUFFER_ATTRIBUTE, self.skip_buffer)
+        try:
+            super().save_replay_buffer(path)
+        finally:
+            delattr(self.replay_buffer, SKIP_BUFFER_ATTRIBUTE)
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        """
+        Load a replay buffer and the skip buffer saved with it by :meth:`save_replay_buffer`. A buffer saved by SAC
+        loads with a warning and an empty skip buffer: the skip network then learns from new repetitions only. A
+        buffer of other spaces or another number of envs is refused and the current buffers kept.
+
+        :param path: Path to the pickled replay buffer
+        :param truncate_last_traj: Only for HER buffers, as in SB3
+        """
+        current = self.replay_buffer
+        super().load_replay_buffer(path, truncate_last_traj)
+        loaded, self.replay_buffer = self.replay_buffer, current
+        assert loaded is not None
+        skip_buffer = loaded.__dict__.pop(SKIP_BUFFER_ATTRIBUTE, None)
+        ours = (self.observation_space.shape, get_action_dim(self.action_space), self.n_envs)
+        theirs = (loaded.obs_shape, loaded.action_dim, loaded.n_envs)
+        if theirs != ours:
+            raise ValueError(
+                f"{path} holds transitions of observation shape {loaded.obs_shape}, action dimension "
+                f"{loaded.action_dim} and {loaded.n_envs} env(s); this model has {ours[0]}, {ours[1]} and {ours[2]}. "
+                "The current buffers are kept; load a buffer saved by a model of this env."
+            )
+        self.replay_buffer = loaded
+        if skip_buffer is None:
+            warnings.warn(
+                f"{path} holds no skip buffer (it was saved by another algorithm, such as SAC): the skip buffer starts "
+                "empty, and the skip network learns from new repetitions only.",
+                stacklevel=2,
+            )
+            skip_buffer = SkipReplayBuffer(self.buffer_size, self.observation_space, self.action_space, self.device)
+        skip_buffer.device = self.device
+        self.skip_buffer = skip_buffer
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "skip_buffer", "_segments", "_repeat"]
