@@ -252,6 +252,24 @@ def test_gpm_through_the_zoo_and_the_fas_cli(tmp_path):
     assert "Frequency-Averaged Score" in out
 
 
+@pytest.mark.parametrize("algo, own", [("srl", "seq_len"), ("temporl", "max_skip"), ("gpm", "plan_length")])
+def test_each_algorithm_has_a_search_space_whose_trials_train(algo, own):
+    """-optimize draws from SAC's space plus the algorithm's own; a trial's parameters make a model that trains."""
+    import optuna
+    import rl_zoo3.hyperparams_opt
+    import rl_zoo3.utils
+
+    sampler, converter = rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER[algo], rl_zoo3.hyperparams_opt.HYPERPARAMS_CONVERTER[algo]
+    trial = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0)).ask()
+    sampled = sampler(trial, 1, 1, {"using_her_replay_buffer": False, "her_kwargs": {}})
+    assert {own, "batch_size_pow", "learning_rate", "net_arch"} <= set(trial.params)
+    # a finished trial's parameters give the same keyword arguments (the zoo loads a best trial this way)
+    assert converter(trial.params) == sampled
+    sampled.update(learning_starts=20, buffer_size=500, batch_size=8, train_freq=1, gradient_steps=1)
+    model = rl_zoo3.utils.ALGOS[algo]("MlpPolicy", "Pendulum-v1", **sampled)
+    assert model.learn(40).num_timesteps == 40
+
+
 @pytest.mark.slow
 def test_two_workers_share_one_study(tmp_path):
     import optuna

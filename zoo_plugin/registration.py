@@ -40,11 +40,12 @@ def patch_utils(module: ModuleType) -> None:
 
 
 def patch_hyperparams_opt(module: ModuleType) -> None:
-    """Register SRL's Optuna search space and converter."""
-    from zoo_plugin.hyperparams_opt import convert_srl_params, sample_srl_params
+    """Register the Optuna search spaces and converters of SRL, TempoRL and GPM."""
+    from zoo_plugin import hyperparams_opt
 
-    module.HYPERPARAMS_SAMPLER.setdefault(ALGO, sample_srl_params)
-    module.HYPERPARAMS_CONVERTER.setdefault(ALGO, convert_srl_params)
+    for algo in (ALGO, "temporl", "gpm"):
+        module.HYPERPARAMS_SAMPLER.setdefault(algo, getattr(hyperparams_opt, f"sample_{algo}_params"))
+        module.HYPERPARAMS_CONVERTER.setdefault(algo, getattr(hyperparams_opt, f"convert_{algo}_params"))
 
 
 def patch_exp_manager(module: ModuleType) -> None:
