@@ -64,7 +64,8 @@ def test_onnx_matches_predict_sequence(model, tmp_path, n_actions):
 
 
 def test_torchscript_matches_predict_sequence(model, tmp_path):
-    paths = export_actor(model, str(tmp_path / "actor.pt"), n_actions=6, fmt="torchscript", steps=True)
+    # The format from the name, as the CLI picks it
+    paths = export_actor(model, str(tmp_path / "actor.pt"), n_actions=6, steps=True)
     sequence, first, following = (th.jit.load(p) for p in paths)
     for obs, prev in cases(model):
         expected = model.predict_sequence(obs, n_actions=6, prev_action=prev)
@@ -126,6 +127,8 @@ def test_bad_input(model, tmp_path, capsys):
         export_actor(model, str(tmp_path / "x.onnx"), n_actions=0)
     with pytest.raises(ValueError, match="Unknown format"):
         export_actor(model, str(tmp_path / "x.onnx"), fmt="tflite")
+    with pytest.raises(ValueError, match=r"An ONNX graph goes to a \.onnx file"):
+        export_actor(model, str(tmp_path / "x.pt"), fmt="onnx")
     (tmp_path / "junk.zip").write_bytes(b"junk")
     for argv, message in [
         ([str(tmp_path / "sac.zip")], "is not an SRL model"),

@@ -38,9 +38,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from sb3_srl import SRL
     from sb3_srl.export import export_actor
-    from sb3_srl.export.exporter import check_export_args
+    from sb3_srl.export.exporter import check_export_args, resolve_format
 
-    fmt = args.format or ("onnx" if os.path.splitext(args.out)[1].lower() == ".onnx" else "torchscript")
+    fmt = resolve_format(args.out, args.format)
     try:
         # The output and K first: nothing is loaded or traced for a command that cannot succeed
         check_export_args(args.out, args.n_actions, fmt, seq_len=1)

@@ -35,6 +35,17 @@ def _vec_normalize_stats(vec_normalize: Any) -> dict[str, Any]:
     )
 
 
+def resolve_format(path: str, fmt: str | None) -> str:
+    """
+    :param path: The output file
+    :param fmt: ``"onnx"``, ``"torchscript"``, or None to pick it from ``path``
+    :return: The format: ``fmt`` where given, otherwise ONNX for a ``.onnx`` name and TorchScript for any other
+    """
+    if fmt is not None:
+        return fmt
+    return "onnx" if os.path.splitext(path)[1].lower() == ".onnx" else "torchscript"
+
+
 def check_export_args(path: str, n_actions: int | None, fmt: str, seq_len: int) -> int:
     """
     The checks of :func:`export_actor`'s arguments, before anything is traced or written.
@@ -118,7 +129,7 @@ def export_actor(
     model: Any,
     path: str,
     n_actions: int | None = None,
-    fmt: str = "onnx",
+    fmt: str | None = None,
     vec_normalize: Any = None,
     steps: bool = False,
 ) -> list[str]:
@@ -130,13 +141,15 @@ def export_actor(
     :param model: A trained SRL model
     :param path: Output file of the sequence graph ``(observation, prev_action) -> actions``
     :param n_actions: K, the actions per call, fixed in the graph (default: the model's ``seq_len``)
-    :param fmt: ``"onnx"`` or ``"torchscript"``
+    :param fmt: ``"onnx"`` or ``"torchscript"`` (default: from ``path``, ONNX for ``.onnx`` and TorchScript for any
+        other name, as the CLI picks it)
     :param vec_normalize: A VecNormalize (or the path of its pickle) the model was trained with, to bake in
     :param steps: Also write the one-step graphs next to ``path``: ``*_first`` ``(observation, prev_action) ->
         (action, hidden)`` and ``*_next`` ``(hidden, prev_action) -> (action, hidden)``
     :return: The files written
     """
     _check_model(model)
+    fmt = resolve_format(path, fmt)
     n_actions = check_export_args(path, n_actions, fmt, model.seq_len)
     # For inference: outputs that carry no autograd graph (TorchScript's would otherwise require grad)
     actor = copy.deepcopy(model.policy.actor).cpu().float().requires_grad_(False)
