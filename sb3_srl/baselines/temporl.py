@@ -25,6 +25,7 @@ from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_srl.common.buffers import check_buffer_spaces
 from sb3_srl.common.utils import check_finite_input, check_positive_int, check_single_vec_env
 
 #: The attribute of the replay buffer that carries the skip buffer in a file written by TempoRL.save_replay_buffer
@@ -411,16 +412,9 @@ class TempoRL(SAC):
         current = self.replay_buffer
         super().load_replay_buffer(path, truncate_last_traj)
         loaded, self.replay_buffer = self.replay_buffer, current
-        assert loaded is not None
+        assert loaded is not None and current is not None
         skip_buffer = loaded.__dict__.pop(SKIP_BUFFER_ATTRIBUTE, None)
-        ours = (self.observation_space.shape, get_action_dim(self.action_space), self.n_envs)
-        theirs = (loaded.obs_shape, loaded.action_dim, loaded.n_envs)
-        if theirs != ours:
-            raise ValueError(
-                f"{path} holds transitions of observation shape {loaded.obs_shape}, action dimension "
-                f"{loaded.action_dim} and {loaded.n_envs} env(s); this model has {ours[0]}, {ours[1]} and {ours[2]}. "
-                "The current buffers are kept; load a buffer saved by a model of this env."
-            )
+        check_buffer_spaces(loaded, current, path)
         self.replay_buffer = loaded
         if skip_buffer is None:
             warnings.warn(

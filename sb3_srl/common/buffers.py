@@ -1,6 +1,7 @@
 """
-Replay-buffer pieces several algorithms share: SB3's columns sampled with extra ones (SRL's and chunked SAC's
-buffers), and windows of consecutive transitions that never mix episodes (latent SRL's model, GPM's critic).
+Replay-buffer pieces several algorithms share: the check of a loaded buffer's spaces (SRL's and TempoRL's
+``load_replay_buffer``), SB3's columns sampled with extra ones (SRL's and chunked SAC's buffers), and windows of
+consecutive transitions that never mix episodes (latent SRL's model, GPM's critic).
 """
 
 from typing import Any, NamedTuple, cast
@@ -10,6 +11,21 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
+
+
+def check_buffer_spaces(loaded: ReplayBuffer, current: ReplayBuffer, path: Any) -> None:
+    """
+    :param loaded: The replay buffer ``load_replay_buffer`` read
+    :param current: The model's buffer, which it replaces
+    :param path: Where it was read from, for the message
+    :raises ValueError: for a buffer of other observation or action shapes, or of another number of envs
+    """
+    if (loaded.obs_shape, loaded.action_dim, loaded.n_envs) != (current.obs_shape, current.action_dim, current.n_envs):
+        raise ValueError(
+            f"{path} holds transitions of observation shape {loaded.obs_shape}, action dimension {loaded.action_dim} "
+            f"and {loaded.n_envs} env(s); this model has {current.obs_shape}, {current.action_dim} and "
+            f"{current.n_envs}. The current buffer is kept; load a buffer saved by a model of this env."
+        )
 
 
 def sample_columns(

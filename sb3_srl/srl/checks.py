@@ -17,6 +17,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.save_util import json_to_data, open_path
 from stable_baselines3.common.type_aliases import GymEnv
 
+from sb3_srl.common.buffers import check_buffer_spaces
 from sb3_srl.common.precision import PRECISIONS
 from sb3_srl.common.utils import check_not_gymnasium_vector_env, is_positive_int
 from sb3_srl.srl.buffers import SequenceReplayBuffer
@@ -213,12 +214,7 @@ def check_replay_buffer(loaded: Any, current: Any, path: Any) -> None:
             f"{path} was saved with optimize_memory_usage=True, which SRL no longer supports: {MEMORY_EFFICIENT_BUFFER} "
             "Its transitions that end an episode are already overwritten. The current buffer is kept; collect new data."
         )
-    if (loaded.obs_shape, loaded.action_dim, loaded.n_envs) != (current.obs_shape, current.action_dim, current.n_envs):
-        raise ValueError(
-            f"{path} holds transitions of observation shape {loaded.obs_shape}, action dimension {loaded.action_dim} "
-            f"and {loaded.n_envs} env(s); this model has {current.obs_shape}, {current.action_dim} and "
-            f"{current.n_envs}. The current buffer is kept; load a buffer saved by a model of this env."
-        )
+    check_buffer_spaces(loaded, current, path)
 
 
 def check_load(
