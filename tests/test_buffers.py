@@ -122,6 +122,28 @@ def test_sac_replay_buffer_is_refused_and_the_current_one_kept(tmp_path):
     model.save_replay_buffer(tmp_path / "srl_buffer.pkl")
     model.load_replay_buffer(tmp_path / "srl_buffer.pkl")
     assert model.replay_buffer.size() == 30
+    # its next transition starts an episode: zero previous action, and no latent window joins it to the file's last
+    assert model.replay_buffer.episode_starts.all()
+
+
+@pytest.mark.parametrize("algo", ["srl", "temporl", "gpm"])
+def test_a_file_of_something_else_is_refused_and_the_current_buffer_kept(tmp_path, algo):
+    """SB3 installs what it read before checking it: ours keep their buffer whatever the file held."""
+    from sb3_srl.baselines import GPM, TempoRL
+
+    make = {
+        "srl": lambda: SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, learning_starts=5, **TINY, batch_size=8),
+        "temporl": lambda: TempoRL("MlpPolicy", CadenceEnv(), max_skip=3, learning_starts=5, batch_size=8),
+        "gpm": lambda: GPM("MlpPolicy", CadenceEnv(), plan_length=3, learning_starts=5, batch_size=8),
+    }
+    model = make[algo]().learn(10)
+    current = model.replay_buffer
+    save_to_pkl(tmp_path / "not_a_buffer.pkl", {"observations": current.observations})
+    with pytest.raises(AssertionError, match="must inherit from ReplayBuffer"):
+        model.load_replay_buffer(tmp_path / "not_a_buffer.pkl")
+    assert model.replay_buffer is current
+    model.learn(10, reset_num_timesteps=False)
+    assert current.size() == 20
 
 
 def test_a_buffer_of_other_spaces_is_refused_and_the_current_one_kept(tmp_path):

@@ -187,6 +187,39 @@ def test_save_and_load_keep_every_network_and_the_switching_state(tmp_path):
     loaded.learn(10, reset_num_timesteps=False)
 
 
+def test_replay_buffers_it_can_window_load_and_others_are_refused(tmp_path):
+    from stable_baselines3 import SAC
+
+    from sb3_srl import SRL
+
+    model = gpm(learning_starts=10).learn(30)
+    model.save_replay_buffer(tmp_path / "gpm.pkl")
+    resumed = gpm(learning_starts=10)
+    resumed.load_replay_buffer(tmp_path / "gpm.pkl")
+    buffer = resumed.replay_buffer
+    assert buffer.size() == 30 and buffer.episode_starts.all()  # no window joins the file's last transition to a new one
+    np.testing.assert_array_equal(buffer.starts, model.replay_buffer.starts)
+    resumed.learn(10, reset_num_timesteps=False)
+    assert buffer.size() == 40 and buffer.starts[30].all()
+    # SRL's buffer records episode starts too
+    srl = SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, learning_starts=10, batch_size=16, buffer_size=100).learn(20)
+    srl.save_replay_buffer(tmp_path / "srl.pkl")
+    resumed.load_replay_buffer(tmp_path / "srl.pkl")
+    assert resumed.replay_buffer.size() == 20
+    kept = resumed.replay_buffer
+    # SAC's does not, and a buffer of another env does not fit: both refused, the current buffer kept
+    sac = SAC("MlpPolicy", CadenceEnv(), learning_starts=10, batch_size=16, policy_kwargs=dict(net_arch=[8])).learn(20)
+    sac.save_replay_buffer(tmp_path / "sac.pkl")
+    with pytest.raises(TypeError, match=r"holds a ReplayBuffer, not an EpisodeReplayBuffer.*current buffer is kept"):
+        resumed.load_replay_buffer(tmp_path / "sac.pkl")
+    assert resumed.replay_buffer is kept
+    GPM("MlpPolicy", "Pendulum-v1", plan_length=3, buffer_size=100, **TINY).save_replay_buffer(tmp_path / "pendulum.pkl")
+    with pytest.raises(ValueError, match="observation shape"):
+        resumed.load_replay_buffer(tmp_path / "pendulum.pkl")
+    assert resumed.replay_buffer is kept
+    resumed.learn(10, reset_num_timesteps=False)
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [

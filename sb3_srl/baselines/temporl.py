@@ -3,6 +3,7 @@ TempoRL (Biedenkapp et al., "TempoRL: Learning When to Act", ICML 2021) on SB3's
 agent learns how many primitive steps to hold it.
 """
 
+import functools
 import io
 import pathlib
 import warnings
@@ -25,7 +26,7 @@ from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_srl.common.buffers import check_buffer_spaces
+from sb3_srl.common.buffers import check_buffer_spaces, read_replay_buffer
 from sb3_srl.common.utils import check_finite_input, check_positive_int, check_single_vec_env
 
 #: The attribute of the replay buffer that carries the skip buffer in a file written by TempoRL.save_replay_buffer
@@ -409,12 +410,10 @@ class TempoRL(SAC):
         :param path: Path to the pickled replay buffer
         :param truncate_last_traj: Only for HER buffers, as in SB3
         """
-        current = self.replay_buffer
-        super().load_replay_buffer(path, truncate_last_traj)
-        loaded, self.replay_buffer = self.replay_buffer, current
-        assert loaded is not None and current is not None
+        loaded = read_replay_buffer(self, functools.partial(super().load_replay_buffer, path, truncate_last_traj))
+        assert self.replay_buffer is not None
         skip_buffer = loaded.__dict__.pop(SKIP_BUFFER_ATTRIBUTE, None)
-        check_buffer_spaces(loaded, current, path)
+        check_buffer_spaces(loaded, self.replay_buffer, path)
         self.replay_buffer = loaded
         if skip_buffer is None:
             warnings.warn(

@@ -1,16 +1,36 @@
 """
-Replay-buffer pieces several algorithms share: the check of a loaded buffer's spaces (SRL's and TempoRL's
-``load_replay_buffer``), SB3's columns sampled with extra ones (SRL's and chunked SAC's buffers), and windows of
-consecutive transitions that never mix episodes (latent SRL's model, GPM's critic).
+Replay-buffer pieces several algorithms share: reading a buffer to check and the check of its spaces (SRL's,
+TempoRL's and GPM's ``load_replay_buffer``), SB3's columns sampled with extra ones (SRL's and chunked SAC's
+buffers), and windows of consecutive transitions that never mix episodes (latent SRL's model, GPM's critic).
 """
 
+from collections.abc import Callable
 from typing import Any, NamedTuple, cast
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecNormalize
+
+
+def read_replay_buffer(model: OffPolicyAlgorithm, load: Callable[[], None]) -> Any:
+    """
+    Run SB3's ``load_replay_buffer`` and return what it read, the model's buffer left as it was whatever happens
+    (SB3 replaces it before its own check, so a file of anything else would otherwise stay in the model): the
+    caller checks what was read and only then installs it.
+
+    :param model: The model whose ``load_replay_buffer`` is overridden
+    :param load: SB3's method, bound with its arguments
+    :return: What the file held (SB3 has checked it is a ReplayBuffer)
+    """
+    current = model.replay_buffer
+    try:
+        load()
+        return model.replay_buffer
+    finally:
+        model.replay_buffer = current
 
 
 def check_buffer_spaces(loaded: ReplayBuffer, current: ReplayBuffer, path: Any) -> None:

@@ -1,6 +1,7 @@
 """Sequence Reinforcement Learning (SRL): SAC with a GRU sequence actor trained through a learned model."""
 
 import contextlib
+import functools
 import io
 import pathlib
 import warnings
@@ -18,6 +19,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
+from sb3_srl.common.buffers import read_replay_buffer
 from sb3_srl.common.precision import matmul_precision, resolve_precision
 from sb3_srl.common.progress import close_progress_bars
 from sb3_srl.common.utils import check_finite_input
@@ -625,15 +627,15 @@ class SRL(SAC):
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         """
         Load a replay buffer saved by an SRL model of this model's spaces (a :class:`SequenceReplayBuffer`); any other
-        is refused and the current buffer kept.
+        is refused and the current buffer kept. Its next transition starts an episode (zero previous action).
 
         :param path: Path to the pickled replay buffer
         :param truncate_last_traj: Only for HER buffers, as in SB3
         """
-        current = self.replay_buffer
-        super().load_replay_buffer(path, truncate_last_traj)
-        loaded, self.replay_buffer = self.replay_buffer, current
-        check_replay_buffer(loaded, current, path)
+        loaded = read_replay_buffer(self, functools.partial(super().load_replay_buffer, path, truncate_last_traj))
+        check_replay_buffer(loaded, self.replay_buffer, path)
+        # The next transition is not the file's last one's successor: no window may join them
+        loaded.start_episodes()
         self.replay_buffer = loaded
 
     # ------------------------------------------------------------------ save / load

@@ -3,6 +3,9 @@ GPM, the Generative Planning Method (Zhang et al., "Generative Planning for Temp
 Reinforcement Learning", ICLR 2022), on SB3's SAC.
 """
 
+import functools
+import io
+import pathlib
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
@@ -18,7 +21,7 @@ from stable_baselines3.common.utils import is_vectorized_observation, polyak_upd
 from torch.nn import functional as F
 
 from sb3_srl.baselines.gpm.policies import GPMPolicy
-from sb3_srl.common.buffers import EpisodeReplayBuffer, WindowSamples
+from sb3_srl.common.buffers import EpisodeReplayBuffer, WindowSamples, check_buffer_spaces, read_replay_buffer
 from sb3_srl.common.utils import check_finite_input, check_positive_int, check_single_vec_env
 
 #: GPM's rate of the running mean of the steps executed before a switch (the authors' ``averager_update_rate``)
@@ -392,6 +395,26 @@ class GPM(SAC):
         self.logger.record("train/mean_commitment", self.mean_commitment)
 
     # ------------------------------------------------------------------ save / load
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        """
+        Load a replay buffer that records episode starts (an :class:`~sb3_srl.common.buffers.EpisodeReplayBuffer`,
+        saved by GPM or SRL) of this model's spaces; any other is refused and the current buffer kept. The next
+        transition starts an episode, so that no window joins the file's last transition to a new one.
+
+        :param path: Path to the pickled replay buffer
+        :param truncate_last_traj: Only for HER buffers, as in SB3
+        """
+        loaded = read_replay_buffer(self, functools.partial(super().load_replay_buffer, path, truncate_last_traj))
+        if not isinstance(loaded, EpisodeReplayBuffer):
+            raise TypeError(
+                f"{path} holds a {type(loaded).__name__}, not an EpisodeReplayBuffer: GPM's critic learns from windows "
+                "of consecutive transitions of one episode, and other buffers do not record where episodes start. The "
+                "current buffer is kept; collect new data with GPM (or load a buffer saved by a GPM or SRL model)."
+            )
+        check_buffer_spaces(loaded, self.replay_buffer, path)
+        loaded.start_episodes()
+        self.replay_buffer = loaded
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_plan_state", "_episode_starts"]
