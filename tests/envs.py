@@ -113,3 +113,16 @@ class PointMassEnv(gym.Env):
         self.x = float(np.clip(self.x + 0.3 * self.v, -3.0, 3.0))
         self.t += 1
         return self._obs(), -(self.x**2) - 0.1 * self.v**2, False, self.t >= 40, {}
+
+
+class SpacesEnv(gym.Env):
+    """An env of the given spaces that samples its observations: for the checks of unsupported spaces."""
+
+    def __init__(self, observation_space: gym.Space, action_space: gym.Space):
+        self.observation_space, self.action_space = observation_space, action_space
+
+    def reset(self, *, seed=None, options=None):
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, False, False, {}

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -19,7 +20,7 @@ from sb3_srl.baselines.gpm import PlanState, PrefixCritic
 from sb3_srl.common.buffers import WindowSamples
 from sb3_srl.common.type_aliases import SequencePredictor
 from tests.conftest import HANG_TIMEOUT
-from tests.envs import CadenceEnv
+from tests.envs import CadenceEnv, SpacesEnv
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -237,6 +238,18 @@ def test_replay_buffers_it_can_window_load_and_others_are_refused(tmp_path):
 def test_bad_arguments_are_clear_errors(kwargs, match):
     with pytest.raises(ValueError, match=match):
         gpm(**kwargs)
+
+
+def test_dict_observations_and_unknown_policies_are_clear_errors():
+    # SB3 would ask for a MultiInputPolicy, which GPM does not have
+    with pytest.raises(TypeError, match=r"GPM does not support Dict observation spaces.*FlattenObservation"):
+        gpm(SpacesEnv(spaces.Dict({"a": spaces.Box(-1, 1, (3,))}), spaces.Box(-1, 1, (2,))))
+    with pytest.raises(ValueError, match=r"GPM has no policy 'CnnPolicy'; its policies are 'MlpPolicy'"):
+        GPM("CnnPolicy", CadenceEnv())
+    # images are Box observations, flattened as SAC's MlpPolicy does
+    image = spaces.Box(0, 255, (8, 8, 3), np.uint8)
+    model = gpm(SpacesEnv(image, spaces.Box(-1, 1, (2,))), buffer_size=100).learn(30)
+    assert model.replay_buffer.observations.dtype == np.uint8
 
 
 def test_a_bad_predict_state_or_observation_is_a_clear_error():

@@ -24,7 +24,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_srl import SRL, MlpSequencePolicy, SequenceVecWrapper, evaluate_fas
 from tests.conftest import HANG_TIMEOUT, SMALL, TINY
-from tests.envs import CadenceEnv, NanEnv
+from tests.envs import CadenceEnv, NanEnv, SpacesEnv
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -295,17 +295,6 @@ def test_adam_is_fused_unless_the_optimizer_is_chosen():
     assert isinstance(model.actor.optimizer, th.optim.RMSprop)
 
 
-class SpacesEnv(gym.Env):
-    def __init__(self, observation_space, action_space):
-        self.observation_space, self.action_space = observation_space, action_space
-
-    def reset(self, *, seed=None, options=None):
-        return self.observation_space.sample(), {}
-
-    def step(self, action):
-        return self.observation_space.sample(), 0.0, False, False, {}
-
-
 FLAT = spaces.Box(-1, 1, (3,), np.float32)
 
 
@@ -319,8 +308,8 @@ ACT = spaces.Box(-1, 1, (2,), np.float32)
         (FLAT, spaces.MultiDiscrete([2, 2]), "continuous \\(Box\\) action space"),
         (FLAT, spaces.Box(-np.inf, np.inf, (2,), np.float32), "bounded action space"),
         (FLAT, spaces.Box(np.array([-1.0, -1.0], np.float32), np.array([1.0, np.inf], np.float32)), "bounded action space"),
-        (spaces.Dict({"a": FLAT}), ACT, "Dict observation spaces yet"),
-        (spaces.Box(0, 255, (32, 32, 3), np.uint8), ACT, "image observations are not supported yet"),
+        (spaces.Dict({"a": FLAT}), ACT, "Dict observation spaces .its dynamics model predicts a flat state"),
+        (spaces.Box(0, 255, (32, 32, 3), np.uint8), ACT, "image observations are not supported"),
         (spaces.Discrete(4), ACT, "flat \\(1-d\\) Box observations"),
     ],
 )
@@ -563,7 +552,17 @@ def test_lunar_lander_trains_where_box2d_is_installed():
     assert model.num_timesteps == 300 and model.predict_sequence(np.zeros(8, np.float32)).shape == (4, 2)
 
 
-def test_a_missing_physics_engine_names_the_install_command(monkeypatch):
+def make_algorithm(name, env):
+    """SRL, TempoRL or GPM of their defaults on ``env``: all three make and check the env the same way."""
+    from sb3_srl.baselines import GPM, TempoRL
+
+    classes = {"SRL": (SRL, "MlpSequencePolicy"), "TempoRL": (TempoRL, "MlpPolicy"), "GPM": (GPM, "MlpPolicy")}
+    algorithm, policy = classes[name]
+    return algorithm(policy, env)
+
+
+@pytest.mark.parametrize("algorithm", ["SRL", "TempoRL", "GPM"])
+def test_a_missing_physics_engine_names_the_install_command(monkeypatch, algorithm):
     import gymnasium
 
     def no_box2d(*args, **kwargs):
@@ -571,16 +570,17 @@ def test_a_missing_physics_engine_names_the_install_command(monkeypatch):
 
     monkeypatch.setattr(gymnasium, "make", no_box2d)
     with pytest.raises(ImportError, match=r"needs a physics engine that is not installed.*pip install \"sb3-srl\[box2d\]\""):
-        SRL("MlpSequencePolicy", "LunarLanderContinuous-v3")
+        make_algorithm(algorithm, "LunarLanderContinuous-v3")
 
 
-def test_gymnasiums_vector_env_is_refused_with_sb3s_vec_env_as_the_fix():
+@pytest.mark.parametrize("algorithm", ["SRL", "TempoRL", "GPM"])
+def test_gymnasiums_vector_env_is_refused_with_sb3s_vec_env_as_the_fix(algorithm):
     import gymnasium
 
     envs = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make("Pendulum-v1")] * 2)
-    message = r"SRL, like SB3, takes SB3's VecEnv, not Gymnasium's vector env \(SyncVectorEnv\).*make_vec_env\(env_id"
+    message = rf"{algorithm}, like SB3, takes SB3's VecEnv, not Gymnasium's vector env \(SyncVectorEnv\).*make_vec_env\(env_id"
     with pytest.raises(TypeError, match=message):
-        SRL("MlpSequencePolicy", envs)
+        make_algorithm(algorithm, envs)
     envs.close()
 
 

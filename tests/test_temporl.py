@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch as th
+from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -10,7 +11,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_srl.baselines import TempoRL
 from sb3_srl.baselines.temporl import SkipSamples
-from tests.envs import CadenceEnv
+from tests.envs import CadenceEnv, SpacesEnv
 
 TINY = dict(policy_kwargs=dict(net_arch=[16]), skip_net_arch=[16], batch_size=16)
 
@@ -166,6 +167,21 @@ def test_the_replay_buffer_file_carries_the_skip_buffer(tmp_path):
     with pytest.raises(ValueError, match="observation shape"):
         resumed.load_replay_buffer(tmp_path / "pendulum.pkl")
     assert (resumed.replay_buffer, resumed.skip_buffer) == kept
+
+
+@pytest.mark.parametrize(
+    "observation_space, match",
+    [
+        (spaces.Dict({"a": spaces.Box(-1, 1, (3,))}), "TempoRL does not support Dict observation spaces"),
+        (spaces.Box(0, 255, (16, 16, 3), np.uint8), "flat \\(1-d\\) Box observations only"),
+    ],
+)
+def test_unsupported_observations_and_policies_are_clear_errors(observation_space, match):
+    # SB3 would ask for a MultiInputPolicy, which TempoRL does not have, or allocate a skip buffer of flattened pixels
+    with pytest.raises(TypeError, match=match):
+        TempoRL("MlpPolicy", SpacesEnv(observation_space, spaces.Box(-1, 1, (2,))))
+    with pytest.raises(ValueError, match=r"TempoRL has no policy 'MultiInputPolicy'; its policies are 'MlpPolicy'.*Flatten"):
+        TempoRL("MultiInputPolicy", CadenceEnv())
 
 
 @pytest.mark.parametrize("max_skip", [0, -3, 2.5, True])

@@ -27,7 +27,14 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_srl.common.buffers import check_buffer_spaces, read_replay_buffer
-from sb3_srl.common.utils import check_finite_input, check_positive_int, check_single_vec_env
+from sb3_srl.common.utils import (
+    check_finite_input,
+    check_observation_space,
+    check_positive_int,
+    check_single_vec_env,
+    make_env_or_explain,
+    policy_from_name,
+)
 
 #: The attribute of the replay buffer that carries the skip buffer in a file written by TempoRL.save_replay_buffer
 SKIP_BUFFER_ATTRIBUTE = "temporl_skip_buffer"
@@ -179,7 +186,20 @@ class TempoRL(SAC):
         self.skip_exploration = float(skip_exploration)
         self.skip_net_arch = list(skip_net_arch) if skip_net_arch is not None else [256, 256]
         self._repeat: RepeatState | None = None
+        if env is not None:
+            env = make_env_or_explain(env, "TempoRL", kwargs.get("verbose", 0))
+            # The authors' image variant shares a convolutional encoder with the Q-network; this port has none
+            check_observation_space("TempoRL", env.observation_space, "its skip network is an MLP on the flat state")
         super().__init__(policy, env, **kwargs)
+
+    def _get_policy_from_name(self, policy_name: str) -> type[BasePolicy]:
+        return policy_from_name(
+            "TempoRL",
+            self.policy_aliases,
+            policy_name,
+            "SACPolicy",
+            "It takes flat Box observations only: flatten Dict observations with gymnasium.wrappers.FlattenObservation.",
+        )
 
     def _setup_model(self) -> None:
         super()._setup_model()

@@ -60,6 +60,82 @@ def check_not_gymnasium_vector_env(env: Any, user: str) -> None:
         )
 
 
+#: The package extra that installs what a family of Gymnasium envs needs, by the word its error names
+_ENV_EXTRAS = {"box2d": "box2d", "mujoco": "mujoco"}
+
+
+def make_env_or_explain(env: Any, user: str, verbose: int = 0) -> Any:
+    """
+    :param env: An env, or the Gymnasium id of one
+    :param user: The algorithm that takes it, for the messages (``"SRL"``)
+    :param verbose: SB3's verbosity
+    :return: SB3's ``maybe_make_env(env)``
+    :raises ImportError: where the env's physics engine is not installed, with the command that installs it
+    :raises ValueError: for an env id Gymnasium does not know
+    :raises TypeError: for Gymnasium's own vector env, which SB3 does not take
+    """
+    from stable_baselines3.common.base_class import maybe_make_env
+
+    # Its batched spaces would otherwise fail the space checks with advice that does not apply
+    check_not_gymnasium_vector_env(env, user)
+    try:
+        return maybe_make_env(env, verbose)
+    except gym.error.DependencyNotInstalled as error:
+        extra = next((extra for word, extra in _ENV_EXTRAS.items() if word in str(error).lower()), None)
+        fix = f'pip install "sb3-srl[{extra}]"' if extra else "install the package the message names"
+        raise ImportError(f"{env!r} needs a physics engine that is not installed ({error}). Install it: {fix}.") from error
+    except gym.error.Error as error:
+        # NameNotFound, VersionNotFound, ...: Gymnasium's message already suggests the ids it knows
+        raise ValueError(f"Cannot make the env {env!r}: {error}") from error
+
+
+def check_observation_space(user: str, observation_space: gym.Space, why: str, images: bool = False) -> None:
+    """
+    :param user: The algorithm, for the message (``"SRL"``)
+    :param observation_space: The env's observation space
+    :param why: Why it needs a flat state, for the message
+    :param images: Whether Box observations of any shape (images among them) are taken, as SB3's MlpPolicy does
+    :raises TypeError: for a Dict space (SB3 would ask for a ``MultiInputPolicy``, which these algorithms do not
+        have), a space that is not a Box, and, unless ``images``, a Box that is not flat or is an image
+    """
+    from stable_baselines3.common.preprocessing import is_image_space
+
+    if isinstance(observation_space, gym.spaces.Dict):
+        raise TypeError(
+            f"{user} does not support Dict observation spaces ({why}). Flatten them with "
+            "gymnasium.wrappers.FlattenObservation."
+        )
+    flat = isinstance(observation_space, gym.spaces.Box) and len(observation_space.shape) == 1
+    if images and isinstance(observation_space, gym.spaces.Box):
+        return
+    if not flat or is_image_space(observation_space):
+        raise TypeError(
+            f"{user} supports flat (1-d) Box observations only ({why}), got {observation_space}; image observations "
+            "are not supported. Use a flat state vector or flatten the observation (gymnasium.wrappers.FlattenObservation)."
+        )
+
+
+def policy_from_name(user: str, aliases: dict[str, type], policy_name: str, base: str, observations: str) -> type:
+    """
+    The ``_get_policy_from_name`` of an algorithm with its own policy aliases: SB3's message for an unknown name
+    ("Policy MultiInputPolicy unknown") names neither the algorithm's policies nor what to do instead.
+
+    :param user: The algorithm, for the message
+    :param aliases: Its ``policy_aliases``
+    :param policy_name: The policy named in the constructor
+    :param base: The policy class a custom policy subclasses, for the message
+    :param observations: What it takes instead of Dict (and image) observations, for the message
+    :return: The policy class
+    :raises ValueError: for a name the algorithm has no policy of
+    """
+    if policy_name not in aliases:
+        raise ValueError(
+            f"{user} has no policy {policy_name!r}; its policies are {', '.join(map(repr, aliases))}, or a {base} "
+            f"subclass. {observations}"
+        )
+    return aliases[policy_name]
+
+
 def check_env_id(env_id: str, name: str = "--env") -> None:
     """
     Check a Gymnasium id as ``gymnasium.make`` reads it, without making the env: ``"module:EnvName-v0"`` imports

@@ -8,18 +8,13 @@ import zipfile
 from collections.abc import Callable
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.base_class import maybe_make_env
-from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.save_util import json_to_data, open_path
-from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_srl.common.buffers import check_buffer_spaces
 from sb3_srl.common.precision import PRECISIONS
-from sb3_srl.common.utils import check_not_gymnasium_vector_env, is_positive_int
+from sb3_srl.common.utils import check_observation_space, is_positive_int
 from sb3_srl.srl.buffers import SequenceReplayBuffer
 from sb3_srl.srl.policies import SequencePolicy
 
@@ -65,23 +60,6 @@ def check_srl_args(**kwargs: Any) -> None:
                 raise ValueError(f"`{name}` must be {takes}, got {value!r}.")
 
 
-def policy_from_name(aliases: dict[str, type[BasePolicy]], policy_name: str) -> type[BasePolicy]:
-    """
-    :param aliases: The algorithm's ``policy_aliases``
-    :param policy_name: The policy named in the constructor
-    :return: Its class
-    :raises ValueError: for a name SRL has no policy of (SB3's ``MultiInputPolicy`` and ``CnnPolicy`` among them),
-        naming SRL's policies and what to do with Dict and image observations
-    """
-    if policy_name not in aliases:
-        raise ValueError(
-            f"SRL has no policy {policy_name!r}; its policies are {', '.join(map(repr, aliases))}, or a SequencePolicy "
-            "subclass. It takes flat Box observations only: flatten Dict observations with "
-            "gymnasium.wrappers.FlattenObservation and use 'MlpSequencePolicy'; image observations are not supported."
-        )
-    return aliases[policy_name]
-
-
 def check_sac_args(use_sde: bool, n_steps: int, replay_buffer_class: type | None, optimize_memory_usage: bool = False) -> None:
     """
     :param use_sde: SAC's gSDE flag
@@ -107,32 +85,6 @@ def check_sac_args(use_sde: bool, n_steps: int, replay_buffer_class: type | None
         )
 
 
-#: The package extra that installs what a family of Gymnasium envs needs, by the word its error names
-_ENV_EXTRAS = {"box2d": "box2d", "mujoco": "mujoco"}
-
-
-def make_env_or_explain(env: GymEnv | str, verbose: int = 0) -> GymEnv:
-    """
-    :param env: An env, or the Gymnasium id of one
-    :param verbose: SB3's verbosity
-    :return: SB3's ``maybe_make_env(env)``
-    :raises ImportError: where the env's physics engine is not installed, with the command that installs it
-    :raises ValueError: for an env id Gymnasium does not know
-    :raises TypeError: for Gymnasium's own vector env, which SB3 does not take
-    """
-    # Its batched spaces would otherwise fail the space checks with advice that does not apply
-    check_not_gymnasium_vector_env(env, "SRL")
-    try:
-        return maybe_make_env(env, verbose)
-    except gym.error.DependencyNotInstalled as error:
-        extra = next((extra for word, extra in _ENV_EXTRAS.items() if word in str(error).lower()), None)
-        fix = f'pip install "sb3-srl[{extra}]"' if extra else "install the package the message names"
-        raise ImportError(f"{env!r} needs a physics engine that is not installed ({error}). Install it: {fix}.") from error
-    except gym.error.Error as error:
-        # NameNotFound, VersionNotFound, ...: Gymnasium's message already suggests the ids it knows
-        raise ValueError(f"Cannot make the env {env!r}: {error}") from error
-
-
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
     """
     Raise a clear error for spaces SRL does not support.
@@ -156,16 +108,7 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) ->
             f"SRL needs every action dimension to have low < high (it scales actions into [low, high]); dimension(s) "
             f"{dims} of {action_space} have none. Remove the dimension from the action space, or give it a range."
         )
-    if isinstance(observation_space, spaces.Dict):
-        raise TypeError(
-            "SRL does not support Dict observation spaces yet (its dynamics model predicts a flat state). "
-            "Flatten them with gymnasium.wrappers.FlattenObservation."
-        )
-    if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1 or is_image_space(observation_space):
-        raise TypeError(
-            f"SRL supports flat (1-d) Box observations only, got {observation_space}; image observations are not "
-            "supported yet. Use a flat state vector or flatten the observation (gymnasium.wrappers.FlattenObservation)."
-        )
+    check_observation_space("SRL", observation_space, "its dynamics model predicts a flat state")
 
 
 def check_finite_transition(

@@ -22,7 +22,7 @@ from torch.nn import functional as F
 from sb3_srl.common.buffers import read_replay_buffer
 from sb3_srl.common.precision import matmul_precision, resolve_precision
 from sb3_srl.common.progress import close_progress_bars
-from sb3_srl.common.utils import check_finite_input
+from sb3_srl.common.utils import check_finite_input, make_env_or_explain, policy_from_name
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
 from sb3_srl.srl.checks import (
     check_finite_transition,
@@ -31,8 +31,6 @@ from sb3_srl.srl.checks import (
     check_sac_args,
     check_spaces,
     check_srl_args,
-    make_env_or_explain,
-    policy_from_name,
 )
 from sb3_srl.srl.dynamics import DynamicsModelTrainer
 from sb3_srl.srl.latent import LatentDynamicsTrainer, LatentSequencePolicy
@@ -188,7 +186,7 @@ class SRL(SAC):
         check_sac_args(use_sde, n_steps, replay_buffer_class, optimize_memory_usage)
         if env is not None:
             # SB3's base class would only assert on the action space: check every space here, with the fix
-            env = make_env_or_explain(env, verbose)
+            env = make_env_or_explain(env, "SRL", verbose)
             check_spaces(env.observation_space, env.action_space)
         self.seq_len = int(seq_len)
         self.policy_delay = int(policy_delay)
@@ -235,7 +233,14 @@ class SRL(SAC):
             self._setup_model()
 
     def _get_policy_from_name(self, policy_name: str) -> type[BasePolicy]:
-        return policy_from_name(self.policy_aliases, policy_name)
+        return policy_from_name(
+            "SRL",
+            self.policy_aliases,
+            policy_name,
+            "SequencePolicy",
+            "It takes flat Box observations only: flatten Dict observations with gymnasium.wrappers.FlattenObservation "
+            "and use 'MlpSequencePolicy'; image observations are not supported.",
+        )
 
     def _setup_model(self) -> None:
         # OffPolicyAlgorithm adds SAC's gSDE flag, which the sequence policy does not take

@@ -22,7 +22,14 @@ from torch.nn import functional as F
 
 from sb3_srl.baselines.gpm.policies import GPMPolicy
 from sb3_srl.common.buffers import EpisodeReplayBuffer, WindowSamples, check_buffer_spaces, read_replay_buffer
-from sb3_srl.common.utils import check_finite_input, check_positive_int, check_single_vec_env
+from sb3_srl.common.utils import (
+    check_finite_input,
+    check_observation_space,
+    check_positive_int,
+    check_single_vec_env,
+    make_env_or_explain,
+    policy_from_name,
+)
 
 #: GPM's rate of the running mean of the steps executed before a switch (the authors' ``averager_update_rate``)
 COMMITMENT_AVERAGING_RATE = 1e-3
@@ -125,8 +132,20 @@ class GPM(SAC):
         self._episode_starts: np.ndarray | None = None
         # The bias-corrected running mean of the steps executed before a switch, as sum and weight (saved)
         self.commitment_sum, self.commitment_weight = 0.0, 0.0
+        if env is not None:
+            env = make_env_or_explain(env, "GPM", kwargs.get("verbose", 0))
+            check_observation_space("GPM", env.observation_space, "its policy is an MLP, as SAC's MlpPolicy", images=True)
         # SAC's signature names its own policy class; SB3 builds whichever class the alias gives
         super().__init__(policy, env, learning_rate=learning_rate, batch_size=batch_size, **kwargs)  # type: ignore[arg-type]
+
+    def _get_policy_from_name(self, policy_name: str) -> type[BasePolicy]:
+        return policy_from_name(
+            "GPM",
+            self.policy_aliases,
+            policy_name,
+            "GPMPolicy",
+            "It takes Box observations: flatten Dict observations with gymnasium.wrappers.FlattenObservation.",
+        )
 
     def _setup_model(self) -> None:
         super()._setup_model()
