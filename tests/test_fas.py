@@ -158,6 +158,10 @@ def test_evaluate_fas_bad_input(srl_model):
     # before the FAS constants, which a user of a discrete task would otherwise be asked for first
     with pytest.raises(TypeError, match=r"needs a model with continuous \(Box\) actions.*this PPO has Discrete\(2\)"):
         evaluate_fas(discrete, "CartPole-v1", asls=(1, 2))
+    with pytest.raises(TypeError, match=r"got the path 'srl\.zip': load it first .*python -m sb3_srl\.fas PATH"):
+        evaluate_fas("srl.zip", "Pendulum-v1", asls=(1, 2))
+    with pytest.raises(TypeError, match=r"takes an SB3 model .*got a dict"):
+        evaluate_fas({}, "Pendulum-v1", asls=(1, 2))
     envs = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make("Pendulum-v1")])
     with pytest.raises(TypeError, match=r"FAS evaluation, like SB3, .*not Gymnasium's vector env .*make_vec_env"):
         evaluate_fas(srl_model, envs, asls=(1, 2))

@@ -1,5 +1,6 @@
 """Evaluation at low decision frequencies: episodes at an ASL, and the FAS of any SB3 model."""
 
+import os
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -25,9 +26,17 @@ def check_box_actions(model: Any, what: str = "FAS evaluation") -> None:
     """
     :param model: The model to evaluate
     :param what: Who asks, for the message
-    :raises TypeError: where the model's actions are not a Box: FAS repeats or unrolls continuous actions
+    :raises TypeError: where the model's actions are not a Box: FAS repeats or unrolls continuous actions; where it
+        is a path, or anything else without an action space, not a model
     """
+    if isinstance(model, (str, os.PathLike)):
+        raise TypeError(
+            f"{what} takes a model, got the path {str(model)!r}: load it first (SRL.load(path), SAC.load(path), ...), "
+            "or score the file with python -m sb3_srl.fas PATH --env ENV_ID."
+        )
     action_space = getattr(model, "action_space", None)
+    if action_space is None:
+        raise TypeError(f"{what} takes an SB3 model (or one with action_space and predict), got a {type(model).__name__}.")
     if not isinstance(action_space, gym.spaces.Box):
         raise TypeError(
             f"{what} needs a model with continuous (Box) actions, which it repeats or unrolls k at a time; "
