@@ -158,7 +158,8 @@ class TempoRL(SAC):
     DDPG, so exploration of the action is SAC's sampling instead of Gaussian noise, and the skip target uses SAC's
     soft value; time-limit truncations are told apart from terminations (their code stores a timeout as terminal),
     so a truncated repetition bootstraps; the skip network has SAC's critic size and the training learning rate.
-    Like theirs it has no target network of its own: its target comes from SAC's target critics.
+    Like theirs it has no target network of its own: its target comes from SAC's target critics. Observations are
+    flat Box states (the authors' image variant shares a convolutional encoder, which this port does not have).
 
     :param policy: The policy model to use (``"MlpPolicy"``: SAC's)
     :param env: The environment to learn from (if registered in Gym, can be str)

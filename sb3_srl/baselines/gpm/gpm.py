@@ -78,6 +78,7 @@ class GPM(SAC):
     through the critic directly, equal to their dQ/da surrogate; the commitment's running mean skips the switches
     at an episode start (their reset state counts a full plan there); SB3's replay buffer (1M) instead of their 10k
     ring, which for their 10k-step Pendulum run held the whole history as SB3's does for the budgets here.
+    Observations are Box, flattened as SAC's ``MlpPolicy`` does (images included); Dict spaces are refused.
 
     :param policy: The policy model to use (``"MlpPolicy"``: :class:`~sb3_srl.baselines.gpm.policies.GPMPolicy`)
     :param env: The environment to learn from (if registered in Gym, can be str)
