@@ -24,6 +24,35 @@ from tests.envs import CadenceEnv
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def test_the_baselines_load_refuses_another_algorithms_file_and_an_env_id(tmp_path):
+    from sb3_srl.baselines import GPM, TempoRL
+
+    tiny = dict(policy_kwargs=dict(net_arch=[8]))
+    SAC("MlpPolicy", "Pendulum-v1", **tiny).save(tmp_path / "sac")
+    TempoRL("MlpPolicy", "Pendulum-v1", skip_net_arch=[8], **tiny).save(tmp_path / "temporl")
+    GPM("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8], gru_hidden_size=8)).save(tmp_path / "gpm")
+    SRL("MlpSequencePolicy", "Pendulum-v1", **SMALL).save(tmp_path / "srl")
+    # SB3's own error is a KeyError on the network the file lacks ('policy.optimizer')
+    cases = [
+        (TempoRL, "sac", r"sac.zip is not a TempoRL model: it was saved by another algorithm \(its policy is SACPolicy\)"),
+        (GPM, "sac", "sac.zip is not a GPM model: it was saved by another algorithm"),
+        (TempoRL, "gpm", r"gpm.zip is not a TempoRL model: it is a GPM model\. Load it with sb3_srl\.baselines\.GPM\.load"),
+        (GPM, "temporl", r"temporl.zip is not a GPM model: it is a TempoRL model\. Load it with sb3_srl\.baselines\.TempoRL"),
+        (GPM, "srl", r"srl.zip is not a GPM model: .*Load it with sb3_srl\.SRL\.load"),
+    ]
+    for algorithm, name, match in cases:
+        with pytest.raises(ValueError, match=match):
+            algorithm.load(tmp_path / f"{name}.zip")
+    with pytest.raises(ValueError, match=r"is a GPM model, not an SRL model: load it with sb3_srl\.baselines\.GPM\.load"):
+        SRL.load(tmp_path / "gpm.zip")
+    with pytest.raises(TypeError, match=r"got the env id 'Pendulum-v1'.*gymnasium\.make\('Pendulum-v1'\)"):
+        TempoRL.load(tmp_path / "temporl.zip", env="Pendulum-v1")
+    # their own files load, by path (with or without .zip) or file object
+    assert TempoRL.load(tmp_path / "temporl").max_skip == 10
+    with open(tmp_path / "gpm.zip", "rb") as file:
+        assert GPM.load(file).plan_length == 3
+
+
 def test_chunk_buffer_rewards_and_discounts():
     env = SequenceVecWrapper(DummyVecEnv([lambda i=i: CadenceEnv(env_id=i) for i in range(2)]), steps_per_decision=4)
     model = SAC(

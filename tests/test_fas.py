@@ -17,6 +17,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
 from sb3_srl import DEFAULT_ASLS, SRL, FASEvalCallback, evaluate_fas, fas
+from sb3_srl.baselines import GPM
 from sb3_srl.common.utils import check_env_id
 from sb3_srl.fas import __main__ as fas_cli
 from sb3_srl.fas import evaluation as fas_evaluation
@@ -410,10 +411,10 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
             f"is an SRL model (its policy is SequencePolicy): use srl:{path}",
         ),
         ([f"chunked:{tmp_path / 'sac.zip'}", "--env", "Pendulum-v1"], "so it is a plain SAC model: evaluate it as sac:"),
-        (
-            [f"gpm:{tmp_path / 'sac.zip'}", "--env", "Pendulum-v1"],
-            f"sac and temporl models have SACPolicy: try sac:{tmp_path / 'sac.zip'} or temporl:",
-        ),
+        # a SACPolicy zip without TempoRL's arguments is SAC's
+        ([f"gpm:{tmp_path / 'sac.zip'}", "--env", "Pendulum-v1"], f"sac models have SACPolicy: try sac:{tmp_path}/sac.zip."),
+        # the package's baselines are told by their arguments; a path without .zip is read as SB3's load reads it
+        ([str(tmp_path / "gpm"), "--env", "Pendulum-v1"], f"gpm.zip is a GPM model: use gpm:{tmp_path / 'gpm.zip'}."),
         ([f"sca:{path}", "--env", "Pendulum-v1"], "('sca' is not an algorithm either: use one of a2c,"),
         ([f"sac:{tmp_path / 'missing.zip'}", "--env", "Pendulum-v1"], "missing.zip' does not exist."),
         (
@@ -429,6 +430,7 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
     with open(tmp_path / "dict.pkl", "wb") as f:
         pickle.dump({"obs_mean": [0.0]}, f)  # a valid pickle of something else
     SAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8])).save(tmp_path / "sac.zip")
+    GPM("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8], gru_hidden_size=8)).save(tmp_path / "gpm.zip")
     PPO("MlpPolicy", "CartPole-v1", n_steps=16, batch_size=16, policy_kwargs=dict(net_arch=[8])).save(tmp_path / "ppo.zip")
     for argv, message in cases:
         assert fas_main([*argv, "--out", str(tmp_path / "o")]) == 2, argv

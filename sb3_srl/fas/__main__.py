@@ -14,7 +14,6 @@ import csv
 import glob
 import json
 import os
-import re
 import sys
 import zipfile
 from dataclasses import dataclass
@@ -25,11 +24,15 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_srl.common.utils import (
+    BASELINE_ATTRIBUTES,
     check_env_id,
     check_writable_folder,
     help_text,
     non_negative_int_arg,
     positive_int_arg,
+    saved_baseline,
+    saved_data,
+    saved_policy_name,
     sigterm_as_interrupt,
 )
 from sb3_srl.fas.callbacks import BEST_FAS_VEC_NORMALIZE
@@ -125,6 +128,8 @@ def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
         if algo not in known:
             raise ValueError(f"Unknown algorithm {algo!r}: use one of {', '.join(sorted(known))}.")
         vec_normalize = None
+        if not os.path.exists(path) and os.path.isfile(f"{path}.zip"):
+            path = f"{path}.zip"  # as SB3's load reads it
         if os.path.isdir(path):
             path, vec_normalize = latest_zoo_model(path, WRAPPED.get(algo, algo), args.env, args.which)
         elif not os.path.isfile(path):
@@ -180,17 +185,27 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> tuple[Any, VecNorma
     cls = classes[WRAPPED.get(spec.algo, spec.algo)]
     if not zipfile.is_zipfile(spec.path):
         raise ValueError(f"{spec.path} is not a saved SB3 model (not a zip file, or corrupt).")
-    saved_policy = saved_policy_name(spec.path)
+    data = saved_data(spec.path)
+    saved_policy, baseline = saved_policy_name(data), saved_baseline(data)
+    if baseline is not None and classes[baseline[1]] is not cls:
+        raise ValueError(f"{spec.path} is a {baseline[0]} model: use {baseline[1]}:{spec.path}.")
     if cls.__name__ != "SRL" and saved_policy is not None and saved_policy.endswith("SequencePolicy"):
         raise ValueError(f"{spec.path} is an SRL model (its policy is SequencePolicy): use srl:{spec.path}.")
     try:
         model = cls.load(spec.path, device=device)
     except Exception as error:
-        others = sorted(name for name, other in classes.items() if other is not cls and saved_policy in policy_names(other))
+        # A file that is none of the package's baselines is not theirs, whatever its policy
+        baselines = {prefix for _, prefix in BASELINE_ATTRIBUTES.values()}
+        others = sorted(
+            name
+            for name, other in classes.items()
+            if other is not cls and saved_policy in policy_names(other) and name not in baselines
+        )
         tries = " or ".join(f"{other}:{spec.path}" for other in others)
         hint = f" {' and '.join(others)} models have {saved_policy}: try {tries}." if others else ""
         raise ValueError(
-            f"Could not load {spec.path} as a {spec.algo} model (its policy is {saved_policy or 'unknown'}): {error}.{hint}"
+            f"Could not load {spec.path} as a {spec.algo} model (its policy is {saved_policy or 'unknown'}): "
+            f"{str(error).rstrip('.')}.{hint}"
         ) from error
     vec_normalize = None if spec.vec_normalize is None else observation_normalizer(model, None, spec.vec_normalize)
     if spec.algo == "planning":
@@ -214,18 +229,6 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> tuple[Any, VecNorma
 def policy_names(cls: type[BaseAlgorithm]) -> set[str]:
     """:return: The class names of the policies an algorithm names in its ``policy_aliases``"""
     return {policy.__name__ for policy in cls.policy_aliases.values()}
-
-
-def saved_policy_name(path: str) -> str | None:
-    """:return: The class name of the policy a saved SB3 model holds, read from its ``data`` (None where unreadable)"""
-    try:
-        with zipfile.ZipFile(path) as archive:
-            policy = json.loads(archive.read("data")).get("policy_class", {})
-    except (KeyError, OSError, ValueError, zipfile.BadZipFile):
-        return None
-    # SB3 writes a class's members as text; its constructor's reads "<function SequencePolicy.__init__ at ...>"
-    match = re.match(r"<function (\w+)\.__init__", str(policy.get("__init__", "")))
-    return match.group(1) if match else None
 
 
 def plot(results: list[dict[str, Any]], env_id: str, path: str) -> None:

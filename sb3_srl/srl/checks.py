@@ -14,7 +14,7 @@ from stable_baselines3.common.save_util import json_to_data, open_path
 
 from sb3_srl.common.buffers import check_buffer_spaces
 from sb3_srl.common.precision import PRECISIONS
-from sb3_srl.common.utils import check_observation_space, is_positive_int
+from sb3_srl.common.utils import check_observation_space, is_positive_int, saved_baseline
 from sb3_srl.srl.buffers import SequenceReplayBuffer
 from sb3_srl.srl.policies import SequencePolicy
 
@@ -197,6 +197,13 @@ def check_load(
         else:
             path.seek(0)
     policy_class = data.get("policy_class")
+    baseline = saved_baseline(data)
+    if baseline is not None:
+        algorithm, prefix = baseline
+        raise ValueError(
+            f"{path} is a {algorithm} model, not an SRL model: load it with sb3_srl.baselines.{algorithm}.load; "
+            f"python -m sb3_srl.fas evaluates it as {prefix}:PATH, and python -m sb3_srl.export exports SRL models only."
+        )
     if not (isinstance(policy_class, type) and issubclass(policy_class, SequencePolicy)):
         name = getattr(policy_class, "__name__", repr(policy_class))
         raise ValueError(
