@@ -57,6 +57,25 @@ def test_dynamics_learner_refuses_what_it_cannot_fit_before_training(monkeypatch
     monkeypatch.setattr(PPO, "collect_rollouts", lambda *a, **k: pytest.fail("collected a rollout before the check"))
     with pytest.raises(TypeError, match=r"an off-policy algorithm's replay buffer .*PPO has none"):
         ppo.learn(16, callback=DynamicsModelLearner())
+    # SB3's memory-efficient buffer overwrites the next observation of every transition that ends an episode
+    tiny = dict(learning_starts=5, batch_size=8, buffer_size=100, policy_kwargs=dict(net_arch=[8]))
+    efficient = SAC(
+        "MlpPolicy",
+        "Pendulum-v1",
+        optimize_memory_usage=True,
+        replay_buffer_kwargs=dict(handle_timeout_termination=False),
+        **tiny,
+    )
+    monkeypatch.setattr(SAC, "collect_rollouts", lambda *a, **k: pytest.fail("collected a rollout before the check"))
+    with pytest.raises(ValueError, match=r"optimize_memory_usage=True: .*reset observation.*Use the standard buffer"):
+        efficient.learn(16, callback=DynamicsModelLearner())
+    monkeypatch.undo()
+    # one learner, one model's spaces: another env's model is refused, not fed to mismatched layers
+    learner = DynamicsModelLearner(net_arch=[8])
+    SAC("MlpPolicy", "Pendulum-v1", **tiny).learn(10, callback=learner)
+    other = SAC("MlpPolicy", "MountainCarContinuous-v0", **tiny)
+    with pytest.raises(ValueError, match=r"observations of shape \(3,\) .*this SAC has \(2,\) and \(1,\)\. Give each model"):
+        other.learn(10, callback=learner)
 
 
 def test_termination_model_learns_terminations_and_round_trips(tmp_path):

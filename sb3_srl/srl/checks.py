@@ -25,8 +25,8 @@ MAX_SEQ_LEN = 1024
 #: Why SRL refuses SB3's memory-efficient replay buffer
 MEMORY_EFFICIENT_BUFFER = (
     "SB3's memory-efficient buffer keeps one array of observations, so the next observation of a transition that "
-    "ends an episode is overwritten by the reset observation, and SRL's dynamics and termination models would learn "
-    "a step into the reset state."
+    "ends an episode is overwritten by the reset observation, and a dynamics model (or SRL's termination model) "
+    "would learn a step into the reset state."
 )
 
 

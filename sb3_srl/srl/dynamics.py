@@ -22,6 +22,7 @@ from torch.nn import functional as F
 
 from sb3_srl.common.precision import matmul_precision
 from sb3_srl.common.utils import check_positive_int, is_positive_int
+from sb3_srl.srl.checks import MEMORY_EFFICIENT_BUFFER
 
 
 def check_dynamics_args(net_arch: Sequence[int], learning_rate: float, tau: float) -> tuple[int, ...]:
@@ -331,6 +332,8 @@ class DynamicsModelLearner(BaseCallback):
         )
         self.trainer = None
         self._rollout_steps = 0
+        # The observation and action shapes the model is built for
+        self._spaces: tuple[Any, Any] = (None, None)
 
     @property
     def dynamics(self) -> DynamicsModel | None:
@@ -349,6 +352,18 @@ class DynamicsModelLearner(BaseCallback):
                 "DynamicsModelLearner fits its model on an off-policy algorithm's replay buffer (SAC, TD3, DDPG, TQC, ...); "
                 f"{type(self.model).__name__} has none."
             )
+        if getattr(self.model.replay_buffer, "optimize_memory_usage", False):
+            raise ValueError(
+                f"DynamicsModelLearner cannot fit a model on a buffer with optimize_memory_usage=True: "
+                f"{MEMORY_EFFICIENT_BUFFER} Use the standard buffer (the default)."
+            )
+        spaces_now = (self.model.observation_space.shape, self.model.action_space.shape)
+        if self.trainer is not None and self._spaces != spaces_now:
+            raise ValueError(
+                f"This DynamicsModelLearner's model takes observations of shape {self._spaces[0]} and actions of shape "
+                f"{self._spaces[1]}; this {type(self.model).__name__} has {spaces_now[0]} and {spaces_now[1]}. Give each "
+                "model (of another env) a DynamicsModelLearner of its own."
+            )
         if self.trainer is None:
             self.trainer = DynamicsModelTrainer(
                 self.model.observation_space,
@@ -358,6 +373,7 @@ class DynamicsModelLearner(BaseCallback):
                 self.tau,
                 self.model.device,
             )
+            self._spaces = spaces_now
 
     def _on_step(self) -> bool:
         self._rollout_steps += self.model.n_envs
@@ -421,3 +437,4 @@ class DynamicsModelLearner(BaseCallback):
             observation_space, action_space, self.net_arch, self.learning_rate, self.tau, device, "termination" in data
         )
         self.trainer.load_state_dict(data)
+        self._spaces = (observation_space.shape, action_space.shape)
