@@ -63,6 +63,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", default="auto", help="torch device (default: auto)")
     parser.add_argument("--save", default=None, help="where to save the trained model (.zip), optional")
     args = parser.parse_args(argv)
+    if args.learning_starts >= args.timesteps:
+        parser.error(
+            f"--learning-starts {args.learning_starts} is not below --timesteps {args.timesteps}: SRL would only take "
+            "random actions and never learn. Give a smaller --learning-starts or a larger --timesteps."
+        )
     if args.save:
         try:
             check_save_path(args.save)

@@ -49,6 +49,7 @@ def test_ctrl_c_in_the_training_cli_saves_what_was_trained(tmp_path, monkeypatch
         (["--seed", "-1"], "--seed: expected an integer >= 0, got -1"),
         (["--env", "Nope-v0"], "Cannot make the env 'Nope-v0'"),
         (["--device", "bogus"], "--device 'bogus'"),
+        (["--timesteps", "500"], "--learning-starts 1000 is not below --timesteps 500: SRL would only take random actions"),
     ],
 )
 def test_bad_arguments_are_usage_errors(argv, message, capsys, monkeypatch):
