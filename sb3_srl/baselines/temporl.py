@@ -7,7 +7,7 @@ import functools
 import io
 import pathlib
 import warnings
-from typing import Any, ClassVar, NamedTuple, TypeVar, cast
+from typing import Any, ClassVar, NamedTuple, cast
 
 import numpy as np
 import torch as th
@@ -19,16 +19,16 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim, get_flattened_obs_dim
 from stable_baselines3.common.torch_layers import create_mlp
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.utils import is_vectorized_observation
 from stable_baselines3.common.vec_env import VecNormalize
 from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_srl.baselines.loading import CheckedLoad
 from sb3_srl.common.buffers import check_buffer_spaces, read_replay_buffer
 from sb3_srl.common.utils import (
-    check_baseline_load,
     check_finite_input,
     check_observation_space,
     check_positive_int,
@@ -141,10 +141,7 @@ class RepeatState(NamedTuple):
     remaining: np.ndarray
 
 
-SelfTempoRL = TypeVar("SelfTempoRL", bound="TempoRL")
-
-
-class TempoRL(SAC):
+class TempoRL(CheckedLoad, SAC):
     """
     TempoRL (Biedenkapp et al., ICML 2021, https://arxiv.org/abs/2106.05262) on SB3's SAC: at each decision the agent
     picks its action a ~ pi(s) and a repeat length j = argmax_j Q_skip(s, a) (epsilon-greedy in training, uniform
@@ -425,32 +422,6 @@ class TempoRL(SAC):
             super().save_replay_buffer(path)
         finally:
             delattr(self.replay_buffer, SKIP_BUFFER_ATTRIBUTE)
-
-    @classmethod
-    def load(  # type: ignore[override]
-        cls: type[SelfTempoRL],
-        path: str | pathlib.Path | io.BufferedIOBase,
-        env: GymEnv | None = None,
-        device: th.device | str = "auto",
-        custom_objects: dict[str, Any] | None = None,
-        print_system_info: bool = False,
-        force_reset: bool = True,
-        **kwargs: Any,
-    ) -> SelfTempoRL:
-        """
-        SB3's ``load``, with a clear error for a file of another algorithm and for an env id.
-
-        :param path: path to the file (or a file-like) where to load the agent from
-        :param env: the new environment to run the loaded model on (can be None if you only need prediction)
-        :param device: Device on which the code should run
-        :param custom_objects: Dictionary of objects to replace upon loading (see SB3's ``load``)
-        :param print_system_info: Whether to print system info from the saved model
-        :param force_reset: Force call to ``reset()`` before training to avoid unexpected behavior
-        :param kwargs: extra arguments to change the model when loading
-        :return: new model instance with loaded parameters
-        """
-        check_baseline_load("TempoRL", path, env)
-        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         """

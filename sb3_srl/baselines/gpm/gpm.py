@@ -6,7 +6,7 @@ Reinforcement Learning", ICLR 2022), on SB3's SAC.
 import functools
 import io
 import pathlib
-from typing import Any, ClassVar, NamedTuple, TypeVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import torch as th
@@ -16,14 +16,14 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
 from stable_baselines3.common.utils import is_vectorized_observation, polyak_update
 from torch.nn import functional as F
 
 from sb3_srl.baselines.gpm.policies import GPMPolicy
+from sb3_srl.baselines.loading import CheckedLoad
 from sb3_srl.common.buffers import EpisodeReplayBuffer, WindowSamples, check_buffer_spaces, read_replay_buffer
 from sb3_srl.common.utils import (
-    check_baseline_load,
     check_finite_input,
     check_observation_space,
     check_positive_int,
@@ -46,10 +46,7 @@ class PlanState(NamedTuple):
     remaining: np.ndarray
 
 
-SelfGPM = TypeVar("SelfGPM", bound="GPM")
-
-
-class GPM(SAC):
+class GPM(CheckedLoad, SAC):
     """
     GPM (Zhang et al., ICLR 2022, https://arxiv.org/abs/2201.09765) on SB3's SAC. From one state a recurrent
     generator produces a plan of ``plan_length`` (L) actions; a twin prefix critic scores every prefix of a plan,
@@ -419,32 +416,6 @@ class GPM(SAC):
         self.logger.record("train/mean_commitment", self.mean_commitment)
 
     # ------------------------------------------------------------------ save / load
-
-    @classmethod
-    def load(  # type: ignore[override]
-        cls: type[SelfGPM],
-        path: str | pathlib.Path | io.BufferedIOBase,
-        env: GymEnv | None = None,
-        device: th.device | str = "auto",
-        custom_objects: dict[str, Any] | None = None,
-        print_system_info: bool = False,
-        force_reset: bool = True,
-        **kwargs: Any,
-    ) -> SelfGPM:
-        """
-        SB3's ``load``, with a clear error for a file of another algorithm and for an env id.
-
-        :param path: path to the file (or a file-like) where to load the agent from
-        :param env: the new environment to run the loaded model on (can be None if you only need prediction)
-        :param device: Device on which the code should run
-        :param custom_objects: Dictionary of objects to replace upon loading (see SB3's ``load``)
-        :param print_system_info: Whether to print system info from the saved model
-        :param force_reset: Force call to ``reset()`` before training to avoid unexpected behavior
-        :param kwargs: extra arguments to change the model when loading
-        :return: new model instance with loaded parameters
-        """
-        check_baseline_load("GPM", path, env)
-        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         """
