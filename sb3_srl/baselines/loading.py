@@ -7,7 +7,7 @@ from typing import Any, TypeVar
 import torch as th
 from stable_baselines3.common.type_aliases import GymEnv
 
-from sb3_srl.common.utils import check_baseline_load
+from sb3_srl.common.save_util import check_baseline_load
 
 SelfCheckedLoad = TypeVar("SelfCheckedLoad", bound="CheckedLoad")
 

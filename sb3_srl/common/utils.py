@@ -2,15 +2,12 @@
 
 import argparse
 import importlib
-import io
-import json
 import os
 import pathlib
 import pickle
 import re
 import signal
 import threading
-import zipfile
 from typing import Any
 
 import gymnasium as gym
@@ -137,82 +134,6 @@ def policy_from_name(user: str, aliases: dict[str, type], policy_name: str, base
             f"subclass. {observations}"
         )
     return aliases[policy_name]
-
-
-#: A saved argument only each of the package's baselines has, and the baseline's class and FAS CLI prefix
-BASELINE_ATTRIBUTES = {"max_skip": ("TempoRL", "temporl"), "plan_length": ("GPM", "gpm")}
-
-
-def saved_baseline(data: dict[str, Any]) -> tuple[str, str] | None:
-    """
-    The package's baselines save SAC's policy class (TempoRL) or a subclass of SRL's (GPM): their own arguments
-    tell their files apart.
-
-    :param data: The ``data`` of a saved model, as SB3 reads it or as raw JSON
-    :return: The baseline's class name and FAS CLI prefix (``("GPM", "gpm")``), or None for any other model
-    """
-    return next((names for attribute, names in BASELINE_ATTRIBUTES.items() if attribute in data), None)
-
-
-def saved_data(path: str | os.PathLike | io.BufferedIOBase) -> dict[str, Any]:
-    """
-    :param path: A saved SB3 model (``.zip`` added where missing, as SB3's ``load`` does), or a file-like, left at
-        its start
-    :return: Its ``data`` as raw JSON, without loading its classes (empty where unreadable)
-    """
-    if isinstance(path, (str, os.PathLike)) and not os.path.exists(path) and os.path.exists(f"{path}.zip"):
-        path = f"{path}.zip"
-    try:
-        with zipfile.ZipFile(path) as archive:  # type: ignore[arg-type]
-            data = json.loads(archive.read("data"))
-    except (KeyError, OSError, ValueError, zipfile.BadZipFile):
-        data = {}
-    finally:
-        if isinstance(path, io.IOBase):
-            path.seek(0)
-    return data if isinstance(data, dict) else {}
-
-
-def saved_policy_name(data: dict[str, Any]) -> str | None:
-    """
-    :param data: A saved model's ``data`` as raw JSON (:func:`saved_data`)
-    :return: The class name of the policy it holds (None where unknown)
-    """
-    policy = data.get("policy_class", {})
-    # SB3 writes a class's members as text; its constructor's reads "<function SequencePolicy.__init__ at ...>"
-    match = re.match(r"<function (\w+)\.__init__", str(policy.get("__init__", ""))) if isinstance(policy, dict) else None
-    return match.group(1) if match else None
-
-
-def check_baseline_load(algorithm: str, path: str | os.PathLike | io.BufferedIOBase, env: Any) -> None:
-    """
-    What the baselines' ``load`` checks before SB3's: SB3 fails on another algorithm's file with a ``KeyError`` on
-    a network it lacks (``'policy.optimizer'``), and on an env id with a message about OpenAI Gym.
-
-    :param algorithm: The class loading the file (``"TempoRL"``)
-    :param path: The saved model
-    :param env: The env given to ``load``
-    :raises TypeError: for an env id
-    :raises ValueError: for a file saved by another algorithm, naming it where it is one of the package's
-    """
-    if isinstance(env, str):
-        raise TypeError(
-            f"`env` must be an environment (a gymnasium Env or a VecEnv), got the env id {env!r}: load does not make "
-            f"envs from ids, as SAC.load does not. Pass gymnasium.make({env!r}) or make_vec_env({env!r})."
-        )
-    data = saved_data(path)
-    if not data:
-        return  # not a readable model: SB3's own error says so
-    baseline = saved_baseline(data)
-    if baseline is not None and baseline[0] == algorithm:
-        return
-    if baseline is not None:
-        what, fix = f"it is a {baseline[0]} model", f"sb3_srl.baselines.{baseline[0]}.load"
-    else:
-        policy = saved_policy_name(data) or "unknown"
-        what = f"it was saved by another algorithm (its policy is {policy})"
-        fix = "sb3_srl.SRL.load" if policy.endswith("SequencePolicy") else "the class that trained it (SAC.load, ...)"
-    raise ValueError(f"{path} is not a {algorithm} model: {what}. Load it with {fix}.")
 
 
 def check_env_id(env_id: str, name: str = "--env") -> None:

@@ -23,16 +23,13 @@ import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_srl.common.save_util import BASELINE_ATTRIBUTES, saved_baseline, saved_data, saved_policy_name
 from sb3_srl.common.utils import (
-    BASELINE_ATTRIBUTES,
     check_env_id,
     check_writable_folder,
     help_text,
     non_negative_int_arg,
     positive_int_arg,
-    saved_baseline,
-    saved_data,
-    saved_policy_name,
     sigterm_as_interrupt,
 )
 from sb3_srl.fas.callbacks import BEST_FAS_VEC_NORMALIZE

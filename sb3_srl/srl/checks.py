@@ -14,7 +14,8 @@ from stable_baselines3.common.save_util import json_to_data, open_path
 
 from sb3_srl.common.buffers import check_buffer_spaces
 from sb3_srl.common.precision import PRECISIONS
-from sb3_srl.common.utils import check_observation_space, is_positive_int, saved_baseline
+from sb3_srl.common.save_util import saved_baseline
+from sb3_srl.common.utils import check_observation_space, is_positive_int
 from sb3_srl.srl.buffers import SequenceReplayBuffer
 from sb3_srl.srl.policies import SequencePolicy
 
