@@ -55,6 +55,18 @@ def saved_policy_name(data: dict[str, Any]) -> str | None:
     return match.group(1) if match else None
 
 
+def check_load_env(env: Any) -> None:
+    """
+    :param env: The env given to ``load``
+    :raises TypeError: for an env id: SB3's ``load`` wraps it as an Env and fails with a message about OpenAI Gym
+    """
+    if isinstance(env, str):
+        raise TypeError(
+            f"`env` must be an environment (a gymnasium Env or a VecEnv), got the env id {env!r}: load does not make "
+            f"envs from ids, as SAC.load does not. Pass gymnasium.make({env!r}) or make_vec_env({env!r})."
+        )
+
+
 def check_baseline_load(algorithm: str, path: str | os.PathLike | io.BufferedIOBase, env: Any) -> None:
     """
     What the baselines' ``load`` checks before SB3's: SB3 fails on another algorithm's file with a ``KeyError`` on
@@ -66,11 +78,7 @@ def check_baseline_load(algorithm: str, path: str | os.PathLike | io.BufferedIOB
     :raises TypeError: for an env id
     :raises ValueError: for a file saved by another algorithm, naming it where it is one of the package's
     """
-    if isinstance(env, str):
-        raise TypeError(
-            f"`env` must be an environment (a gymnasium Env or a VecEnv), got the env id {env!r}: load does not make "
-            f"envs from ids, as SAC.load does not. Pass gymnasium.make({env!r}) or make_vec_env({env!r})."
-        )
+    check_load_env(env)
     data = saved_data(path)
     if not data:
         return  # not a readable model: SB3's own error says so

@@ -22,6 +22,7 @@ from torch.nn import functional as F
 from sb3_srl.common.buffers import read_replay_buffer
 from sb3_srl.common.precision import matmul_precision, resolve_precision
 from sb3_srl.common.progress import close_progress_bars
+from sb3_srl.common.save_util import check_load_env
 from sb3_srl.common.utils import check_finite_input, make_env_or_explain, policy_from_name
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
 from sb3_srl.srl.checks import (
@@ -617,12 +618,7 @@ class SRL(SAC):
         :param kwargs: extra arguments to change the model when loading
         :return: new model instance with loaded parameters
         """
-        if isinstance(env, str):
-            # SB3's load wraps env as an Env and would fail on a string with a message about OpenAI Gym
-            raise TypeError(
-                f"`env` must be an environment (a gymnasium Env or a VecEnv), got the env id {env!r}: load does not make "
-                f"envs from ids, as SAC.load does not. Pass gymnasium.make({env!r}) or make_vec_env({env!r})."
-            )
+        check_load_env(env)
         kwargs.update(check_load(path, custom_objects, kwargs))
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         # Saved by the versions that had C++ training kernels: it never changed the maths
