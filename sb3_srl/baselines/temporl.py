@@ -190,7 +190,6 @@ class TempoRL(CheckedLoad, SAC):
         self._repeat: RepeatState | None = None
         if env is not None:
             env = make_env_or_explain(env, "TempoRL", kwargs.get("verbose", 0))
-            # The authors' image variant shares a convolutional encoder with the Q-network; this port has none
             check_observation_space("TempoRL", env.observation_space, "its skip network is an MLP on the flat state")
         super().__init__(policy, env, **kwargs)
 
