@@ -71,6 +71,23 @@ def test_fas_over_fewer_asls_is_normalised_by_their_span_and_says_so():
         fas([-100.0], [1], env_id="Pendulum-v1")
 
 
+def test_a_shorter_asl_list_is_said_once_where_the_user_chose_it(tmp_path, capsys):
+    """Not from inside the package at every evaluation: once, naming the user's line (the CLI: one note)."""
+    model = SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, learning_starts=10, batch_size=8, seed=0, **SMALL)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        evaluate_fas(model, "Pendulum-v1", asls=(1, 2), n_eval_episodes=1)
+        callback = FASEvalCallback(env_id="Pendulum-v1", eval_freq=20, asls=(1, 2), n_eval_episodes=1, verbose=0)
+        model.learn(40, callback=callback)
+    assert len(callback.evaluations_fas) == 2
+    spans = [w for w in caught if "FAS over ASLs [1, 2]" in str(w.message)]
+    assert len(spans) == 2 and {w.filename for w in spans} == {__file__}
+    model.save(tmp_path / "srl.zip")
+    assert fas_main([str(tmp_path / "srl.zip"), "--env", "Pendulum-v1", "--asls", "1", "2", "--out", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    assert err.count("FAS over ASLs [1, 2]") == 1 and "note: FAS over ASLs [1, 2]" in err and "UserWarning" not in err
+
+
 @pytest.mark.parametrize(
     "offset, max_reward", [(float("nan"), 100.0), (float("inf"), 100.0), (0.0, float("nan")), (0.0, float("inf"))]
 )

@@ -15,6 +15,7 @@ import glob
 import json
 import os
 import sys
+import warnings
 import zipfile
 from dataclasses import dataclass
 from typing import Any
@@ -35,7 +36,14 @@ from sb3_srl.common.utils import (
 from sb3_srl.fas.callbacks import BEST_FAS_VEC_NORMALIZE
 from sb3_srl.fas.evaluation import check_box_actions, evaluate_fas, make_eval_env, observation_normalizer, run_episodes
 from sb3_srl.fas.plotting import Curve, plot_fas_curves
-from sb3_srl.fas.score import DEFAULT_ASLS, FAS_CONSTANTS, check_asls, fas_constants
+from sb3_srl.fas.score import (
+    DEFAULT_ASLS,
+    FAS_CONSTANTS,
+    NOT_THE_PAPERS_FAS,
+    check_asls,
+    fas_constants,
+    warn_if_not_the_papers_span,
+)
 from sb3_srl.fas.sequence_wrapper import uniform_steps
 
 
@@ -359,48 +367,56 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
 
-    results: list[dict[str, Any]] = []
-    total = len(specs) * (len(asls) + int(args.stochastic))
-    try:
-        with tqdm(total=total, desc="FAS evaluation", unit="ASL") as bar:
-            for spec, (model, vec_normalize) in zip(specs, models):
-                bar.set_postfix_str(spec.label)
-                done: list[dict[str, Any]] = []
-                try:
-                    res = evaluate_fas(
-                        model,
-                        args.env,
-                        asls,
-                        args.n_eval_episodes,
-                        env_id=args.env,
-                        offset=args.offset,
-                        max_reward=args.max_reward,
-                        n_envs=args.n_envs,
-                        seed=args.seed,
-                        progress=bar.update,
-                        on_asl=done.append,
-                        vec_normalize=vec_normalize,
-                    )
-                except ValueError as error:
-                    print(f"error: {spec.path}: {error}", file=sys.stderr)
-                    return 2
-                except KeyboardInterrupt:
-                    if done:
-                        results.append(partial_entry(spec, args.env, done))
-                    raise
-                entry = {"label": spec.label, "algo": spec.algo, "path": spec.path, "env": args.env}
-                entry.update(vecnormalize=spec.vec_normalize, **res.to_dict())
-                if args.stochastic:
-                    entry["stochastic"] = stochastic_test(model, args, vec_normalize)
-                    bar.update(1)
-                results.append(entry)
-    except KeyboardInterrupt:
-        print("\nInterrupted: the ASLs evaluated so far are kept, marked as partial.", file=sys.stderr)
-        if results:
-            write_outputs(results, args, asls, partial=True)
-        return 130
-    write_outputs(results, args, asls, partial=False)
-    return 0
+    # Said once, before the progress bar, instead of as a warning from inside the evaluation
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        warn_if_not_the_papers_span(asls)
+    for warning in caught:
+        print(f"note: {warning.message}", file=sys.stderr)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=NOT_THE_PAPERS_FAS)
+        results: list[dict[str, Any]] = []
+        total = len(specs) * (len(asls) + int(args.stochastic))
+        try:
+            with tqdm(total=total, desc="FAS evaluation", unit="ASL") as bar:
+                for spec, (model, vec_normalize) in zip(specs, models):
+                    bar.set_postfix_str(spec.label)
+                    done: list[dict[str, Any]] = []
+                    try:
+                        res = evaluate_fas(
+                            model,
+                            args.env,
+                            asls,
+                            args.n_eval_episodes,
+                            env_id=args.env,
+                            offset=args.offset,
+                            max_reward=args.max_reward,
+                            n_envs=args.n_envs,
+                            seed=args.seed,
+                            progress=bar.update,
+                            on_asl=done.append,
+                            vec_normalize=vec_normalize,
+                        )
+                    except ValueError as error:
+                        print(f"error: {spec.path}: {error}", file=sys.stderr)
+                        return 2
+                    except KeyboardInterrupt:
+                        if done:
+                            results.append(partial_entry(spec, args.env, done))
+                        raise
+                    entry = {"label": spec.label, "algo": spec.algo, "path": spec.path, "env": args.env}
+                    entry.update(vecnormalize=spec.vec_normalize, **res.to_dict())
+                    if args.stochastic:
+                        entry["stochastic"] = stochastic_test(model, args, vec_normalize)
+                        bar.update(1)
+                    results.append(entry)
+        except KeyboardInterrupt:
+            print("\nInterrupted: the ASLs evaluated so far are kept, marked as partial.", file=sys.stderr)
+            if results:
+                write_outputs(results, args, asls, partial=True)
+            return 130
+        write_outputs(results, args, asls, partial=False)
+        return 0
 
 
 def stochastic_test(model: Any, args: argparse.Namespace, vec_normalize: VecNormalize | None = None) -> dict[str, Any]:

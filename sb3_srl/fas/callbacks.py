@@ -12,7 +12,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_srl.common.utils import check_positive_int, check_writable_folder
 from sb3_srl.fas.evaluation import _spec_id, check_box_actions, evaluate_fas, make_eval_env
-from sb3_srl.fas.score import DEFAULT_ASLS, check_asls, fas_constants
+from sb3_srl.fas.score import DEFAULT_ASLS, NOT_THE_PAPERS_FAS, check_asls, fas_constants, warn_if_not_the_papers_span
 
 #: The VecNormalize statistics saved beside ``best_fas_model.zip``, where training normalised observations
 BEST_FAS_VEC_NORMALIZE = "best_fas_vecnormalize.pkl"
@@ -79,6 +79,8 @@ class FASEvalCallback(EventCallback):
         check_positive_int("eval_freq", eval_freq, "timesteps between evaluations")
         check_positive_int("n_eval_episodes", n_eval_episodes)
         self.asls = check_asls(asls)
+        # Said once, naming the line that made the callback, not at every evaluation
+        warn_if_not_the_papers_span(self.asls, stacklevel=2)
         if env_id is None and isinstance(eval_env, str):
             env_id = eval_env
         if env_id is not None:
@@ -158,18 +160,20 @@ class FASEvalCallback(EventCallback):
         :return: Whether training should continue (from ``callback_on_new_best``)
         """
         vec_normalize = self.model.get_vec_normalize_env() or self._eval_vec_normalize
-        result = evaluate_fas(
-            self.model,
-            self.eval_env,  # type: ignore[arg-type]
-            asls=self.asls,
-            n_eval_episodes=self.n_eval_episodes,
-            deterministic=self.deterministic,
-            env_id=self.env_id,
-            offset=self.offset,
-            max_reward=self.max_reward,
-            seed=self.seed,
-            vec_normalize=vec_normalize,
-        )
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=NOT_THE_PAPERS_FAS)
+            result = evaluate_fas(
+                self.model,
+                self.eval_env,  # type: ignore[arg-type]
+                asls=self.asls,
+                n_eval_episodes=self.n_eval_episodes,
+                deterministic=self.deterministic,
+                env_id=self.env_id,
+                offset=self.offset,
+                max_reward=self.max_reward,
+                seed=self.seed,
+                vec_normalize=vec_normalize,
+            )
         self.last_fas = result.fas
         self.logger.record("eval/fas", result.fas)
         # Zero-padded, so that the logger's alphabetical order is the numerical one (asl_02 before asl_10)

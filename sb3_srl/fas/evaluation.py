@@ -1,6 +1,7 @@
 """Evaluation at low decision frequencies: episodes at an ASL, and the FAS of any SB3 model."""
 
 import os
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -13,7 +14,15 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv,
 
 from sb3_srl.common.type_aliases import SequencePredictor
 from sb3_srl.common.utils import check_not_gymnasium_vector_env, check_positive_int, load_vec_normalize
-from sb3_srl.fas.score import DEFAULT_ASLS, FASResult, check_asls, fas, fas_constants
+from sb3_srl.fas.score import (
+    DEFAULT_ASLS,
+    NOT_THE_PAPERS_FAS,
+    FASResult,
+    check_asls,
+    fas,
+    fas_constants,
+    warn_if_not_the_papers_span,
+)
 from sb3_srl.fas.sequence_wrapper import SequenceVecWrapper, StepSampler
 
 
@@ -232,6 +241,8 @@ def evaluate_fas(
     """
     check_box_actions(model)
     asls = check_asls(asls)
+    # Said once, here, naming the caller's line rather than this module's
+    warn_if_not_the_papers_span(asls, stacklevel=2)
     check_positive_int("n_eval_episodes", n_eval_episodes)
     check_positive_int("n_envs", n_envs)
     if env_id is None and isinstance(env, str):
@@ -270,7 +281,9 @@ def evaluate_fas(
     finally:
         if owned:
             vec_env.close()
-    score = fas(means, asls, env_id=env_id, offset=offset, max_reward=max_reward)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=NOT_THE_PAPERS_FAS)
+        score = fas(means, asls, env_id=env_id, offset=offset, max_reward=max_reward)
     return FASResult(list(asls), means, stds, decisions, score, all_returns)
 
 

@@ -88,6 +88,24 @@ def fas_constants(
     return float(offset), float(max_reward)
 
 
+#: The start of the warning for ASLs that do not span the paper's 1..30
+NOT_THE_PAPERS_FAS = "FAS over ASLs"
+
+
+def warn_if_not_the_papers_span(asls: Sequence[int], stacklevel: int = 1) -> None:
+    """
+    :param asls: Checked ASLs
+    :param stacklevel: As ``warnings.warn``'s, counted from the caller: the warning names the line that chose the ASLs
+    """
+    span = asls[-1] - asls[0] + 1
+    if span != FAS_SPAN:
+        warnings.warn(
+            f"{NOT_THE_PAPERS_FAS} {list(asls)} is normalised by their own span ({span} steps), not the paper's "
+            f"1..{FAS_SPAN}: it is not the paper's FAS; compare it only with FAS over the same ASLs.",
+            stacklevel=stacklevel + 1,
+        )
+
+
 def fas(
     mean_returns: Sequence[float],
     asls: Sequence[int] = DEFAULT_ASLS,
@@ -114,12 +132,7 @@ def fas(
         raise ValueError(f"Got {returns.size} mean returns for {len(asls)} ASLs.")
     offset, max_reward = fas_constants(env_id, offset, max_reward)
     span = asls[-1] - asls[0] + 1
-    if span != FAS_SPAN:
-        warnings.warn(
-            f"FAS over ASLs {list(asls)} is normalised by their own span ({span} steps), not the paper's 1..{FAS_SPAN}: "
-            "it is not the paper's FAS; compare it only with FAS over the same ASLs.",
-            stacklevel=2,
-        )
+    warn_if_not_the_papers_span(asls, stacklevel=2)
     return float(np.trapezoid(returns + offset, x=np.asarray(asls, dtype=np.float64)) / (max_reward * span))
 
 
