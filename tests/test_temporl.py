@@ -184,6 +184,14 @@ def test_unsupported_observations_and_policies_are_clear_errors(observation_spac
         TempoRL("MultiInputPolicy", CadenceEnv())
 
 
+@pytest.mark.parametrize("skip_net_arch", [[0], [-4], "big", 256, [64, 2.5]])
+def test_bad_skip_net_arch(skip_net_arch):
+    # torch would build a zero-width layer, or fail inside with a message about tensor sizes
+    with pytest.raises(ValueError, match=r"`skip_net_arch` must be a list of hidden layer sizes, integers >= 1"):
+        TempoRL("MlpPolicy", CadenceEnv(), skip_net_arch=skip_net_arch)
+    assert TempoRL("MlpPolicy", CadenceEnv(), skip_net_arch=(32, 16)).skip_net_arch == [32, 16]
+
+
 @pytest.mark.parametrize("max_skip", [0, -3, 2.5, True])
 def test_bad_max_skip(max_skip):
     with pytest.raises(ValueError, match=r"`max_skip` must be an integer >= 1 \(the longest repeat"):

@@ -30,6 +30,7 @@ from sb3_srl.baselines.loading import CheckedLoad
 from sb3_srl.common.buffers import check_buffer_spaces, read_replay_buffer
 from sb3_srl.common.utils import (
     check_finite_input,
+    check_layer_sizes,
     check_observation_space,
     check_positive_int,
     check_single_vec_env,
@@ -186,7 +187,7 @@ class TempoRL(CheckedLoad, SAC):
         if not (isinstance(skip_exploration, (int, float)) and 0.0 <= skip_exploration <= 1.0):
             raise ValueError(f"`skip_exploration` must be a probability in [0, 1], got {skip_exploration!r}.")
         self.skip_exploration = float(skip_exploration)
-        self.skip_net_arch = list(skip_net_arch) if skip_net_arch is not None else [256, 256]
+        self.skip_net_arch = check_layer_sizes("skip_net_arch", skip_net_arch) if skip_net_arch is not None else [256, 256]
         self._repeat: RepeatState | None = None
         if env is not None:
             env = make_env_or_explain(env, "TempoRL", kwargs.get("verbose", 0))

@@ -32,6 +32,19 @@ def check_positive_int(name: str, value: Any, hint: str = "") -> int:
     return int(value)
 
 
+def check_layer_sizes(name: str, sizes: Any) -> list[int]:
+    """
+    :param name: The argument, for the message
+    :param sizes: Hidden layer sizes, as SB3's ``net_arch`` lists them
+    :return: The sizes as a list of ints (empty: a linear network)
+    :raises ValueError: for anything but a sequence of integers >= 1
+    """
+    listed = list(sizes) if hasattr(sizes, "__iter__") and not isinstance(sizes, (str, bytes)) else None
+    if listed is None or not all(is_positive_int(n) for n in listed):
+        raise ValueError(f"`{name}` must be a list of hidden layer sizes, integers >= 1 (e.g. [256, 256]), got {sizes!r}.")
+    return [int(n) for n in listed]
+
+
 def check_finite_input(name: str, value: Any) -> None:
     """
     :param name: The argument's name, for the error message
