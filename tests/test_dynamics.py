@@ -105,7 +105,7 @@ def test_termination_model_learns_terminations_and_round_trips(tmp_path):
         DynamicsModelTrainer(box, spaces.Box(-1, 1, (1,)), net_arch=(32,), device="cpu").load_state_dict(state)
 
 
-@pytest.mark.parametrize("arch", [(0,), (16, -1), (8.5,)])
+@pytest.mark.parametrize("arch", [(0,), (16, -1), (8.5,), 256, "big"])
 def test_non_positive_dynamics_layers_are_refused(arch):
     with pytest.raises(ValueError, match="hidden layer sizes must be integers >= 1"):
         SRL("MlpSequencePolicy", CadenceEnv(), dynamics_net_arch=arch)

@@ -21,7 +21,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_srl.common.precision import matmul_precision
-from sb3_srl.common.utils import check_positive_int, is_positive_int
+from sb3_srl.common.utils import check_layer_sizes, check_positive_int
 from sb3_srl.srl.checks import MEMORY_EFFICIENT_BUFFER
 
 
@@ -33,12 +33,13 @@ def check_dynamics_args(net_arch: Sequence[int], learning_rate: float, tau: floa
     :return: ``net_arch`` as a tuple, after checking every argument
     :raises ValueError: naming the argument, what it got and what it takes
     """
-    sizes = tuple(net_arch)
-    if not all(is_positive_int(n) for n in sizes):
+    try:
+        sizes = check_layer_sizes("net_arch", net_arch)
+    except ValueError:
         raise ValueError(
-            f"The dynamics model's hidden layer sizes must be integers >= 1, got {list(sizes)} "
+            f"The dynamics model's hidden layer sizes must be integers >= 1, got {net_arch!r} "
             "(e.g. `dynamics_net_arch=(400, 300)`; an empty tuple gives a linear model)."
-        )
+        ) from None
     if not 0.0 < tau <= 1.0:
         raise ValueError(f"The dynamics model's `tau` must be in (0, 1], got {tau}.")
     if learning_rate <= 0:

@@ -33,7 +33,7 @@ from sb3_srl.srl.checks import (
     check_spaces,
     check_srl_args,
 )
-from sb3_srl.srl.dynamics import DynamicsModelTrainer
+from sb3_srl.srl.dynamics import DynamicsModelTrainer, check_dynamics_args
 from sb3_srl.srl.latent import LatentDynamicsTrainer, LatentSequencePolicy
 from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
 from sb3_srl.srl.sequence_state import SequenceState
@@ -191,7 +191,7 @@ class SRL(SAC):
             check_spaces(env.observation_space, env.action_space)
         self.seq_len = int(seq_len)
         self.policy_delay = int(policy_delay)
-        self.dynamics_net_arch = tuple(dynamics_net_arch)
+        self.dynamics_net_arch = check_dynamics_args(dynamics_net_arch, dynamics_learning_rate, dynamics_tau)
         self.dynamics_learning_rate = dynamics_learning_rate
         self.dynamics_tau = dynamics_tau
         self.actor_micro_batch_size = None if actor_micro_batch_size is None else int(actor_micro_batch_size)
