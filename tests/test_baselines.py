@@ -53,6 +53,25 @@ def test_the_baselines_load_refuses_another_algorithms_file_and_an_env_id(tmp_pa
         assert GPM.load(file).plan_length == 3
 
 
+@pytest.mark.parametrize("algorithm", ["temporl", "gpm"])
+def test_their_own_evaluation_of_a_vecnormalize_model_uses_frozen_statistics_and_raw_rewards(algorithm):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from sb3_srl.baselines import GPM, TempoRL, evaluate_own_repeats, evaluate_own_replanning
+
+    cls, evaluate = {"temporl": (TempoRL, evaluate_own_repeats), "gpm": (GPM, evaluate_own_replanning)}[algorithm]
+    train_env = VecNormalize(make_vec_env("Pendulum-v1", seed=1))
+    model = cls("MlpPolicy", train_env, learning_starts=50, buffer_size=500, batch_size=16, seed=0).learn(100)
+    mean, count = train_env.obs_rms.mean.copy(), train_env.obs_rms.count
+    # the model's own statistics, found through its env, on a plain env ...
+    plain = evaluate(model, make_vec_env("Pendulum-v1", seed=5), n_eval_episodes=1)
+    # ... are those of a VecNormalize given as env, whose rewards are not the returns and whose statistics do not move
+    wrapped = evaluate(model, VecNormalize(make_vec_env("Pendulum-v1", seed=5)), n_eval_episodes=1, vec_normalize=train_env)
+    assert plain == wrapped and plain["mean_return"] < -100  # Pendulum's own rewards over 200 steps
+    np.testing.assert_array_equal(train_env.obs_rms.mean, mean)
+    assert train_env.obs_rms.count == count
+
+
 def test_chunk_buffer_rewards_and_discounts():
     env = SequenceVecWrapper(DummyVecEnv([lambda i=i: CadenceEnv(env_id=i) for i in range(2)]), steps_per_decision=4)
     model = SAC(

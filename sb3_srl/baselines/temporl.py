@@ -37,6 +37,7 @@ from sb3_srl.common.utils import (
     make_env_or_explain,
     policy_from_name,
 )
+from sb3_srl.fas.evaluation import observation_normalizer
 
 #: The attribute of the replay buffer that carries the skip buffer in a file written by TempoRL.save_replay_buffer
 SKIP_BUFFER_ATTRIBUTE = "temporl_skip_buffer"
@@ -455,13 +456,20 @@ class TempoRL(CheckedLoad, SAC):
         return [*state_dicts, "skip_net", "skip_optimizer"], variables
 
 
-def evaluate_own_repeats(model: TempoRL, env: Any, n_eval_episodes: int = 10) -> dict[str, float]:
+def evaluate_own_repeats(
+    model: TempoRL, env: Any, n_eval_episodes: int = 10, vec_normalize: VecNormalize | str | None = None
+) -> dict[str, float]:
     """
-    What the paper's table A.13 reports for TempoRL: the deterministic policy with its own repeat lengths.
+    What the paper's table A.13 reports for TempoRL: the deterministic policy with its own repeat lengths. A model
+    trained on a VecNormalize sees its observation statistics, frozen, and is scored on the env's own rewards, as in
+    :func:`~sb3_srl.fas.evaluate_fas`.
 
     :param model: A trained :class:`TempoRL`
-    :param env: A VecEnv of one env (its ``dt`` attribute, where it has one, gives the durations in ms)
+    :param env: A VecEnv of one env, or a VecNormalize around one (its ``dt`` attribute, where it has one, gives the
+        durations in ms)
     :param n_eval_episodes: Episodes
+    :param vec_normalize: The VecNormalize (or its pickle's path) the model was trained with (default: ``env`` if it
+        is one, else the model's env's)
     :return: ``mean_return``, ``std_return``, ``mean_repeat`` (primitive steps per decision), ``mean_repeat_ms``
         (nan without ``dt``) and ``decisions_per_episode``
     """
@@ -469,13 +477,16 @@ def evaluate_own_repeats(model: TempoRL, env: Any, n_eval_episodes: int = 10) ->
         raise TypeError(f"evaluate_own_repeats takes a TempoRL model, got {type(model).__name__}.")
     check_single_vec_env(env, "evaluate_own_repeats")
     check_positive_int("n_eval_episodes", n_eval_episodes)
+    normalizer = observation_normalizer(model, env, vec_normalize)
+    env = env.venv if isinstance(env, VecNormalize) else env
     returns: list[float] = []
     decisions: list[int] = []
     repeats: list[int] = []
     obs = env.reset()
     episode_return, episode_decisions = 0.0, 0
     while len(returns) < n_eval_episodes:
-        action, repeat = model.predict_skip(obs, deterministic=True)
+        seen = cast(np.ndarray, normalizer.normalize_obs(obs)) if normalizer is not None else obs
+        action, repeat = model.predict_skip(seen, deterministic=True)
         repeats.append(int(repeat[0]))
         episode_decisions += 1
         for _ in range(int(repeat[0])):

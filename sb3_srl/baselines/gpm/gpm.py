@@ -6,7 +6,7 @@ Reinforcement Learning", ICLR 2022), on SB3's SAC.
 import functools
 import io
 import pathlib
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple, cast
 
 import numpy as np
 import torch as th
@@ -18,6 +18,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
 from stable_baselines3.common.utils import is_vectorized_observation, polyak_update
+from stable_baselines3.common.vec_env import VecNormalize
 from torch.nn import functional as F
 
 from sb3_srl.baselines.gpm.policies import GPMPolicy
@@ -31,6 +32,7 @@ from sb3_srl.common.utils import (
     make_env_or_explain,
     policy_from_name,
 )
+from sb3_srl.fas.evaluation import observation_normalizer
 
 #: GPM's rate of the running mean of the steps executed before a switch (the authors' ``averager_update_rate``)
 COMMITMENT_AVERAGING_RATE = 1e-3
@@ -445,14 +447,19 @@ class GPM(CheckedLoad, SAC):
         return [*state_dicts, "epsilon_optimizer"], [*variables, "switch_epsilon_param"]
 
 
-def evaluate_own_replanning(model: GPM, env: Any, n_eval_episodes: int = 10) -> dict[str, float]:
+def evaluate_own_replanning(
+    model: GPM, env: Any, n_eval_episodes: int = 10, vec_normalize: VecNormalize | str | None = None
+) -> dict[str, float]:
     """
     GPM as it acts by itself: the deterministic plans with its replanning rule (greedy switch), one observation per
-    primitive step.
+    primitive step. A model trained on a VecNormalize sees its observation statistics, frozen, and is scored on the
+    env's own rewards, as in :func:`~sb3_srl.fas.evaluate_fas`.
 
     :param model: A trained :class:`GPM`
-    :param env: A VecEnv of one env
+    :param env: A VecEnv of one env, or a VecNormalize around one
     :param n_eval_episodes: Episodes
+    :param vec_normalize: The VecNormalize (or its pickle's path) the model was trained with (default: ``env`` if it
+        is one, else the model's env's)
     :return: ``mean_return``, ``std_return``, ``steps_per_plan`` (primitive steps per plan started, a plan cut by an
         episode's end counting the steps it ran) and ``plans_per_episode``
     """
@@ -460,6 +467,8 @@ def evaluate_own_replanning(model: GPM, env: Any, n_eval_episodes: int = 10) -> 
         raise TypeError(f"evaluate_own_replanning takes a GPM model, got {type(model).__name__}.")
     check_single_vec_env(env, "evaluate_own_replanning")
     check_positive_int("n_eval_episodes", n_eval_episodes)
+    normalizer = observation_normalizer(model, env, vec_normalize)
+    env = env.venv if isinstance(env, VecNormalize) else env
     returns: list[float] = []
     plans: list[int] = []
     lengths: list[int] = []
@@ -467,7 +476,8 @@ def evaluate_own_replanning(model: GPM, env: Any, n_eval_episodes: int = 10) -> 
     state = model._empty_plans(1)
     episode_return, episode_plans, episode_length = 0.0, 0, 0
     while len(returns) < n_eval_episodes:
-        scaled, state, switched, _ = model.step_plans(obs, state, deterministic=True)
+        seen = cast(np.ndarray, normalizer.normalize_obs(obs)) if normalizer is not None else obs
+        scaled, state, switched, _ = model.step_plans(seen, state, deterministic=True)
         episode_plans += int(switched[0])
         action = model.policy.unscale_action(scaled.reshape(1, *model.action_space.shape))  # type: ignore[misc]
         obs, reward, done, _ = env.step(action)
