@@ -53,6 +53,21 @@ def test_the_baselines_load_refuses_another_algorithms_file_and_an_env_id(tmp_pa
         assert GPM.load(file).plan_length == 3
 
 
+def test_a_policy_class_of_another_family_is_refused_at_construction():
+    from stable_baselines3.sac.policies import SACPolicy
+    from stable_baselines3.td3.policies import TD3Policy
+
+    from sb3_srl.baselines import GPM, GPMPolicy, TempoRL
+
+    # SB3 builds any class; these failed at the first gradient step ("'SACPolicy' object has no attribute 'generate'")
+    cases = [(SRL, SACPolicy, "SRL builds a SequencePolicy"), (GPM, SACPolicy, "GPM builds a GPMPolicy")]
+    cases += [(TempoRL, GPMPolicy, "TempoRL builds a SACPolicy"), (TempoRL, TD3Policy, "TempoRL builds a SACPolicy")]
+    for algorithm, policy, message in cases:
+        with pytest.raises(TypeError, match=rf"{message} \(or a subclass of it\), got {policy.__name__}: pass '"):
+            algorithm(policy, "Pendulum-v1")
+    assert isinstance(GPM(GPMPolicy, "Pendulum-v1").policy, GPMPolicy)
+
+
 @pytest.mark.parametrize("algorithm", ["temporl", "gpm"])
 def test_their_own_evaluation_of_a_vecnormalize_model_uses_frozen_statistics_and_raw_rewards(algorithm):
     from stable_baselines3.common.vec_env import VecNormalize

@@ -32,6 +32,7 @@ from sb3_srl.common.utils import (
     check_finite_input,
     check_layer_sizes,
     check_observation_space,
+    check_policy_class,
     check_positive_int,
     check_single_vec_env,
     make_env_or_explain,
@@ -205,6 +206,7 @@ class TempoRL(CheckedLoad, SAC):
         )
 
     def _setup_model(self) -> None:
+        check_policy_class("TempoRL", self.policy_class, SACPolicy, "MlpPolicy")
         super()._setup_model()
         self.skip_net = SkipNetwork(self.observation_space, self.action_space, self.max_skip, self.skip_net_arch).to(
             self.device

@@ -149,6 +149,25 @@ def policy_from_name(user: str, aliases: dict[str, type], policy_name: str, base
     return aliases[policy_name]
 
 
+def check_policy_class(user: str, policy_class: Any, base: type, alias: str) -> None:
+    """
+    SB3 builds any policy class it is given; one of another family fails later, inside training, on a method it
+    lacks (``'SACPolicy' object has no attribute 'generate'``).
+
+    :param user: The algorithm, for the message
+    :param policy_class: The policy class it is about to build
+    :param base: The class its policies derive from
+    :param alias: The name of its default policy, for the message
+    :raises TypeError: for a class that does not derive from ``base``
+    """
+    if not (isinstance(policy_class, type) and issubclass(policy_class, base)):
+        name = getattr(policy_class, "__name__", repr(policy_class))
+        raise TypeError(
+            f"{user} builds a {base.__name__} (or a subclass of it), got {name}: pass {alias!r}, or subclass {base.__name__} "
+            "for a custom policy."
+        )
+
+
 def check_env_id(env_id: str, name: str = "--env") -> None:
     """
     Check a Gymnasium id as ``gymnasium.make`` reads it, without making the env: ``"module:EnvName-v0"`` imports

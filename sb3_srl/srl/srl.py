@@ -23,7 +23,7 @@ from sb3_srl.common.buffers import read_replay_buffer
 from sb3_srl.common.precision import matmul_precision, resolve_precision
 from sb3_srl.common.progress import close_progress_bars
 from sb3_srl.common.save_util import check_load_env
-from sb3_srl.common.utils import check_finite_input, make_env_or_explain, policy_from_name
+from sb3_srl.common.utils import check_finite_input, check_policy_class, make_env_or_explain, policy_from_name
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
 from sb3_srl.srl.checks import (
     check_finite_transition,
@@ -244,6 +244,7 @@ class SRL(SAC):
         )
 
     def _setup_model(self) -> None:
+        check_policy_class("SRL", self.policy_class, SequencePolicy, "MlpSequencePolicy")
         # OffPolicyAlgorithm adds SAC's gSDE flag, which the sequence policy does not take
         self.policy_kwargs.pop("use_sde", None)
         latent_only = sorted({"latent_dim", "encoder_net_arch"} & set(self.policy_kwargs))

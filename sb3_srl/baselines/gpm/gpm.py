@@ -27,6 +27,7 @@ from sb3_srl.common.buffers import EpisodeReplayBuffer, WindowSamples, check_buf
 from sb3_srl.common.utils import (
     check_finite_input,
     check_observation_space,
+    check_policy_class,
     check_positive_int,
     check_single_vec_env,
     make_env_or_explain,
@@ -152,6 +153,7 @@ class GPM(CheckedLoad, SAC):
         )
 
     def _setup_model(self) -> None:
+        check_policy_class("GPM", self.policy_class, GPMPolicy, "MlpPolicy")
         super()._setup_model()
         # epsilon = softplus(switch_epsilon_param), initialised at 0 as the authors' init_epsilon
         self.switch_epsilon_param = th.zeros(1, device=self.device, requires_grad=True)
