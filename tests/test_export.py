@@ -165,6 +165,11 @@ def test_bad_input(model, tmp_path, capsys):
     assert export_main([str(tmp_path / "srl.zip"), "--out", str(tmp_path)]) == 2
     assert "is a folder: give the file to write" in capsys.readouterr().err
     (tmp_path / "junk.pkl").write_bytes(b"junk")
+    # statistics of another env's observations: said, not a torch error inside the trace
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    VecNormalize(make_vec_env("MountainCarContinuous-v0")).save(str(tmp_path / "other.pkl"))
     srl, onnx = str(tmp_path / "srl.zip"), str(tmp_path / "a.onnx")
     for argv, message in [
         ([srl, "--out", "/proc/a.onnx"], "cannot be written"),
@@ -175,6 +180,10 @@ def test_bad_input(model, tmp_path, capsys):
         (
             [srl, "--out", str(tmp_path / "a.onnx"), "--vecnormalize", str(tmp_path / "junk.pkl")],
             "is not a saved VecNormalize",
+        ),
+        (
+            [srl, "--out", onnx, "--vecnormalize", str(tmp_path / "other.pkl")],
+            "The VecNormalize statistics have observation shape (2,), the model's observations (3,)",
         ),
         ([srl, "--out", str(tmp_path / "actor.txt"), "--format", "onnx"], "An ONNX graph goes to a .onnx file"),
         ([srl, "--out", onnx, "--format", "torchscript"], "names an ONNX file"),

@@ -272,11 +272,13 @@ def check_writable_folder(folder: str, name: str) -> None:
         raise ValueError(f"{name} {folder!r} cannot be written ({error.strerror}); give a folder you can write.") from None
 
 
-def load_vec_normalize(vec_normalize: Any) -> Any:
+def load_vec_normalize(vec_normalize: Any, observation_shape: tuple[int, ...] | None = None) -> Any:
     """
     :param vec_normalize: A VecNormalize, or the path of its pickle (``VecNormalize.save``)
+    :param observation_shape: The model's observation shape, which normalised statistics must have
     :return: The VecNormalize (from a path: without an env, enough for ``normalize_obs``)
-    :raises ValueError: in one line, where the file cannot be read or holds something else
+    :raises ValueError: in one line, where the file cannot be read or holds something else, or where its
+        observation statistics are not of ``observation_shape``
     :raises TypeError: where ``vec_normalize`` is neither
     """
     if isinstance(vec_normalize, (str, pathlib.Path)):
@@ -295,5 +297,11 @@ def load_vec_normalize(vec_normalize: Any) -> Any:
     if not hasattr(vec_normalize, "obs_rms"):
         raise TypeError(
             f"`vec_normalize` must be a VecNormalize or the path of its saved pickle, got {type(vec_normalize).__name__}."
+        )
+    shape = np.shape(vec_normalize.obs_rms.mean)
+    if observation_shape is not None and vec_normalize.norm_obs and shape != tuple(observation_shape):
+        raise ValueError(
+            f"The VecNormalize statistics have observation shape {shape}, the model's observations "
+            f"{tuple(observation_shape)}: give the VecNormalize saved with this model."
         )
     return vec_normalize

@@ -95,22 +95,18 @@ def observation_normalizer(model: Any, env: Any, vec_normalize: VecNormalize | s
     :return: The VecNormalize, or None where there is none
     :raises ValueError: where its statistics do not have the model's observation shape
     """
+    normalizer: Any
     if vec_normalize is not None:
-        normalizer = load_vec_normalize(vec_normalize)
+        normalizer = vec_normalize
     elif isinstance(env, VecNormalize):
         normalizer = env
     else:
         get_vec_normalize_env = getattr(model, "get_vec_normalize_env", None)
         normalizer = get_vec_normalize_env() if get_vec_normalize_env is not None else None
-    if normalizer is None or not normalizer.norm_obs:
+    if normalizer is None:
         return None
-    shape = np.shape(normalizer.obs_rms.mean)
-    if shape != model.observation_space.shape:
-        raise ValueError(
-            f"The VecNormalize statistics have observation shape {shape}, the model's observations "
-            f"{model.observation_space.shape}: give the VecNormalize saved with this model."
-        )
-    return normalizer
+    normalizer = load_vec_normalize(normalizer, model.observation_space.shape)
+    return normalizer if normalizer.norm_obs else None
 
 
 def run_episodes(
