@@ -69,7 +69,9 @@ def make_eval_env(
         if not isinstance(env, (DummyVecEnv, SubprocVecEnv)):
             raise TypeError(
                 f"FAS evaluation needs a plain DummyVecEnv or SubprocVecEnv, got {type(env).__name__}: "
-                "it executes the sequences in the sub-envs itself."
+                "it executes the sequences in the sub-envs itself. Wrap each env instead (a gymnasium wrapper, e.g. "
+                "make_vec_env(env_id, wrapper_class=gymnasium.wrappers.FrameStackObservation, wrapper_kwargs=...)); "
+                "a VecNormalize is taken as it is (its statistics, frozen)."
             )
         return env, False
     if isinstance(env, gym.Env):
