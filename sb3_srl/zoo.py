@@ -21,6 +21,8 @@ def main(argv: list[str] | None = None) -> None:
         print(help_text(__doc__), file=sys.stderr)
         raise SystemExit(2)
     try:
+        import rl_zoo3  # noqa: F401  (the hook's module imports it only when registering)
+
         from zoo_plugin.registration import register
     except ImportError as error:
         raise SystemExit(f"RL Zoo is not installed: pip install 'sb3-srl[zoo]' ({error})") from error

@@ -202,6 +202,16 @@ def test_bad_input(model, tmp_path, capsys):
     assert (tmp_path / "actor.pt").read_bytes()[:2] == b"PK"  # TorchScript's zip, not an ONNX protobuf
 
 
+def test_onnx_without_the_export_extra_names_it_before_loading(tmp_path, monkeypatch, capsys):
+    import importlib.util
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "onnx" else find_spec(name, *a))
+    monkeypatch.setattr(SRL, "load", lambda *a, **k: pytest.fail("loaded a model for an export that cannot run"))
+    assert export_main([str(tmp_path / "srl.zip"), "--out", str(tmp_path / "actor.onnx")]) == 2
+    assert "Exporting to ONNX needs onnx: pip install 'sb3-srl[export]' (or write TorchScript" in capsys.readouterr().err
+
+
 def test_import_sb3_srl_does_not_import_the_exporters():
     import subprocess
 

@@ -454,6 +454,18 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
         assert message in capsys.readouterr().err, message
 
 
+def test_cli_without_matplotlib_says_so_before_evaluating(tmp_path, srl_model, monkeypatch, capsys):
+    import importlib.util
+
+    srl_model.save(tmp_path / "srl.zip")
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "matplotlib" else find_spec(name, *a))
+    monkeypatch.setattr(fas_cli, "evaluate_fas", lambda *a, **k: pytest.fail("evaluated before the missing plot library"))
+    argv = [str(tmp_path / "srl.zip"), "--env", "Pendulum-v1", "--out", str(tmp_path / "o")]
+    assert fas_main(argv) == 2
+    assert "The plot needs matplotlib: pip install 'sb3-srl[plots]', or pass --no-plot." in capsys.readouterr().err
+
+
 def test_cli_takes_an_env_id_with_the_module_that_registers_it(tmp_path, srl_model):
     """gymnasium.make's "module:Env-v0" (the CLI's error suggests it) imports the module; the FAS constants are the env's."""
     srl_model.save(tmp_path / "srl.zip")

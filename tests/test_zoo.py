@@ -192,6 +192,14 @@ def test_explicit_entry_point_and_default_entry(tmp_path):
 
 
 @pytest.mark.slow
+def test_explicit_entry_point_without_rl_zoo_names_the_extra(monkeypatch):
+    from sb3_srl.zoo import main
+
+    monkeypatch.setitem(sys.modules, "rl_zoo3", None)  # as if not installed: importing it raises ImportError
+    with pytest.raises(SystemExit, match=r"RL Zoo is not installed: pip install 'sb3-srl\[zoo\]'"):
+        main(["train", "--algo", "srl", "--env", "Pendulum-v1"])
+
+
 def test_sac_drop_in_and_sac_j(tmp_path):
     # The README's command as written, from a folder with no hyperparams/ in it (as after pip install)
     out = run(

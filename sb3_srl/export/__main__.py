@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         if n_actions >= 100:
             print(f"Tracing the {n_actions}-action graph (one GRU step per action; this can take a while)...", flush=True)
         written = export_actor(model, args.out, args.n_actions, fmt, args.vecnormalize, args.steps)
-    except (ValueError, TypeError, FileNotFoundError) as error:
+    except (ValueError, TypeError, FileNotFoundError, ImportError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     for path in written:

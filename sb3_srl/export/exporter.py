@@ -1,6 +1,7 @@
 """Export a trained SRL model's deterministic actor to ONNX or TorchScript, alone: no critic, no dynamics model."""
 
 import copy
+import importlib.util
 import json
 import os
 import warnings
@@ -58,9 +59,12 @@ def check_export_args(path: str, n_actions: int | None, fmt: str, seq_len: int) 
     :return: K
     :raises ValueError: for an unknown format, a file name of the other format, a K out of range, or a folder that
         cannot be written
+    :raises ImportError: for ONNX without the onnx package (torch's own error comes after the trace)
     """
     if fmt not in FORMATS:
         raise ValueError(f"Unknown format {fmt!r}: use one of {FORMATS}.")
+    if fmt == "onnx" and importlib.util.find_spec("onnx") is None:
+        raise ImportError("Exporting to ONNX needs onnx: pip install 'sb3-srl[export]' (or write TorchScript: actor.pt).")
     is_onnx = os.path.splitext(path)[1].lower() == ".onnx"
     if fmt == "onnx" and not is_onnx:
         raise ValueError(f"An ONNX graph goes to a .onnx file, got {path!r}: name it so, or export as torchscript.")

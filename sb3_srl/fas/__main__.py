@@ -12,6 +12,7 @@ Examples::
 import argparse
 import csv
 import glob
+import importlib.util
 import json
 import os
 import sys
@@ -360,6 +361,9 @@ def main(argv: list[str] | None = None) -> int:
         asls = check_asls(args.asls)
         fas_constants(args.env, args.offset, args.max_reward)
         check_writable_folder(args.out, "--out")
+        if not args.no_plot and importlib.util.find_spec("matplotlib") is None:
+            # Said now, not after the evaluation
+            raise ValueError("The plot needs matplotlib: pip install 'sb3-srl[plots]', or pass --no-plot.")
         specs = parse_models(args)
         models = [load_model(spec, args.device, args.env) for spec in specs]
         check_spaces(specs, models, args.env)
