@@ -29,6 +29,7 @@ background: ``nohup python benchmarks/reproduce.py run ... > run.log 2>&1 &`` (p
 
 import argparse
 import enum
+import importlib.util
 import inspect
 import json
 import os
@@ -856,6 +857,9 @@ def main() -> None:
     s = sub.add_parser("summary", help="table and plot of the finished runs")
     s.add_argument("--out", required=True)
     args = parser.parse_args()
+    if importlib.util.find_spec("matplotlib") is None:
+        # The summary's plots come last, after hours of training: said now
+        parser.error("the summary's plots need matplotlib: pip install 'sb3-srl[plots]'.")
     if args.command == "run":
         try:
             check_env_id(args.env)

@@ -206,6 +206,21 @@ def test_bad_run_arguments_are_usage_errors_before_any_run(tmp_path, monkeypatch
     assert exit_info.value.code == 2 and message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("command", ["run", "summary"])
+def test_without_matplotlib_the_grid_says_so_before_any_run(tmp_path, monkeypatch, capsys, command):
+    """The summary's plots come after the last run: without the plots extra, a grid would end in a traceback."""
+    import importlib.util
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "matplotlib" else find_spec(name, *a))
+    monkeypatch.setattr(reproduce, "run", lambda args: pytest.fail("a run started"))
+    monkeypatch.setattr(sys, "argv", ["reproduce.py", command, "--out", str(tmp_path)])
+    with pytest.raises(SystemExit) as exit_info:
+        reproduce.main()
+    assert exit_info.value.code == 2
+    assert "the summary's plots need matplotlib: pip install 'sb3-srl[plots]'" in capsys.readouterr().err
+
+
 def test_a_budget_without_evaluations_or_a_missing_summary_folder_is_refused_before_any_run(tmp_path, monkeypatch):
     monkeypatch.setattr(reproduce, "run_local", lambda *a, **k: pytest.fail("a run started"))
     monkeypatch.setattr(reproduce.signal, "signal", lambda *a: None)  # main's SIGTERM handler, not for pytest's process
