@@ -16,7 +16,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
-from sb3_srl import DEFAULT_ASLS, SRL, FASEvalCallback, evaluate_fas, fas
+from sb3_srl import DEFAULT_ASLS, SRL, FASEvalCallback, SequenceVecWrapper, evaluate_fas, fas
 from sb3_srl.baselines import GPM
 from sb3_srl.common.utils import check_env_id
 from sb3_srl.fas import __main__ as fas_cli
@@ -428,6 +428,12 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
             f"is an SRL model (its policy is SequencePolicy): use srl:{path}",
         ),
         ([f"chunked:{tmp_path / 'sac.zip'}", "--env", "Pendulum-v1"], "so it is a plain SAC model: evaluate it as sac:"),
+        # and the other way round: chunked SAC's actions are chunks of J actions
+        (
+            [f"sac:{tmp_path / 'chunk.zip'}", "--env", "Pendulum-v1"],
+            f"chunk.zip acts in chunks of 4 actions (SAC trained through SequenceVecWrapper, action space Box(-2.0, 2.0, "
+            f"(4, 1), float32)): evaluate it as chunked:{tmp_path / 'chunk.zip'}.",
+        ),
         # a SACPolicy zip without TempoRL's arguments is SAC's
         ([f"gpm:{tmp_path / 'sac.zip'}", "--env", "Pendulum-v1"], f"sac models have SACPolicy: try sac:{tmp_path}/sac.zip."),
         # the package's baselines are told by their arguments; a path without .zip is read as SB3's load reads it
@@ -448,6 +454,8 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
         pickle.dump({"obs_mean": [0.0]}, f)  # a valid pickle of something else
     SAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8])).save(tmp_path / "sac.zip")
     GPM("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8], gru_hidden_size=8)).save(tmp_path / "gpm.zip")
+    chunk_env = SequenceVecWrapper(make_vec_env("Pendulum-v1"), 4)
+    SAC("MlpPolicy", chunk_env, policy_kwargs=dict(net_arch=[8])).save(tmp_path / "chunk.zip")
     PPO("MlpPolicy", "CartPole-v1", n_steps=16, batch_size=16, policy_kwargs=dict(net_arch=[8])).save(tmp_path / "ppo.zip")
     for argv, message in cases:
         assert fas_main([*argv, "--out", str(tmp_path / "o")]) == 2, argv

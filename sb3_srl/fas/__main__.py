@@ -288,6 +288,14 @@ def check_spaces(specs: list[ModelSpec], models: list[tuple[Any, VecNormalize | 
             try:
                 check_for_correct_spaces(env, model.observation_space, model.action_space)
             except ValueError as error:
+                shape: tuple[int, ...] = model.action_space.shape or ()
+                own: tuple[int, ...] = env.action_space.shape or ()
+                if spec.algo == "sac" and len(shape) == len(own) + 1 and shape[1:] == own:
+                    # SAC trained through SequenceVecWrapper: each of its actions is a chunk of shape[0] actions
+                    raise ValueError(
+                        f"{spec.path} acts in chunks of {shape[0]} actions (SAC trained through SequenceVecWrapper, "
+                        f"action space {model.action_space}): evaluate it as chunked:{spec.path}."
+                    ) from None
                 raise ValueError(
                     f"{spec.path}: {error}. The model was trained on another env: give that env as --env, "
                     "or evaluate the models of each env in a separate command."
