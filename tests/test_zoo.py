@@ -191,7 +191,6 @@ def test_explicit_entry_point_and_default_entry(tmp_path):
     )
 
 
-@pytest.mark.slow
 def test_explicit_entry_point_without_rl_zoo_names_the_extra(monkeypatch):
     from sb3_srl.zoo import main
 
@@ -200,6 +199,7 @@ def test_explicit_entry_point_without_rl_zoo_names_the_extra(monkeypatch):
         main(["train", "--algo", "srl", "--env", "Pendulum-v1"])
 
 
+@pytest.mark.slow
 def test_sac_drop_in_and_sac_j(tmp_path):
     # The README's command as written, from a folder with no hyperparams/ in it (as after pip install)
     out = run(
