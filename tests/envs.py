@@ -126,3 +126,25 @@ class SpacesEnv(gym.Env):
 
     def step(self, action):
         return self.observation_space.sample(), 0.0, False, False, {}
+
+
+class SplitObservation(gym.ObservationWrapper):
+    """
+    A flat Box observation split into a Dict ``{"head": obs[:n], "tail": obs[n:]}`` or a Tuple of the same two parts:
+    the same env for models and wrappers that take Dict or Tuple observations.
+
+    :param env: An env with a flat Box observation
+    :param kind: ``"dict"`` or ``"tuple"``
+    :param n: Size of the first part
+    """
+
+    def __init__(self, env: gym.Env, kind: str = "dict", n: int = 2):
+        super().__init__(env)
+        box = env.observation_space
+        parts = [spaces.Box(box.low[part], box.high[part], dtype=box.dtype) for part in (slice(None, n), slice(n, None))]
+        self.kind, self.n = kind, n
+        self.observation_space = spaces.Dict(head=parts[0], tail=parts[1]) if kind == "dict" else spaces.Tuple(parts)
+
+    def observation(self, observation: np.ndarray) -> Any:
+        head, tail = observation[: self.n], observation[self.n :]
+        return {"head": head, "tail": tail} if self.kind == "dict" else (head, tail)

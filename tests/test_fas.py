@@ -24,6 +24,7 @@ from sb3_srl.fas import evaluation as fas_evaluation
 from sb3_srl.fas.__main__ import main as fas_main
 from sb3_srl.fas.score import fas_constants
 from tests.conftest import SMALL
+from tests.envs import SplitObservation
 
 
 def test_default_asls():
@@ -194,8 +195,9 @@ class RecordingPolicy:
         self.seen: list[np.ndarray] = []
 
     def predict(self, obs, state=None, episode_start=None, deterministic=False):
-        self.seen.append(np.array(obs))
-        return np.zeros((len(obs), *self.action_space.shape), np.float32), state
+        self.seen.append({key: np.array(part) for key, part in obs.items()} if isinstance(obs, dict) else np.array(obs))
+        n_envs = len(next(iter(obs.values())) if isinstance(obs, dict) else obs)
+        return np.zeros((n_envs, *self.action_space.shape), np.float32), state
 
 
 def normalized_pendulum() -> VecNormalize:
@@ -525,6 +527,39 @@ def test_evaluate_fas_any_sb3_model():
     for model in (PPO("MlpPolicy", "Pendulum-v1", n_steps=64, seed=0), TD3("MlpPolicy", "Pendulum-v1", seed=0)):
         result = evaluate_fas(model, "Pendulum-v1", asls=(1, 10), n_eval_episodes=1)
         assert result.decisions_per_episode == [200, 20] and np.isfinite(result.fas)
+
+
+def split_pendulum() -> gymnasium.Env:
+    return SplitObservation(gymnasium.make("Pendulum-v1"), "dict")
+
+
+def test_a_model_of_dict_observations_is_evaluated_as_sb3_evaluates_it():
+    # SAC's MultiInputPolicy, as on goal-conditioned tasks (with HER)
+    sac = SAC("MultiInputPolicy", split_pendulum(), policy_kwargs=dict(net_arch=[16]), seed=0)
+    result = evaluate_fas(sac, split_pendulum, asls=(1, 4), n_eval_episodes=2, seed=5, env_id="Pendulum-v1")
+    assert result.decisions_per_episode == [200, 50]
+    eval_env = make_vec_env(split_pendulum, n_envs=1, seed=5)
+    returns, _ = evaluate_policy(sac, eval_env, n_eval_episodes=2, return_episode_rewards=True)
+    assert result.episode_returns[0] == pytest.approx(returns, rel=1e-4)
+    # VecNormalize's statistics per key, frozen, and the env's own rewards
+    venv = VecNormalize(make_vec_env(split_pendulum, n_envs=1, seed=0))
+    venv.reset()
+    for _ in range(60):
+        venv.step(np.ones((1, 1), np.float32))
+    recording, raw = RecordingPolicy(venv), RecordingPolicy(venv)
+    normalized = evaluate_fas(recording, venv, asls=(1, 2), n_eval_episodes=1, env_id="Pendulum-v1")
+    plain = evaluate_fas(raw, split_pendulum, asls=(1, 2), n_eval_episodes=1, env_id="Pendulum-v1")
+    assert len(recording.seen) == len(raw.seen) == 300
+    for seen, obs in zip(recording.seen, raw.seen):
+        expected = venv.normalize_obs(obs)
+        for key in ("head", "tail"):
+            np.testing.assert_allclose(seen[key], expected[key], rtol=1e-6)
+    assert not np.allclose(recording.seen[0]["head"], raw.seen[0]["head"])
+    assert normalized.mean_returns == pytest.approx(plain.mean_returns)
+    # statistics of other keys or shapes are refused before any episode
+    flat = VecNormalize(make_vec_env("Pendulum-v1", n_envs=1))
+    with pytest.raises(ValueError, match=r"observation shape \(3,\), the model's observations \{'head': \(2,\)"):
+        evaluate_fas(sac, split_pendulum, asls=(1, 2), n_eval_episodes=1, env_id="Pendulum-v1", vec_normalize=flat)
 
 
 def test_cli_a_model_of_another_env_fails_before_the_others_are_evaluated(tmp_path, srl_model, capsys, monkeypatch):

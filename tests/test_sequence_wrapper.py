@@ -7,7 +7,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 from sb3_srl import SequenceVecWrapper, uniform_steps
-from tests.envs import CadenceEnv
+from tests.envs import CadenceEnv, SplitObservation
 
 N_ENVS = 3
 
@@ -147,6 +147,31 @@ def test_monitor_counts_primitive_steps():
         lengths = monitor.get_episode_lengths()
         assert lengths == [CadenceEnv(i).episode_length(e) for e in range(len(lengths))]
         assert monitor.get_total_steps() == len(monitor.unwrapped.log)
+
+
+@pytest.mark.parametrize("kind", ["dict", "tuple"])
+@pytest.mark.parametrize("mode", ["sequence", "repeat"])
+def test_dict_and_tuple_observations_are_stacked_per_part_as_sb3s_vecenvs_stack_them(kind, mode):
+    flat = SequenceVecWrapper(DummyVecEnv([make_env(i) for i in range(N_ENVS)]), steps_per_decision=3, mode=mode)
+    split_envs = DummyVecEnv([lambda i=i: SplitObservation(make_env(i)(), kind) for i in range(N_ENVS)])
+    split = SequenceVecWrapper(split_envs, steps_per_decision=3, mode=mode)
+    key = (lambda part: ["head", "tail"][part]) if kind == "dict" else (lambda part: part)
+
+    def check(flat_obs, split_obs):
+        assert isinstance(split_obs, dict if kind == "dict" else tuple)
+        np.testing.assert_array_equal(split_obs[key(0)], flat_obs[..., :2])
+        np.testing.assert_array_equal(split_obs[key(1)], flat_obs[..., 2:])
+
+    check(flat.reset(), split.reset())
+    for decision in range(6):  # episodes of 3-8 steps: some end mid-sequence
+        actions = decision_actions(decision, 3, mode)
+        flat_obs, _, flat_dones, flat_infos = flat.step(actions)
+        split_obs, _, split_dones, split_infos = split.step(actions)
+        check(flat_obs, split_obs)
+        np.testing.assert_array_equal(flat_dones, split_dones)
+        for flat_info, split_info in zip(flat_infos, split_infos):
+            check(flat_info["primitive_observations"], split_info["primitive_observations"])
+            assert split_info["n_primitive_steps"] == flat_info["n_primitive_steps"]
 
 
 def test_bad_input():

@@ -272,13 +272,14 @@ def check_writable_folder(folder: str, name: str) -> None:
         raise ValueError(f"{name} {folder!r} cannot be written ({error.strerror}); give a folder you can write.") from None
 
 
-def load_vec_normalize(vec_normalize: Any, observation_shape: tuple[int, ...] | None = None) -> Any:
+def load_vec_normalize(vec_normalize: Any, observation_space: gym.spaces.Space | None = None) -> Any:
     """
     :param vec_normalize: A VecNormalize, or the path of its pickle (``VecNormalize.save``)
-    :param observation_shape: The model's observation shape, which normalised statistics must have
+    :param observation_space: The model's observation space, whose shapes normalised statistics must have (for a
+        Dict space, those of the keys it normalises)
     :return: The VecNormalize (from a path: without an env, enough for ``normalize_obs``)
     :raises ValueError: in one line, where the file cannot be read or holds something else, or where its
-        observation statistics are not of ``observation_shape``
+        observation statistics are not of the shapes of ``observation_space``
     :raises TypeError: where ``vec_normalize`` is neither
     """
     if isinstance(vec_normalize, (str, pathlib.Path)):
@@ -298,10 +299,22 @@ def load_vec_normalize(vec_normalize: Any, observation_shape: tuple[int, ...] | 
         raise TypeError(
             f"`vec_normalize` must be a VecNormalize or the path of its saved pickle, got {type(vec_normalize).__name__}."
         )
-    shape = np.shape(vec_normalize.obs_rms.mean)
-    if observation_shape is not None and vec_normalize.norm_obs and shape != tuple(observation_shape):
-        raise ValueError(
-            f"The VecNormalize statistics have observation shape {shape}, the model's observations "
-            f"{tuple(observation_shape)}: give the VecNormalize saved with this model."
-        )
+    if observation_space is not None and vec_normalize.norm_obs:
+        shapes, expected = _statistics_shapes(vec_normalize.obs_rms, observation_space)
+        if shapes != expected:
+            raise ValueError(
+                f"The VecNormalize statistics have observation shape {shapes}, the model's observations {expected}: "
+                "give the VecNormalize saved with this model."
+            )
     return vec_normalize
+
+
+def _statistics_shapes(obs_rms: Any, observation_space: gym.spaces.Space) -> tuple[Any, Any]:
+    """:return: The shapes of VecNormalize's observation statistics, and those of ``observation_space`` they must equal"""
+    dict_stats = isinstance(obs_rms, dict)
+    shapes = {key: np.shape(rms.mean) for key, rms in obs_rms.items()} if dict_stats else np.shape(obs_rms.mean)
+    if not isinstance(observation_space, gym.spaces.Dict):
+        return shapes, observation_space.shape
+    # VecNormalize keeps statistics for the keys it normalises only
+    keys = obs_rms.keys() if dict_stats else observation_space.spaces.keys()
+    return shapes, {key: observation_space[key].shape if key in observation_space.spaces else None for key in keys}

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 
 from sb3_srl.common.utils import check_positive_int, check_writable_folder, load_vec_normalize
 from sb3_srl.export.graphs import FirstStepGraph, NextStepGraph, SequenceGraph, _ActorGraph
@@ -18,15 +19,15 @@ from sb3_srl.srl.checks import MAX_SEQ_LEN
 FORMATS = ("onnx", "torchscript")
 
 
-def _vec_normalize_stats(vec_normalize: Any, observation_shape: tuple[int, ...]) -> dict[str, Any]:
+def _vec_normalize_stats(vec_normalize: Any, observation_space: spaces.Space) -> dict[str, Any]:
     """
     :param vec_normalize: None, a VecNormalize, or the path of its pickle (``VecNormalize.save``)
-    :param observation_shape: The model's, which its statistics must have
+    :param observation_space: The model's, whose shape its statistics must have
     :return: The keyword arguments that bake its observation statistics into a graph
     """
     if vec_normalize is None:
         return {}
-    vec_normalize = load_vec_normalize(vec_normalize, observation_shape)
+    vec_normalize = load_vec_normalize(vec_normalize, observation_space)
     if not vec_normalize.norm_obs:
         return {}
     return dict(
@@ -158,7 +159,7 @@ def export_actor(
     n_actions = check_export_args(path, n_actions, fmt, model.seq_len)
     # For inference: outputs that carry no autograd graph (TorchScript's would otherwise require grad)
     actor = copy.deepcopy(model.policy.actor).cpu().float().requires_grad_(False)
-    stats = _vec_normalize_stats(vec_normalize, model.observation_space.shape)
+    stats = _vec_normalize_stats(vec_normalize, model.observation_space)
     obs_dim = int(np.prod(model.observation_space.shape))
     action_space = model.action_space
     metadata = {

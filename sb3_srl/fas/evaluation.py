@@ -107,7 +107,7 @@ def observation_normalizer(model: Any, env: Any, vec_normalize: VecNormalize | s
         normalizer = get_vec_normalize_env() if get_vec_normalize_env is not None else None
     if normalizer is None:
         return None
-    normalizer = load_vec_normalize(normalizer, model.observation_space.shape)
+    normalizer = load_vec_normalize(normalizer, model.observation_space)
     return normalizer if normalizer.norm_obs else None
 
 
@@ -164,7 +164,7 @@ def run_episodes(
         env.seed(seed)
     obs = wrapper.reset()
     while (counts < targets).any():
-        # The wrapper stacks Box observations into one array (its VecEnvObs type also allows dicts and tuples)
+        # VecEnvObs allows tuples too, of which VecNormalize refuses the space
         policy_obs = obs if vec_normalize is None else vec_normalize.normalize_obs(obs)  # type: ignore[arg-type]
         if sequential:
             n_actions = int(wrapper.next_steps.max()) + delay

@@ -34,6 +34,22 @@ def uniform_steps(low: int = 1, high: int = 16) -> StepSampler:
     return sample
 
 
+def stack_observations(observations: list[Any], observation_space: spaces.Space) -> VecEnvObs:
+    """
+    Stack single-env observations along a new first axis, per key of a Dict space and per entry of a Tuple space,
+    as SB3's VecEnvs return them (SB3's own helper for this is private to its SubprocVecEnv).
+
+    :param observations: One observation per env (or per primitive step)
+    :param observation_space: The space of one observation
+    :return: The stacked observations
+    """
+    if isinstance(observation_space, spaces.Dict):
+        return {key: np.stack([obs[key] for obs in observations]) for key in observation_space.spaces}
+    if isinstance(observation_space, spaces.Tuple):
+        return tuple(np.stack([obs[i] for obs in observations]) for i in range(len(observation_space.spaces)))
+    return np.stack(observations)
+
+
 class SequenceVecWrapper(VecEnvWrapper):
     """
     Executes ``k`` primitive actions per decision, per env, and returns the observation after them.
@@ -45,7 +61,8 @@ class SequenceVecWrapper(VecEnvWrapper):
 
     The returned reward is the sum of the primitive rewards; ``infos[i]`` holds the last primitive step's
     info plus ``primitive_rewards``, ``primitive_observations`` (observation after each executed action),
-    ``primitive_actions`` and ``n_primitive_steps`` (k, or fewer when the episode ended). An episode that ends
+    ``primitive_actions`` and ``n_primitive_steps`` (k, or fewer when the episode ended); Dict and Tuple
+    observations are stacked per key, as SB3's VecEnvs stack them. An episode that ends
     mid-sequence drops the rest of that sequence: the env is reset and its next episode starts with the next
     decision, like SB3's auto-reset (``terminal_observation`` in the info). Each env runs its own primitive
     loop, so the other envs' sequences are unaffected. Monitor statistics (inside the sub-envs) stay in
@@ -209,7 +226,7 @@ class SequenceVecWrapper(VecEnvWrapper):
         new_obs = []
         for i in range(self.num_envs):
             infos[i]["primitive_rewards"] = np.array(rew_list[i], dtype=np.float32)
-            infos[i]["primitive_observations"] = np.stack(obs_list[i])
+            infos[i]["primitive_observations"] = stack_observations(obs_list[i], self.observation_space)
             infos[i]["primitive_actions"] = plans[i][: len(rew_list[i])]
             infos[i]["n_primitive_steps"] = len(rew_list[i])
             infos[i].setdefault("TimeLimit.truncated", False)
@@ -221,7 +238,7 @@ class SequenceVecWrapper(VecEnvWrapper):
             new_obs.append(obs)
         rewards = np.array([sum(r) for r in rew_list], dtype=np.float32)
         self.next_steps = self._draw_steps()
-        return np.stack(new_obs), rewards, dones, infos
+        return stack_observations(new_obs, self.observation_space), rewards, dones, infos
 
     def _reset_env(self, env_idx: int) -> tuple[np.ndarray, dict]:
         return self.venv.env_method("reset", indices=[env_idx])[0]
