@@ -148,3 +148,33 @@ class SplitObservation(gym.ObservationWrapper):
     def observation(self, observation: np.ndarray) -> Any:
         head, tail = observation[: self.n], observation[self.n :]
         return {"head": head, "tail": tail} if self.kind == "dict" else (head, tail)
+
+
+class ImageObservation(gym.ObservationWrapper):
+    """
+    A flat Box observation drawn as a channel-last 36 x 36 RGB image (channel c filled with a level set by
+    observation c), the smallest SB3's NatureCNN takes: the same env for image models.
+
+    :param env: An env with a flat Box observation of at most 3 bounded entries
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        box = env.observation_space
+        self.low, self.high = box.low.astype(np.float32), box.high.astype(np.float32)
+        self.observation_space = spaces.Box(0, 255, (36, 36, 3), np.uint8)
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        image = np.zeros((36, 36, 3), np.uint8)
+        levels = 255 * (observation - self.low) / (self.high - self.low)
+        image[..., : len(levels)] = np.clip(levels, 0, 255).astype(np.uint8)
+        return image
+
+
+def image_pendulum() -> gym.Env:
+    """Pendulum-v1 seen as images."""
+    return ImageObservation(gym.make("Pendulum-v1"))
+
+
+# For the CLIs, as "tests.envs:ImagePendulum-v0"
+gym.register("ImagePendulum-v0", entry_point=image_pendulum)

@@ -24,7 +24,7 @@ from sb3_srl.fas import evaluation as fas_evaluation
 from sb3_srl.fas.__main__ import main as fas_main
 from sb3_srl.fas.score import fas_constants
 from tests.conftest import SMALL
-from tests.envs import SplitObservation
+from tests.envs import ImageObservation, SplitObservation, image_pendulum
 
 
 def test_default_asls():
@@ -560,6 +560,30 @@ def test_a_model_of_dict_observations_is_evaluated_as_sb3_evaluates_it():
     flat = VecNormalize(make_vec_env("Pendulum-v1", n_envs=1))
     with pytest.raises(ValueError, match=r"observation shape \(3,\), the model's observations \{'head': \(2,\)"):
         evaluate_fas(sac, split_pendulum, asls=(1, 2), n_eval_episodes=1, env_id="Pendulum-v1", vec_normalize=flat)
+
+
+def test_an_image_model_is_evaluated_on_the_envs_own_images_as_sb3_evaluates_it(tmp_path, capsys):
+    # SB3 trains it on channel-first images (VecTransposeImage); its predict transposes the env's channel-last ones
+    policy_kwargs = dict(net_arch=[16], features_extractor_kwargs=dict(features_dim=16))
+    sac = SAC("CnnPolicy", image_pendulum(), buffer_size=300, learning_starts=10, policy_kwargs=policy_kwargs, seed=0)
+    assert sac.observation_space.shape == (3, 36, 36)
+    result = evaluate_fas(sac, image_pendulum, asls=(1, 4), n_eval_episodes=1, seed=5, env_id="Pendulum-v1")
+    assert result.decisions_per_episode == [200, 50]
+    eval_env = make_vec_env(image_pendulum, n_envs=1, seed=5)
+    returns, _ = evaluate_policy(sac, eval_env, n_eval_episodes=1, return_episode_rewards=True)
+    assert result.episode_returns[0] == pytest.approx(returns, rel=1e-4)
+    callback = FASEvalCallback(eval_env=image_pendulum, env_id="Pendulum-v1", eval_freq=20, asls=(1, 2), n_eval_episodes=1)
+    sac.learn(20, callback=callback)
+    assert np.isfinite(callback.last_mean_reward)
+    sac.save(tmp_path / "sac.zip")
+    argv = [f"sac:{tmp_path / 'sac.zip'}", "--env", "tests.envs:ImagePendulum-v0", "--asls", "1", "2", "--offset", "1550"]
+    out = str(tmp_path / "out")
+    assert fas_main([*argv, "--max-reward", "1350", "--n-eval-episodes", "1", "--no-plot", "--out", out]) == 0
+    # an image of another size is still another env
+    small = ImageObservation(gymnasium.make("Pendulum-v1"))
+    small.observation_space = gymnasium.spaces.Box(0, 255, (40, 40, 3), np.uint8)
+    with pytest.raises(ValueError, match=r"Observation spaces do not match"):
+        evaluate_fas(sac, small, asls=(1, 2), n_eval_episodes=1, env_id="Pendulum-v1")
 
 
 def test_cli_a_model_of_another_env_fails_before_the_others_are_evaluated(tmp_path, srl_model, capsys, monkeypatch):

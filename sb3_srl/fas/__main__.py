@@ -35,7 +35,14 @@ from sb3_srl.common.utils import (
     sigterm_as_interrupt,
 )
 from sb3_srl.fas.callbacks import BEST_FAS_VEC_NORMALIZE
-from sb3_srl.fas.evaluation import check_box_actions, evaluate_fas, make_eval_env, observation_normalizer, run_episodes
+from sb3_srl.fas.evaluation import (
+    check_box_actions,
+    check_env_spaces,
+    evaluate_fas,
+    make_eval_env,
+    observation_normalizer,
+    run_episodes,
+)
 from sb3_srl.fas.plotting import Curve, plot_fas_curves
 from sb3_srl.fas.score import (
     DEFAULT_ASLS,
@@ -276,7 +283,6 @@ def check_spaces(specs: list[ModelSpec], models: list[tuple[Any, VecNormalize | 
     :raises ValueError: naming the first model whose spaces differ from the env's
     """
     import gymnasium as gym
-    from stable_baselines3.common.utils import check_for_correct_spaces
 
     env = gym.make(env_id)
     try:
@@ -286,7 +292,7 @@ def check_spaces(specs: list[ModelSpec], models: list[tuple[Any, VecNormalize | 
             except TypeError as error:
                 raise ValueError(f"{spec.path}: {error}") from None
             try:
-                check_for_correct_spaces(env, model.observation_space, model.action_space)
+                check_env_spaces(env, model)
             except ValueError as error:
                 shape: tuple[int, ...] = model.action_space.shape or ()
                 own: tuple[int, ...] = env.action_space.shape or ()

@@ -7,11 +7,10 @@ from collections.abc import Callable, Sequence
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EventCallback
-from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_srl.common.utils import check_positive_int, check_writable_folder
-from sb3_srl.fas.evaluation import _spec_id, check_box_actions, evaluate_fas, make_eval_env
+from sb3_srl.fas.evaluation import _spec_id, check_box_actions, check_env_spaces, evaluate_fas, make_eval_env
 from sb3_srl.fas.score import DEFAULT_ASLS, NOT_THE_PAPERS_FAS, check_asls, fas_constants, warn_if_not_the_papers_span
 
 #: The VecNormalize statistics saved beside ``best_fas_model.zip``, where training normalised observations
@@ -135,7 +134,7 @@ class FASEvalCallback(EventCallback):
         # Missing constants, an env of other spaces and an unwritable save_path are errors now, not after the first evaluation
         fas_constants(self.env_id, self.offset, self.max_reward)
         try:
-            check_for_correct_spaces(self.eval_env, self.model.observation_space, self.model.action_space)
+            check_env_spaces(self.eval_env, self.model)
         except ValueError as error:
             raise ValueError(
                 f"FASEvalCallback evaluates on {self.env_id}, which is not the env the model trains on: {error}. "

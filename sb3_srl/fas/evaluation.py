@@ -7,10 +7,12 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first
 from stable_baselines3.common.utils import check_for_correct_spaces
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize, VecTransposeImage
 
 from sb3_srl.common.type_aliases import SequencePredictor
 from sb3_srl.common.utils import check_not_gymnasium_vector_env, check_positive_int, load_vec_normalize
@@ -51,6 +53,43 @@ def check_box_actions(model: Any, what: str = "FAS evaluation") -> None:
             f"{what} needs a model with continuous (Box) actions, which it repeats or unrolls k at a time; "
             f"this {type(model).__name__} has {action_space}. FAS is defined for continuous control only."
         )
+
+
+def trained_observation_space(observation_space: spaces.Space) -> spaces.Space:
+    """
+    :param observation_space: An env's observation space
+    :return: The space SB3 trains a model on for that env: channel-last images become channel first (SB3 wraps
+        such an env in VecTransposeImage, and the model's ``predict`` transposes channel-last images back)
+    """
+
+    def channel_last(space: spaces.Space) -> bool:
+        return is_image_space(space) and not is_image_space_channels_first(space)  # type: ignore[arg-type]
+
+    def transposed(space: Any, key: str = "") -> spaces.Space:
+        return VecTransposeImage.transpose_space(space, key) if is_image_space(space) else space
+
+    if isinstance(observation_space, spaces.Dict):
+        subspaces = observation_space.spaces
+        if not any(channel_last(space) for space in subspaces.values()):
+            return observation_space
+        # As VecTransposeImage does: every image key is transposed
+        return spaces.Dict({key: transposed(space, key) for key, space in subspaces.items()})
+    return transposed(observation_space) if channel_last(observation_space) else observation_space
+
+
+def check_env_spaces(env: Any, model: Any) -> None:
+    """
+    SB3's ``check_for_correct_spaces`` for an env of raw observations, as FAS evaluation steps it: an image model's
+    channel-first observation space matches the env's channel-last images (see :func:`trained_observation_space`).
+
+    :param env: An Env or VecEnv of the model's task
+    :param model: The model
+    :raises ValueError: SB3's, where the spaces differ
+    """
+    observation_space = model.observation_space
+    if observation_space != env.observation_space and observation_space == trained_observation_space(env.observation_space):
+        observation_space = env.observation_space
+    check_for_correct_spaces(env, observation_space, model.action_space)
 
 
 def make_eval_env(
@@ -254,7 +293,7 @@ def evaluate_fas(
         if env_id is None:
             env_id = _spec_id(vec_env)
             fas_constants(env_id, offset, max_reward)
-        check_for_correct_spaces(vec_env, model.observation_space, model.action_space)
+        check_env_spaces(vec_env, model)
         means, stds, decisions, all_returns = [], [], [], []
         for k in asls:
             returns, n_decisions = run_episodes(
