@@ -279,6 +279,13 @@ def test_its_own_replanning_is_evaluated_on_one_env_of_a_gpm_model():
         evaluate_own_replanning(temporl, DummyVecEnv([lambda: CadenceEnv()]), n_eval_episodes=1)
     with pytest.raises(ValueError, match="evaluate_own_repeats takes a VecEnv of one env, got one of 2"):
         evaluate_own_repeats(temporl, DummyVecEnv([lambda: CadenceEnv()] * 2), n_eval_episodes=1)
+    # an env of another task, before its first step (an action space of another size would have been stepped)
+    other = DummyVecEnv([lambda: CadenceEnv(action_dim=3)])
+    with pytest.raises(ValueError, match="Action spaces do not match"):
+        evaluate_own_replanning(model, other, n_eval_episodes=1)
+    with pytest.raises(ValueError, match="Action spaces do not match"):
+        evaluate_own_repeats(temporl, other, n_eval_episodes=1)
+    assert other.envs[0].unwrapped.log == []
 
 
 @pytest.mark.slow

@@ -38,7 +38,7 @@ from sb3_srl.common.utils import (
     make_env_or_explain,
     policy_from_name,
 )
-from sb3_srl.fas.evaluation import observation_normalizer
+from sb3_srl.fas.evaluation import check_env_spaces, observation_normalizer
 
 #: The attribute of the replay buffer that carries the skip buffer in a file written by TempoRL.save_replay_buffer
 SKIP_BUFFER_ATTRIBUTE = "temporl_skip_buffer"
@@ -478,6 +478,7 @@ def evaluate_own_repeats(
     if not isinstance(model, TempoRL):
         raise TypeError(f"evaluate_own_repeats takes a TempoRL model, got {type(model).__name__}.")
     check_single_vec_env(env, "evaluate_own_repeats")
+    check_env_spaces(env, model)
     check_positive_int("n_eval_episodes", n_eval_episodes)
     normalizer = observation_normalizer(model, env, vec_normalize)
     env = env.venv if isinstance(env, VecNormalize) else env

@@ -33,7 +33,7 @@ from sb3_srl.common.utils import (
     make_env_or_explain,
     policy_from_name,
 )
-from sb3_srl.fas.evaluation import observation_normalizer
+from sb3_srl.fas.evaluation import check_env_spaces, observation_normalizer
 
 #: GPM's rate of the running mean of the steps executed before a switch (the authors' ``averager_update_rate``)
 COMMITMENT_AVERAGING_RATE = 1e-3
@@ -468,6 +468,7 @@ def evaluate_own_replanning(
     if not isinstance(model, GPM):
         raise TypeError(f"evaluate_own_replanning takes a GPM model, got {type(model).__name__}.")
     check_single_vec_env(env, "evaluate_own_replanning")
+    check_env_spaces(env, model)
     check_positive_int("n_eval_episodes", n_eval_episodes)
     normalizer = observation_normalizer(model, env, vec_normalize)
     env = env.venv if isinstance(env, VecNormalize) else env
