@@ -1,6 +1,7 @@
 """FAS: the score, evaluate_fas on SRL and SAC, FASEvalCallback, the CLI."""
 
 import csv
+import importlib.util
 import json
 import math
 import os
@@ -465,8 +466,6 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
 
 
 def test_cli_without_matplotlib_says_so_before_evaluating(tmp_path, srl_model, monkeypatch, capsys):
-    import importlib.util
-
     srl_model.save(tmp_path / "srl.zip")
     find_spec = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "matplotlib" else find_spec(name, *a))
@@ -584,6 +583,52 @@ def test_an_image_model_is_evaluated_on_the_envs_own_images_as_sb3_evaluates_it(
     small.observation_space = gymnasium.spaces.Box(0, 255, (40, 40, 3), np.uint8)
     with pytest.raises(ValueError, match=r"Observation spaces do not match"):
         evaluate_fas(sac, small, asls=(1, 2), n_eval_episodes=1, env_id="Pendulum-v1")
+
+
+def zoo_run(tmp_path, model, config, args=None):
+    """An RL Zoo run folder as rl_zoo3.train writes it: the model, config.yml and args.yml (ordered dicts)."""
+    from collections import OrderedDict
+
+    import yaml
+
+    run = tmp_path / "logs" / "sac" / "Pendulum-v1_1"
+    os.makedirs(run / "Pendulum-v1")
+    model.save(run / "Pendulum-v1.zip")
+    (run / "Pendulum-v1" / "config.yml").write_text(yaml.dump(OrderedDict(config)))
+    if args is not None:
+        (run / "Pendulum-v1" / "args.yml").write_text(yaml.dump(OrderedDict(args)))
+    return tmp_path / "logs"
+
+
+def test_cli_evaluates_an_rl_zoo_run_on_the_env_it_trained_on(tmp_path, capsys, monkeypatch):
+    """As rl_zoo3.enjoy makes it again: the run's env_kwargs (args.yml) and env_wrapper (config.yml)."""
+    from sb3_contrib.common.wrappers import TimeFeatureWrapper
+
+    def make(g=5.0):
+        return TimeFeatureWrapper(gymnasium.make("Pendulum-v1", g=g))
+
+    sac = SAC("MlpPolicy", make(), policy_kwargs=dict(net_arch=[16]), seed=0)
+    wrapper = "sb3_contrib.common.wrappers.TimeFeatureWrapper"
+    logs = zoo_run(tmp_path, sac, [("env_wrapper", wrapper), ("policy", "MlpPolicy")], [("env_kwargs", {"g": 5.0})])
+    argv = [str(logs), "--algo", "sac", "--env", "Pendulum-v1", "--asls", "1", "2", "--n-eval-episodes", "1", "--seed", "3"]
+    assert fas_main([*argv, "--no-plot", "--out", str(tmp_path / "out")]) == 0
+    entry = json.loads((tmp_path / "out" / "results.json").read_text())["models"][0]
+    expected = evaluate_fas(sac, make, asls=(1, 2), n_eval_episodes=1, seed=3, env_id="Pendulum-v1")
+    assert entry["mean_returns"] == pytest.approx(expected.mean_returns)
+    assert expected.mean_returns != pytest.approx(
+        evaluate_fas(sac, lambda: make(g=10.0), asls=(1, 2), n_eval_episodes=1, seed=3, env_id="Pendulum-v1").mean_returns
+    )
+    # without rl-zoo3 the run's settings are not read, and a note says so (here the spaces then differ)
+    real_find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "rl_zoo3" else real_find_spec(name, *a))
+    capsys.readouterr()
+    assert fas_main([*argv, "--no-plot", "--out", str(tmp_path / "out2")]) == 2
+    assert "config.yml is not read without rl-zoo3 (pip install 'sb3-srl[zoo]')" in capsys.readouterr().err
+    monkeypatch.undo()
+    # a run on stacked frames cannot be fed one observation per decision
+    stacked = zoo_run(tmp_path / "stacked", sac, [("frame_stack", 4), ("policy", "MlpPolicy")])
+    assert fas_main([str(stacked), "--algo", "sac", "--env", "Pendulum-v1", "--no-plot"]) == 2
+    assert "trained on stacked frames (frame_stack: 4, VecFrameStack)" in capsys.readouterr().err
 
 
 def test_cli_a_model_of_another_env_fails_before_the_others_are_evaluated(tmp_path, srl_model, capsys, monkeypatch):

@@ -18,9 +18,11 @@ import os
 import sys
 import warnings
 import zipfile
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecNormalize
@@ -88,6 +90,20 @@ class ModelSpec:
     algo: str
     path: str
     vec_normalize: str | None = None
+    #: An RL Zoo run's ``env_kwargs`` and ``env_wrapper``, with which its env was made (see :func:`zoo_run_env`)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    env_wrapper: Callable[[gym.Env], gym.Env] | None = None
+
+    def env(self, env_id: str) -> str | Callable[[], gym.Env]:
+        """:return: What to evaluate the model on: ``env_id``, or a factory of the env as its RL Zoo run made it"""
+        if not self.env_kwargs and self.env_wrapper is None:
+            return env_id
+
+        def make() -> gym.Env:
+            env = gym.make(env_id, **self.env_kwargs)
+            return env if self.env_wrapper is None else self.env_wrapper(env)
+
+        return make
 
 
 def latest_zoo_model(folder: str, algo: str, env_id: str, which: str = "last") -> tuple[str, str | None]:
@@ -122,6 +138,46 @@ def latest_zoo_model(folder: str, algo: str, env_id: str, which: str = "last") -
     return path, None
 
 
+def zoo_run_env(run: str, env_id: str) -> tuple[dict[str, Any], Callable[[gym.Env], gym.Env] | None]:
+    """
+    The env an RL Zoo run trained on, as ``rl_zoo3.enjoy`` makes it again: the run's ``env_kwargs`` (its
+    ``args.yml``, else its ``config.yml``) and ``env_wrapper`` (``config.yml``). Without rl-zoo3 they are not read
+    (said in a note).
+
+    :param run: The run's folder (``folder/algo/env_id_N``)
+    :param env_id: Env id
+    :return: The keyword arguments of ``gymnasium.make``, and the wrapper (None without)
+    :raises ValueError: where the run stacked frames (``frame_stack``): FAS evaluation feeds one observation per decision
+    """
+    saved = os.path.join(run, env_id)
+    if not os.path.isfile(os.path.join(saved, "config.yml")):
+        return {}, None
+    if importlib.util.find_spec("rl_zoo3") is None:
+        print(
+            f"note: {saved}/config.yml is not read without rl-zoo3 (pip install 'sb3-srl[zoo]'): the run's env_kwargs "
+            f"and env_wrapper, if any, are not applied to {env_id}.",
+            file=sys.stderr,
+        )
+        return {}, None
+    import yaml
+    from rl_zoo3.utils import get_saved_hyperparams, get_wrapper_class
+
+    hyperparams, _ = get_saved_hyperparams(saved, test_mode=True)
+    if hyperparams.get("frame_stack"):
+        raise ValueError(
+            f"{run} was trained on stacked frames (frame_stack: {hyperparams['frame_stack']}, VecFrameStack): FAS "
+            "evaluation feeds the model one observation per decision, so it cannot evaluate this model."
+        )
+    env_kwargs = dict(hyperparams.get("env_kwargs") or {})
+    args_file = os.path.join(saved, "args.yml")
+    if os.path.isfile(args_file):
+        with open(args_file) as f:
+            run_args = yaml.load(f, Loader=yaml.UnsafeLoader)  # the zoo writes Python objects (an OrderedDict)
+        if run_args.get("env_kwargs") is not None:
+            env_kwargs = dict(run_args["env_kwargs"])
+    return env_kwargs, get_wrapper_class(hyperparams)
+
+
 def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
     """Turn the positional ``[ALGO:]PATH`` arguments into model specs."""
     known = set(algorithm_classes()) | set(WRAPPED)
@@ -140,11 +196,13 @@ def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
             algo, path = head.lower(), tail
         if algo not in known:
             raise ValueError(f"Unknown algorithm {algo!r}: use one of {', '.join(sorted(known))}.")
-        vec_normalize = None
+        vec_normalize, env_wrapper = None, None
+        env_kwargs: dict[str, Any] = {}
         if not os.path.exists(path) and os.path.isfile(f"{path}.zip"):
             path = f"{path}.zip"  # as SB3's load reads it
         if os.path.isdir(path):
             path, vec_normalize = latest_zoo_model(path, WRAPPED.get(algo, algo), args.env, args.which)
+            env_kwargs, env_wrapper = zoo_run_env(os.path.dirname(path), args.env)
         elif not os.path.isfile(path):
             # A one-letter head is a Windows drive, not a mistyped algorithm
             mistyped = sep and head.lower() not in known and len(head) > 1
@@ -153,7 +211,7 @@ def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
         if args.vecnormalize and args.vecnormalize[i] != "-":
             vec_normalize = args.vecnormalize[i]
         label = args.labels[i] if args.labels else f"{algo}:{os.path.splitext(os.path.basename(path))[0]}"
-        specs.append(ModelSpec(label, algo, path, vec_normalize))
+        specs.append(ModelSpec(label, algo, path, vec_normalize, env_kwargs, env_wrapper))
     if not args.labels:
         unique_labels(specs)
     return specs
@@ -224,8 +282,6 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> tuple[Any, VecNorma
     if spec.algo == "planning":
         return OnlinePlanningPolicy(model), vec_normalize
     if spec.algo == "chunked":
-        import gymnasium as gym
-
         env = gym.make(env_id)
         action_space = env.action_space
         env.close()
@@ -282,11 +338,10 @@ def check_spaces(specs: list[ModelSpec], models: list[tuple[Any, VecNormalize | 
     :param env_id: The ``--env`` argument
     :raises ValueError: naming the first model whose spaces differ from the env's
     """
-    import gymnasium as gym
-
-    env = gym.make(env_id)
-    try:
-        for spec, (model, _) in zip(specs, models):
+    for spec, (model, _) in zip(specs, models):
+        source = spec.env(env_id)
+        env = gym.make(source) if isinstance(source, str) else source()
+        try:
             try:
                 check_box_actions(model)
             except TypeError as error:
@@ -306,8 +361,8 @@ def check_spaces(specs: list[ModelSpec], models: list[tuple[Any, VecNormalize | 
                     f"{spec.path}: {error}. The model was trained on another env: give that env as --env, "
                     "or evaluate the models of each env in a separate command."
                 ) from None
-    finally:
-        env.close()
+        finally:
+            env.close()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -403,7 +458,7 @@ def main(argv: list[str] | None = None) -> int:
                     try:
                         res = evaluate_fas(
                             model,
-                            args.env,
+                            spec.env(args.env),
                             asls,
                             args.n_eval_episodes,
                             env_id=args.env,
@@ -425,7 +480,7 @@ def main(argv: list[str] | None = None) -> int:
                     entry = {"label": spec.label, "algo": spec.algo, "path": spec.path, "env": args.env}
                     entry.update(vecnormalize=spec.vec_normalize, **res.to_dict())
                     if args.stochastic:
-                        entry["stochastic"] = stochastic_test(model, args, vec_normalize)
+                        entry["stochastic"] = stochastic_test(model, args, spec.env(args.env), vec_normalize)
                         bar.update(1)
                     results.append(entry)
         except KeyboardInterrupt:
@@ -437,9 +492,18 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
 
-def stochastic_test(model: Any, args: argparse.Namespace, vec_normalize: VecNormalize | None = None) -> dict[str, Any]:
-    """The stochastic-timestep test: decision intervals drawn uniformly from 1..16, its returns' statistics."""
-    env, _ = make_eval_env(args.env, args.n_envs, args.seed)
+def stochastic_test(
+    model: Any, args: argparse.Namespace, env_source: str | Callable[[], gym.Env], vec_normalize: VecNormalize | None = None
+) -> dict[str, Any]:
+    """
+    The stochastic-timestep test: decision intervals drawn uniformly from 1..16, its returns' statistics.
+
+    :param model: The model
+    :param args: The CLI's arguments
+    :param env_source: The env id, or a factory of the env (an RL Zoo run's, see :meth:`ModelSpec.env`)
+    :param vec_normalize: The VecNormalize to evaluate it with, or None
+    """
+    env, _ = make_eval_env(env_source, args.n_envs, args.seed)
     returns, decisions = run_episodes(
         model,
         env,
