@@ -337,6 +337,19 @@ def test_callback_from_kwargs_only(tmp_path):
     assert (tmp_path / "fas_evaluations.npz").is_file()
 
 
+def test_a_callback_from_kwargs_only_evaluates_on_the_env_as_the_training_env_was_made():
+    """With the training env's make() arguments (a zoo run's --env-kwargs): the same env, not its default."""
+    train_env = make_vec_env("Pendulum-v1", env_kwargs=dict(g=5.0))
+    callback = FASEvalCallback(eval_freq=100, asls=[1, 2], n_eval_episodes=1, verbose=0)
+    # no gradient step before the evaluation: the model evaluated is the one returned
+    model = SAC("MlpPolicy", train_env, learning_starts=1000, policy_kwargs=dict(net_arch=[16]), seed=0)
+    model.learn(100, callback=callback)
+    same = evaluate_fas(model, lambda: gymnasium.make("Pendulum-v1", g=5.0), asls=(1, 2), n_eval_episodes=1, seed=0)
+    default = evaluate_fas(model, "Pendulum-v1", asls=(1, 2), n_eval_episodes=1, seed=0)
+    assert callback.evaluations_means[-1] == pytest.approx(same.mean_returns)
+    assert same.mean_returns != pytest.approx(default.mean_returns)
+
+
 def test_callback_bad_input():
     with pytest.raises(ValueError, match="eval_freq"):
         FASEvalCallback(eval_freq=0)

@@ -10,7 +10,7 @@ from stable_baselines3.common.callbacks import BaseCallback, EventCallback
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_srl.common.utils import check_positive_int, check_writable_folder
-from sb3_srl.fas.evaluation import _spec_id, check_box_actions, check_env_spaces, evaluate_fas, make_eval_env
+from sb3_srl.fas.evaluation import _spec, _spec_id, check_box_actions, check_env_spaces, evaluate_fas, make_eval_env
 from sb3_srl.fas.score import DEFAULT_ASLS, NOT_THE_PAPERS_FAS, check_asls, fas_constants, warn_if_not_the_papers_span
 
 #: The VecNormalize statistics saved beside ``best_fas_model.zip``, where training normalised observations
@@ -23,9 +23,10 @@ class FASEvalCallback(EventCallback):
     saves the model with the best FAS.
 
     It needs no env: without ``eval_env`` it builds one from ``env_id`` or, failing that, from the training
-    env's Gymnasium id, so an RL Zoo YAML can attach it with kwargs only. Where the training env is a
-    VecNormalize (the zoo's ``normalize: true``), the model is evaluated with its current observation statistics,
-    as SB3's EvalCallback does after syncing them, and the env's own rewards; they are saved with the best model.
+    env's Gymnasium id and the keyword arguments it was made with, so an RL Zoo YAML can attach it with kwargs
+    only. Where the training env is a VecNormalize (the zoo's ``normalize: true``), the model is evaluated with its
+    current observation statistics, as SB3's EvalCallback does after syncing them, and the env's own rewards; they
+    are saved with the best model.
 
     Logged: ``eval/fas`` and ``eval_fas/return_asl_{k}`` for every ASL k (zero-padded: ``return_asl_02``).
     Written to ``save_path``: ``fas_evaluations.npz`` (timesteps, asls, fas, mean_returns, std_returns) and
@@ -43,7 +44,8 @@ class FASEvalCallback(EventCallback):
     :param save_path: Folder for the npz history and the best model (default: the logger's folder, if any;
         RL Zoo runs: the experiment's folder)
     :param n_envs: Number of eval envs when built here
-    :param env_kwargs: Keyword arguments for ``gymnasium.make`` when the eval env is built here
+    :param env_kwargs: Keyword arguments for ``gymnasium.make`` when the eval env is built here (default: those the
+        training env was made with, where it is built from the training env's id)
     :param seed: Seed of the eval envs
     :param callback_on_new_best: Callback to trigger when there is a new best FAS (e.g. SB3's
         ``StopTrainingOnRewardThreshold``, whose threshold is then a FAS)
@@ -130,6 +132,11 @@ class FASEvalCallback(EventCallback):
             # Its statistics are the fallback where the training env has none; the plain envs under it are stepped
             self._eval_vec_normalize = source
             source = source.venv
+        if self.eval_env is None and self.env_kwargs is None:
+            # The training env's own make() arguments (a zoo run's --env-kwargs, say), so that it is the same env
+            spec = _spec(self.training_env)
+            if spec is not None and spec.id == self.env_id:
+                self.env_kwargs = dict(spec.kwargs)
         self.eval_env, _ = make_eval_env(source, self.n_envs, self.seed, self.env_kwargs)
         # Missing constants, an env of other spaces and an unwritable save_path are errors now, not after the first evaluation
         fas_constants(self.env_id, self.offset, self.max_reward)

@@ -324,13 +324,17 @@ def evaluate_fas(
     return FASResult(list(asls), means, stds, decisions, score, all_returns)
 
 
-def _spec_id(env: Any) -> str | None:
-    """:return: The Gymnasium id of ``env`` (a VecEnv or an Env), if it has one."""
+def _spec(env: Any) -> Any:
+    """:return: The Gymnasium spec of ``env`` (a VecEnv's first env, or an Env), if it has one, else None."""
     try:
         if isinstance(env, VecEnv):
-            spec = env.get_attr("spec", indices=[0])[0]
-        else:
-            spec = env.spec
+            return env.get_attr("spec", indices=[0])[0]
+        return env.spec
     except AttributeError:
         return None
+
+
+def _spec_id(env: Any) -> str | None:
+    """:return: The Gymnasium id of ``env`` (a VecEnv or an Env), if it has one."""
+    spec = _spec(env)
     return spec.id if spec is not None else None
