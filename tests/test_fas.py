@@ -613,6 +613,23 @@ def zoo_run(tmp_path, model, config, args=None):
     return tmp_path / "logs"
 
 
+def test_cli_env_kwargs_make_the_env_a_zip_was_trained_on(tmp_path, capsys):
+    sac = SAC("MlpPolicy", gymnasium.make("Pendulum-v1", g=5.0), policy_kwargs=dict(net_arch=[16]), seed=0)
+    sac.save(tmp_path / "sac.zip")
+    argv = [f"sac:{tmp_path / 'sac.zip'}", "--env", "Pendulum-v1", "--asls", "1", "2", "--n-eval-episodes", "1"]
+    assert fas_main([*argv, "--env-kwargs", "g:5.0", "--no-plot", "--out", str(tmp_path / "out")]) == 0
+    entry = json.loads((tmp_path / "out" / "results.json").read_text())["models"][0]
+    expected = evaluate_fas(sac, lambda: gymnasium.make("Pendulum-v1", g=5.0), asls=(1, 2), n_eval_episodes=1)
+    assert entry["mean_returns"] == pytest.approx(expected.mean_returns) and entry["env_kwargs"] == {"g": 5.0}
+    # a keyword the env does not take, and one that is not KEY:VALUE, are usage errors before any evaluation
+    capsys.readouterr()
+    assert fas_main([*argv, "--env-kwargs", "gravity:5.0", "--no-plot", "--out", str(tmp_path / "out2")]) == 2
+    assert "cannot make Pendulum-v1 with keyword arguments {'gravity': 5.0}" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        fas_main([*argv, "--env-kwargs", "g=5.0"])
+    assert "'g=5.0' is not KEY:VALUE (e.g. g:5.0)" in capsys.readouterr().err
+
+
 def test_cli_evaluates_an_rl_zoo_run_on_the_env_it_trained_on(tmp_path, capsys, monkeypatch):
     """As rl_zoo3.enjoy makes it again: the run's env_kwargs (args.yml) and env_wrapper (config.yml)."""
     from sb3_contrib.common.wrappers import TimeFeatureWrapper
@@ -627,7 +644,12 @@ def test_cli_evaluates_an_rl_zoo_run_on_the_env_it_trained_on(tmp_path, capsys, 
     assert fas_main([*argv, "--no-plot", "--out", str(tmp_path / "out")]) == 0
     entry = json.loads((tmp_path / "out" / "results.json").read_text())["models"][0]
     expected = evaluate_fas(sac, make, asls=(1, 2), n_eval_episodes=1, seed=3, env_id="Pendulum-v1")
-    assert entry["mean_returns"] == pytest.approx(expected.mean_returns)
+    assert entry["mean_returns"] == pytest.approx(expected.mean_returns) and entry["env_kwargs"] == {"g": 5.0}
+    # the command's --env-kwargs update the run's, as in rl_zoo3.enjoy
+    assert fas_main([*argv, "--env-kwargs", "g:7.5", "--no-plot", "--out", str(tmp_path / "out")]) == 0
+    entry = json.loads((tmp_path / "out" / "results.json").read_text())["models"][0]
+    at_7_5 = evaluate_fas(sac, lambda: make(g=7.5), asls=(1, 2), n_eval_episodes=1, seed=3, env_id="Pendulum-v1")
+    assert entry["mean_returns"] == pytest.approx(at_7_5.mean_returns) and entry["env_kwargs"] == {"g": 7.5}
     assert expected.mean_returns != pytest.approx(
         evaluate_fas(sac, lambda: make(g=10.0), asls=(1, 2), n_eval_episodes=1, seed=3, env_id="Pendulum-v1").mean_returns
     )
@@ -640,7 +662,7 @@ def test_cli_evaluates_an_rl_zoo_run_on_the_env_it_trained_on(tmp_path, capsys, 
     monkeypatch.undo()
     # a run on stacked frames cannot be fed one observation per decision
     stacked = zoo_run(tmp_path / "stacked", sac, [("frame_stack", 4), ("policy", "MlpPolicy")])
-    assert fas_main([str(stacked), "--algo", "sac", "--env", "Pendulum-v1", "--no-plot"]) == 2
+    assert fas_main([str(stacked), "--algo", "sac", "--env", "Pendulum-v1", "--no-plot", "--out", str(tmp_path / "out3")]) == 2
     assert "trained on stacked frames (frame_stack: 4, VecFrameStack)" in capsys.readouterr().err
 
 

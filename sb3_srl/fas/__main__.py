@@ -10,6 +10,7 @@ Examples::
 """
 
 import argparse
+import ast
 import csv
 import glob
 import importlib.util
@@ -138,6 +139,20 @@ def latest_zoo_model(folder: str, algo: str, env_id: str, which: str = "last") -
     return path, None
 
 
+def env_kwarg_arg(text: str) -> tuple[str, Any]:
+    """
+    argparse type of ``--env-kwargs``: ``KEY:VALUE``, the value a Python literal (``g:5.0``, ``frame_skip:2``,
+    ``continuous:True``) or else a string (``xml_file:/path/to/hopper.xml``), as RL Zoo's ``--env-kwargs`` reads it.
+    """
+    key, sep, value = text.partition(":")
+    if not sep or not key.isidentifier():
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY:VALUE (e.g. g:5.0)")
+    try:
+        return key, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return key, value
+
+
 def zoo_run_env(run: str, env_id: str) -> tuple[dict[str, Any], Callable[[gym.Env], gym.Env] | None]:
     """
     The env an RL Zoo run trained on, as ``rl_zoo3.enjoy`` makes it again: the run's ``env_kwargs`` (its
@@ -208,6 +223,8 @@ def parse_models(args: argparse.Namespace) -> list[ModelSpec]:
             mistyped = sep and head.lower() not in known and len(head) > 1
             not_an_algo = f" ({head!r} is not an algorithm either: use one of {', '.join(sorted(known))})" if mistyped else ""
             raise FileNotFoundError(f"Model file {path!r} does not exist{not_an_algo}.")
+        # As rl_zoo3.enjoy: the command's keyword arguments update the run's
+        env_kwargs = {**env_kwargs, **dict(args.env_kwargs or [])}
         if args.vecnormalize and args.vecnormalize[i] != "-":
             vec_normalize = args.vecnormalize[i]
         label = args.labels[i] if args.labels else f"{algo}:{os.path.splitext(os.path.basename(path))[0]}"
@@ -340,7 +357,10 @@ def check_spaces(specs: list[ModelSpec], models: list[tuple[Any, VecNormalize | 
     """
     for spec, (model, _) in zip(specs, models):
         source = spec.env(env_id)
-        env = gym.make(source) if isinstance(source, str) else source()
+        try:
+            env = gym.make(source) if isinstance(source, str) else source()
+        except TypeError as error:  # what gymnasium.make raises for a keyword argument the env does not take
+            raise ValueError(f"{spec.path}: cannot make {env_id} with keyword arguments {spec.env_kwargs}: {error}.") from None
         try:
             try:
                 check_box_actions(model)
@@ -377,6 +397,14 @@ def build_parser() -> argparse.ArgumentParser:
         "dynamics model) or chunked (a chunked-SAC zip)",
     )
     parser.add_argument("--env", required=True, help="Gymnasium env id to evaluate on (also selects the FAS constants)")
+    parser.add_argument(
+        "--env-kwargs",
+        type=env_kwarg_arg,
+        nargs="+",
+        default=None,
+        metavar="KEY:VALUE",
+        help="keyword arguments for gymnasium.make, e.g. g:5.0 (an RL Zoo run's own are read from it; these update them)",
+    )
     parser.add_argument("--algo", default="srl", help="algorithm of the models given without ALGO (default: srl)")
     parser.add_argument("--labels", nargs="+", default=None, help="one label per model for the table and plot")
     parser.add_argument(
@@ -478,7 +506,7 @@ def main(argv: list[str] | None = None) -> int:
                             results.append(partial_entry(spec, args.env, done))
                         raise
                     entry = {"label": spec.label, "algo": spec.algo, "path": spec.path, "env": args.env}
-                    entry.update(vecnormalize=spec.vec_normalize, **res.to_dict())
+                    entry.update(env_kwargs=spec.env_kwargs, vecnormalize=spec.vec_normalize, **res.to_dict())
                     if args.stochastic:
                         entry["stochastic"] = stochastic_test(model, args, spec.env(args.env), vec_normalize)
                         bar.update(1)
