@@ -365,6 +365,12 @@ def test_a_callback_on_another_env_or_an_unwritable_folder_fails_before_training
     other_env = FASEvalCallback("MountainCarContinuous-v0", offset=0, max_reward=100, eval_freq=10_000, verbose=0)
     with pytest.raises(ValueError, match=r"evaluates on MountainCarContinuous-v0, which is not the env the model trains on"):
         model.learn(100, callback=other_env)
+    # the training env's own id, wrapped for training (an RL Zoo env_wrapper): the fix is an eval_env wrapped the same way
+    from sb3_contrib.common.wrappers import TimeFeatureWrapper
+
+    wrapped = SRL("MlpSequencePolicy", TimeFeatureWrapper(gymnasium.make("Pendulum-v1")), learning_starts=0, **SMALL)
+    with pytest.raises(ValueError, match=r"made Pendulum-v1, the training env.s id, .* give eval_env, an env .*wrapped"):
+        wrapped.learn(100, callback=FASEvalCallback(eval_freq=10_000, asls=[1, 2], verbose=0))
     discrete = PPO("MlpPolicy", "CartPole-v1", n_steps=16, batch_size=16)
     monkeypatch.setattr(PPO, "train", lambda *a, **k: pytest.fail("trained before the callback's checks"))
     on_discrete = FASEvalCallback("CartPole-v1", offset=0, max_reward=500, eval_freq=10, verbose=0)

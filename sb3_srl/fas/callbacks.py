@@ -128,6 +128,7 @@ class FASEvalCallback(EventCallback):
             raise ValueError("FASEvalCallback could not tell the training env's id: give `env_id` or `eval_env`.")
         source = self.env_id if self.eval_env is None else self.eval_env
         assert source is not None
+        built_from_training_env = self.eval_env is None and self.env_id == _spec_id(self.training_env)
         if isinstance(source, VecNormalize):
             # Its statistics are the fallback where the training env has none; the plain envs under it are stepped
             self._eval_vec_normalize = source
@@ -143,6 +144,12 @@ class FASEvalCallback(EventCallback):
         try:
             check_env_spaces(self.eval_env, self.model)
         except ValueError as error:
+            if built_from_training_env:
+                # Same id, other spaces: the training env was wrapped (an RL Zoo env_wrapper, say)
+                raise ValueError(
+                    f"FASEvalCallback made {self.env_id}, the training env's id, but the model trains on other spaces: "
+                    f"{error}. The training env is wrapped: give eval_env, an env (or a factory of one) wrapped the same way."
+                ) from None
             raise ValueError(
                 f"FASEvalCallback evaluates on {self.env_id}, which is not the env the model trains on: {error}. "
                 "Give the training env's id as env_id (or its eval_env)."
