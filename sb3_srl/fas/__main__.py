@@ -91,12 +91,13 @@ class ModelSpec:
     algo: str
     path: str
     vec_normalize: str | None = None
-    #: An RL Zoo run's ``env_kwargs`` and ``env_wrapper``, with which its env was made (see :func:`zoo_run_env`)
+    #: Keyword arguments for ``gymnasium.make`` (an RL Zoo run's, updated by ``--env-kwargs``) and an RL Zoo run's
+    #: ``env_wrapper``: the env the model was trained on (see :func:`zoo_run_env`)
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     env_wrapper: Callable[[gym.Env], gym.Env] | None = None
 
     def env(self, env_id: str) -> str | Callable[[], gym.Env]:
-        """:return: What to evaluate the model on: ``env_id``, or a factory of the env as its RL Zoo run made it"""
+        """:return: What to evaluate the model on: ``env_id``, or a factory of the env made as it was for training"""
         if not self.env_kwargs and self.env_wrapper is None:
             return env_id
 
@@ -105,6 +106,17 @@ class ModelSpec:
             return env if self.env_wrapper is None else self.env_wrapper(env)
 
         return make
+
+    def make_env(self, env_id: str) -> gym.Env:
+        """
+        :return: One env as :meth:`env` makes it, to check the model against
+        :raises ValueError: where the env does not take the keyword arguments
+        """
+        source = self.env(env_id)
+        try:
+            return gym.make(source) if isinstance(source, str) else source()
+        except TypeError as error:  # what gymnasium.make raises for a keyword argument the env does not take
+            raise ValueError(f"{self.path}: cannot make {env_id} with keyword arguments {self.env_kwargs}: {error}.") from None
 
 
 def latest_zoo_model(folder: str, algo: str, env_id: str, which: str = "last") -> tuple[str, str | None]:
@@ -299,7 +311,7 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> tuple[Any, VecNorma
     if spec.algo == "planning":
         return OnlinePlanningPolicy(model), vec_normalize
     if spec.algo == "chunked":
-        env = gym.make(env_id)
+        env = spec.make_env(env_id)
         action_space = env.action_space
         env.close()
         assert isinstance(action_space, gym.spaces.Box), "chunked SAC acts in a Box action space"
@@ -356,11 +368,7 @@ def check_spaces(specs: list[ModelSpec], models: list[tuple[Any, VecNormalize | 
     :raises ValueError: naming the first model whose spaces differ from the env's
     """
     for spec, (model, _) in zip(specs, models):
-        source = spec.env(env_id)
-        try:
-            env = gym.make(source) if isinstance(source, str) else source()
-        except TypeError as error:  # what gymnasium.make raises for a keyword argument the env does not take
-            raise ValueError(f"{spec.path}: cannot make {env_id} with keyword arguments {spec.env_kwargs}: {error}.") from None
+        env = spec.make_env(env_id)
         try:
             try:
                 check_box_actions(model)
