@@ -350,6 +350,21 @@ def test_a_callback_from_kwargs_only_evaluates_on_the_env_as_the_training_env_wa
     assert same.mean_returns != pytest.approx(default.mean_returns)
 
 
+def test_the_callback_evaluates_a_chunked_sac_model_by_its_chunks(tmp_path):
+    """SAC trained through SequenceVecWrapper in sequence mode: each action a chunk, played as ChunkedPolicy plays it."""
+    from sb3_srl.baselines import ChunkedPolicy, ChunkReplayBuffer
+
+    venv = SequenceVecWrapper(make_vec_env("Pendulum-v1", n_envs=1), steps_per_decision=4, mode="sequence")
+    buffer = dict(replay_buffer_class=ChunkReplayBuffer, replay_buffer_kwargs=dict(gamma=0.99))
+    sac = SAC("MlpPolicy", venv, learning_starts=1000, policy_kwargs=dict(net_arch=[16]), seed=0, **buffer)
+    callback = FASEvalCallback(eval_freq=20, asls=[1, 8], n_eval_episodes=1, save_path=str(tmp_path), verbose=0)
+    sac.learn(20, callback=callback)
+    policy = ChunkedPolicy(sac, venv.primitive_action_space)
+    expected = evaluate_fas(policy, "Pendulum-v1", asls=(1, 8), n_eval_episodes=1)
+    assert callback.evaluations_means[-1] == pytest.approx(expected.mean_returns)
+    assert SAC.load(tmp_path / "best_fas_model.zip").action_space.shape == (4, 1)
+
+
 def test_callback_bad_input():
     with pytest.raises(ValueError, match="eval_freq"):
         FASEvalCallback(eval_freq=0)

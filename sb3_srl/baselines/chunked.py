@@ -10,7 +10,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_srl.common.buffers import sample_columns
-from sb3_srl.common.utils import check_finite_input, check_positive_int
+from sb3_srl.common.utils import check_finite_input, check_positive_int, chunk_length
 
 
 class ChunkReplayBuffer(ReplayBuffer):
@@ -85,15 +85,15 @@ class ChunkedPolicy:
     def __init__(self, model: Any, action_space: spaces.Box):
         if not isinstance(action_space, spaces.Box):
             raise TypeError(f"ChunkedPolicy takes the env's Box action space, got {action_space}.")
-        chunk_shape = model.action_space.shape
-        if len(chunk_shape) != 1 + len(action_space.shape) or chunk_shape[1:] != action_space.shape:
+        chunk_len = chunk_length(model.action_space, action_space)
+        if chunk_len is None:
             raise ValueError(
                 f"The model's action space {model.action_space} is not a chunk of {action_space}: a chunked-SAC model's "
                 f"action is J of the env's actions, shape (J, {', '.join(map(str, action_space.shape))}) (trained on "
                 "SequenceVecWrapper(venv, J, mode='sequence'))."
             )
         self.model = model
-        self.chunk_len = chunk_shape[0]
+        self.chunk_len = chunk_len
         self.observation_space = model.observation_space
         self.action_space = action_space
 

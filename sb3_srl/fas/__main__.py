@@ -32,6 +32,7 @@ from sb3_srl.common.save_util import BASELINE_ATTRIBUTES, saved_baseline, saved_
 from sb3_srl.common.utils import (
     check_env_id,
     check_writable_folder,
+    chunk_length,
     help_text,
     non_negative_int_arg,
     positive_int_arg,
@@ -377,12 +378,10 @@ def check_spaces(specs: list[ModelSpec], models: list[tuple[Any, VecNormalize | 
             try:
                 check_env_spaces(env, model)
             except ValueError as error:
-                shape: tuple[int, ...] = model.action_space.shape or ()
-                own: tuple[int, ...] = env.action_space.shape or ()
-                if spec.algo == "sac" and len(shape) == len(own) + 1 and shape[1:] == own:
-                    # SAC trained through SequenceVecWrapper: each of its actions is a chunk of shape[0] actions
+                chunk = chunk_length(model.action_space, env.action_space)
+                if spec.algo == "sac" and chunk is not None:
                     raise ValueError(
-                        f"{spec.path} acts in chunks of {shape[0]} actions (SAC trained through SequenceVecWrapper, "
+                        f"{spec.path} acts in chunks of {chunk} actions (SAC trained through SequenceVecWrapper, "
                         f"action space {model.action_space}): evaluate it as chunked:{spec.path}."
                     ) from None
                 raise ValueError(

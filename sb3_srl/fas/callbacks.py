@@ -3,13 +3,14 @@
 import os
 import warnings
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EventCallback
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from sb3_srl.common.utils import check_positive_int, check_writable_folder
+from sb3_srl.common.utils import check_positive_int, check_writable_folder, chunk_length
 from sb3_srl.fas.evaluation import _spec, _spec_id, check_box_actions, check_env_spaces, evaluate_fas, make_eval_env
 from sb3_srl.fas.score import DEFAULT_ASLS, NOT_THE_PAPERS_FAS, check_asls, fas_constants, warn_if_not_the_papers_span
 
@@ -26,7 +27,8 @@ class FASEvalCallback(EventCallback):
     env's Gymnasium id and the keyword arguments it was made with, so an RL Zoo YAML can attach it with kwargs
     only. Where the training env is a VecNormalize (the zoo's ``normalize: true``), the model is evaluated with its
     current observation statistics, as SB3's EvalCallback does after syncing them, and the env's own rewards; they
-    are saved with the best model.
+    are saved with the best model. A chunked-SAC model (SAC trained through SequenceVecWrapper in sequence mode,
+    each action a chunk of J) is evaluated as :class:`~sb3_srl.baselines.ChunkedPolicy` plays its chunks.
 
     Logged: ``eval/fas`` and ``eval_fas/return_asl_{k}`` for every ASL k (zero-padded: ``return_asl_02``).
     Written to ``save_path``: ``fas_evaluations.npz`` (timesteps, asls, fas, mean_returns, std_returns) and
@@ -105,6 +107,8 @@ class FASEvalCallback(EventCallback):
         self.evaluations_means: list[list[float]] = []
         self.evaluations_stds: list[list[float]] = []
         self._eval_vec_normalize: VecNormalize | None = None
+        # What is evaluated: the model, or a chunked-SAC model's ChunkedPolicy
+        self._policy: Any = None
 
     @property
     def best_mean_reward(self) -> float:
@@ -141,8 +145,15 @@ class FASEvalCallback(EventCallback):
         self.eval_env, _ = make_eval_env(source, self.n_envs, self.seed, self.env_kwargs)
         # Missing constants, an env of other spaces and an unwritable save_path are errors now, not after the first evaluation
         fas_constants(self.env_id, self.offset, self.max_reward)
+        self._policy = self.model
+        chunk = chunk_length(self.model.action_space, self.eval_env.action_space)
+        if chunk is not None:
+            # SAC trained through SequenceVecWrapper in sequence mode: each of its actions is a chunk, played open loop
+            from sb3_srl.baselines.chunked import ChunkedPolicy
+
+            self._policy = ChunkedPolicy(self.model, self.eval_env.action_space)  # type: ignore[arg-type]
         try:
-            check_env_spaces(self.eval_env, self.model)
+            check_env_spaces(self.eval_env, self._policy)
         except ValueError as error:
             if built_from_training_env:
                 # Same id, other spaces: the training env was wrapped (an RL Zoo env_wrapper, say)
@@ -176,7 +187,7 @@ class FASEvalCallback(EventCallback):
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=NOT_THE_PAPERS_FAS)
             result = evaluate_fas(
-                self.model,
+                self._policy,
                 self.eval_env,  # type: ignore[arg-type]
                 asls=self.asls,
                 n_eval_episodes=self.n_eval_episodes,
