@@ -499,6 +499,29 @@ def test_cli_bad_input(tmp_path, srl_model, capsys):
         assert message in capsys.readouterr().err, message
 
 
+def test_the_plots_leave_pyplots_backend_and_figures_alone(tmp_path):
+    """From a notebook, say: the CLI's plots neither switch the user's backend nor close the user's figures."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    from sb3_srl.fas.plotting import Curve, LearningCurve, plot_fas_curves, plot_learning_curves
+
+    backend = matplotlib.get_backend()
+    matplotlib.use("svg")
+    figure = plt.figure()
+    try:
+        fas_curve = Curve("SRL-4 (FAS 0.80)", [1, 2], [-150.0, -160.0], [5.0, 6.0])
+        plot_fas_curves([fas_curve], "Pendulum-v1", str(tmp_path / "a.png"))
+        curve = LearningCurve("SRL-4", [1000, 2000], [-900.0, -300.0], [50.0, 40.0], [-800.0, -200.0], [30.0, 20.0])
+        plot_learning_curves([curve], "Pendulum-v1", str(tmp_path / "b.png"))
+        assert matplotlib.get_backend() == "svg" and plt.get_fignums() == [figure.number]
+        for name in ("a.png", "b.png"):
+            assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    finally:
+        plt.close("all")
+        matplotlib.use(backend)
+
+
 def test_cli_without_matplotlib_says_so_before_evaluating(tmp_path, srl_model, monkeypatch, capsys):
     srl_model.save(tmp_path / "srl.zip")
     find_spec = importlib.util.find_spec

@@ -16,15 +16,20 @@ class Curve(NamedTuple):
     stds: Sequence[float]
 
 
-def _pyplot() -> Any:
+def _figure(**kwargs: Any) -> Any:
+    """:return: A matplotlib Figure of its own, not pyplot's, so that the caller's backend and figures stay as they are"""
     try:
-        import matplotlib
+        from matplotlib.figure import Figure
     except ImportError as error:
         raise ImportError("Plots need matplotlib: pip install 'sb3-srl[plots]'") from error
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    return Figure(**kwargs)
 
-    return plt
+
+def _colours(n_curves: int) -> Sequence[Any]:
+    """:return: Distinct colours for up to 20 curves (the default cycle repeats after 10)"""
+    import matplotlib
+
+    return matplotlib.colormaps["tab20" if n_curves > 10 else "tab10"].colors  # type: ignore[attr-defined]  # ListedColormaps
 
 
 def plot_fas_curves(curves: Sequence[Curve], title: str, path: str) -> None:
@@ -35,10 +40,9 @@ def plot_fas_curves(curves: Sequence[Curve], title: str, path: str) -> None:
     :param title: Plot title
     :param path: Output file (.png)
     """
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(10 if len(curves) > 6 else 8, 5))
-    # Distinct colours for up to 20 curves (the default cycle repeats after 10)
-    colours = plt.get_cmap("tab20" if len(curves) > 10 else "tab10").colors
+    fig = _figure(figsize=(10 if len(curves) > 6 else 8, 5))
+    ax = fig.subplots()
+    colours = _colours(len(curves))
     for i, curve in enumerate(curves):
         ax.errorbar(
             curve.asls,
@@ -62,7 +66,6 @@ def plot_fas_curves(curves: Sequence[Curve], title: str, path: str) -> None:
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 class LearningCurve(NamedTuple):
@@ -84,9 +87,9 @@ def plot_learning_curves(curves: Sequence[LearningCurve], title: str, path: str)
     :param title: Figure title
     :param path: Output file (.png)
     """
-    plt = _pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(13, 5), sharey=True)
-    colours = plt.get_cmap("tab20" if len(curves) > 10 else "tab10").colors
+    fig = _figure(figsize=(13, 5))
+    axes = fig.subplots(1, 2, sharey=True)
+    colours = _colours(len(curves))
     for ax, (means, stds, name) in zip(axes, [(2, 3, "at the training J"), (4, 5, "at ASL 1 (observing every step)")]):
         for i, curve in enumerate(curves):
             mean, std = np.asarray(curve[means]), np.asarray(curve[stds])
@@ -100,4 +103,3 @@ def plot_learning_curves(curves: Sequence[LearningCurve], title: str, path: str)
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
