@@ -124,24 +124,23 @@ class FASEvalCallback(EventCallback):
         check_box_actions(self.model, "FASEvalCallback")
         if self.callback_on_new_best is not None:
             self.callback_on_new_best.init_callback(self.model)
+        training_spec = _spec(self.training_env)
         if self.env_id is None:
             self.env_id = _spec_id(self.eval_env) if isinstance(self.eval_env, (VecEnv, gym.Env)) else None
-        if self.env_id is None:
-            self.env_id = _spec_id(self.training_env)
+        if self.env_id is None and training_spec is not None:
+            self.env_id = training_spec.id
         if self.eval_env is None and self.env_id is None:
             raise ValueError("FASEvalCallback could not tell the training env's id: give `env_id` or `eval_env`.")
         source = self.env_id if self.eval_env is None else self.eval_env
         assert source is not None
-        built_from_training_env = self.eval_env is None and self.env_id == _spec_id(self.training_env)
+        built_from_training_env = self.eval_env is None and training_spec is not None and self.env_id == training_spec.id
         if isinstance(source, VecNormalize):
             # Its statistics are the fallback where the training env has none; the plain envs under it are stepped
             self._eval_vec_normalize = source
             source = source.venv
-        if self.eval_env is None and self.env_kwargs is None:
+        if built_from_training_env and self.env_kwargs is None:
             # The training env's own make() arguments (a zoo run's --env-kwargs, say), so that it is the same env
-            spec = _spec(self.training_env)
-            if spec is not None and spec.id == self.env_id:
-                self.env_kwargs = dict(spec.kwargs)
+            self.env_kwargs = dict(training_spec.kwargs)
         self.eval_env, _ = make_eval_env(source, self.n_envs, self.seed, self.env_kwargs)
         # Missing constants, an env of other spaces and an unwritable save_path are errors now, not after the first evaluation
         fas_constants(self.env_id, self.offset, self.max_reward)
