@@ -654,11 +654,10 @@ def summary(args: argparse.Namespace) -> None:
     """Table (mean +- population std over seeds), FAS-vs-ASL plot and learning curves of the finished runs in ``args.out``."""
     if not os.path.isdir(args.out):
         raise SystemExit(f"--out {args.out}: no such folder (the --out of a reproduce.py run).")
-    records = []
-    for name in sorted(os.listdir(args.out)):
-        if name.endswith(".json"):
-            with open(os.path.join(args.out, name)) as f:
-                records.append(json.load(f))
+    records, names = [], [name for name in sorted(os.listdir(args.out)) if name.endswith(".json")]
+    for name in names:
+        with open(os.path.join(args.out, name)) as f:
+            records.append(json.load(f))
     if not records:
         raise SystemExit(f"No finished runs in {args.out}.")
     env_id = records[0]["env_id"]
@@ -703,15 +702,26 @@ def summary(args: argparse.Namespace) -> None:
         lines.append("| " + " | ".join(cells) + " |")
     table = "\n".join(lines)
     print(table)
-    first = records[0]
-    machine = first["versions"]
+    runs = [name.removesuffix(".json") for name in names]
+
+    def setting(get: Callable[[dict], Any]) -> str:
+        # One value for the folder, or each value with its runs where they differ (runs of several invocations)
+        by_value: dict[str, list[str]] = {}
+        for run, record in zip(runs, records):
+            by_value.setdefault(str(get(record)), []).append(run)
+        if len(by_value) == 1:
+            return next(iter(by_value))
+        return "; ".join(f"{value} ({', '.join(value_runs)})" for value, value_runs in by_value.items())
+
     footer = (
-        f"\nBudget {first['budget']} primitive steps, learning_starts {first['learning_starts']}, evaluation every "
-        f"{first['eval_freq']} steps ({first['eval_episodes']} episodes, at the training J and at ASL 1); FAS of the "
-        f"model learn() returned and of the checkpoint with the best evaluation return at J ({first['fas_episodes']} "
-        f"episodes per ASL); mean +- population std over seeds; the return at J of every evaluation from a third of "
-        f"the budget, all seeds pooled, mean +- std. torch threads per run: {first['torch_threads']}. "
-        f"Machine: {machine['machine']}; torch {machine['torch']}, SB3 {machine['stable_baselines3']}.\n"
+        f"\nBudget {setting(lambda r: r['budget'])} primitive steps, learning_starts "
+        f"{setting(lambda r: r['learning_starts'])}, evaluation every {setting(lambda r: r['eval_freq'])} steps "
+        f"({setting(lambda r: r['eval_episodes'])} episodes, at the training J and at ASL 1); FAS of the model learn() "
+        "returned and of the checkpoint with the best evaluation return at J "
+        f"({setting(lambda r: r['fas_episodes'])} episodes per ASL); mean +- population std over seeds; the return at J "
+        "of every evaluation from a third of the budget, all seeds pooled, mean +- std. torch threads per run: "
+        f"{setting(lambda r: r['torch_threads'])}. Machine: {setting(lambda r: r['versions']['machine'])}; torch "
+        f"{setting(lambda r: r['versions']['torch'])}, SB3 {setting(lambda r: r['versions']['stable_baselines3'])}.\n"
     )
     with open(os.path.join(args.out, "summary.md"), "w") as f:
         f.write(table + "\n" + footer)

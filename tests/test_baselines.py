@@ -1,5 +1,6 @@
 """Baselines: chunked SAC (buffer, acting), online planning with SRL's model, the reproduction harness."""
 
+import argparse
 import json
 import os
 import subprocess
@@ -269,6 +270,19 @@ def test_reproduce_harness_tiny_grid_and_resume(tmp_path):
     assert "4 runs, 4 already finished, 0 to do" in second.stdout
 
 
+def test_reproduce_summary_names_settings_that_differ_between_runs(tmp_path):
+    # Runs of one folder from several invocations: SAC-16 on one torch thread, SRL-16 on two
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import reproduce
+
+    for name in ("sac-16-s0.json", "srl-16-term-s0.json"):
+        (tmp_path / name).write_bytes((ROOT / "benchmarks" / "results" / "Hopper-v5-1M" / name).read_bytes())
+    reproduce.summary(argparse.Namespace(out=str(tmp_path)))
+    footer = (tmp_path / "summary.md").read_text()
+    assert "torch threads per run: 1 (sac-16-s0); 2 (srl-16-term-s0)." in footer
+    assert "Budget 1000000 primitive steps, learning_starts 10000," in footer  # what they share, once
+
+
 def test_reproduce_row_names_and_tags():
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import reproduce
@@ -312,6 +326,25 @@ def test_episode_lengths_counts_primitive_steps_open_loop():
         assert length == expected_length == len(env.log) - start
         assert episode_return == pytest.approx(sum(-np.sum(action**2) for _, _, action in env.log[start:]))
         assert np.isnan(x)  # the env reports no x_position
+
+
+def test_episode_lengths_command_line_on_saved_models(tmp_path, monkeypatch, capsys):
+    # The script's own parsing of --models goes through the FAS CLI's: an SRL zip and a SAC zip, one row per k
+    sys.path.insert(0, str(ROOT / "benchmarks" / "diagnostics"))
+    import episode_lengths
+
+    SRL("MlpSequencePolicy", "Pendulum-v1", seq_len=4, seed=0, **SMALL).save(tmp_path / "srl.zip")
+    SAC("MlpPolicy", "Pendulum-v1", seed=0, policy_kwargs=dict(net_arch=[8])).save(tmp_path / "sac.zip")
+    argv = ["episode_lengths.py", "--env", "Pendulum-v1", "--ks", "1", "4", "--episodes", "1", "--models"]
+    monkeypatch.setattr(sys, "argv", [*argv, str(tmp_path / "srl.zip"), f"sac:{tmp_path / 'sac.zip'}"])
+    episode_lengths.main()
+    rows = [line.split() for line in capsys.readouterr().out.splitlines()[2:]]
+    assert [(row[0], row[1], row[2]) for row in rows] == [
+        (f"{tmp_path.name}/{name}", k, "200") for name in ("srl", "sac") for k in ("1", "4")
+    ]  # Pendulum's episodes are truncated at 200 primitive steps whatever the k
+    monkeypatch.setattr(sys, "argv", [*argv, str(tmp_path / "missing.zip")])
+    with pytest.raises(SystemExit, match="does not exist"):
+        episode_lengths.main()
 
 
 def test_throughput_tables_of_cuda_results(tmp_path):

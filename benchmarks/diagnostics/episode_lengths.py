@@ -58,17 +58,20 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1000, help="reset seed of the first episode (then +1 each)")
     args = parser.parse_args()
     th.set_num_threads(1)
-    env = gym.make(args.env)
     print(f"{args.env}, deterministic, {args.episodes} episodes per row (reset seeds {args.seed}...)")
     print(f"{'model':<40} {'k':>3} {'length':>15} {'return':>17} {'final x':>13}")
     # The FAS CLI's parsing and loading: zips and RL Zoo folders, the baselines wrapped, VecNormalize statistics found
-    cli = dict(algo="srl", labels=None, vecnormalize=None, env=args.env, which="last")
+    cli = dict(algo="srl", labels=None, vecnormalize=None, env=args.env, env_kwargs=None, which="last")
     try:
         specs = parse_models(argparse.Namespace(models=args.models, **cli))
     except (ValueError, FileNotFoundError) as error:
         raise SystemExit(str(error)) from None
     for spec in specs:
-        model, vec_normalize = load_model(spec, "cpu", args.env)
+        try:
+            model, vec_normalize = load_model(spec, "cpu", args.env)
+            env = spec.make_env(args.env)  # an RL Zoo run's env as it trained on it (its env_kwargs and env_wrapper)
+        except ValueError as error:
+            raise SystemExit(str(error)) from None
         name = f"{Path(spec.path).parent.name}/{Path(spec.path).stem}"
         for k in args.ks:
             rows = np.array([play(model, env, k, args.seed + episode, vec_normalize) for episode in range(args.episodes)])
