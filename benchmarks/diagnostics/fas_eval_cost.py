@@ -28,7 +28,7 @@ def main() -> None:
     print(f"{'env':<28}{'s/train step':>14}{'s/episode-ASL':>16}{'mean ep len':>14}")
     for env_id in args.envs:
         model = SRL("MlpSequencePolicy", env_id, seq_len=args.seq_len, learning_starts=300, seed=0)
-        model.learn(300)  # fill the buffer past learning_starts
+        model.learn(301)  # fill the buffer past learning_starts (one gradient step, so learn() does not warn)
         start = time.perf_counter()
         model.learn(args.train_steps, reset_num_timesteps=False)
         per_step = (time.perf_counter() - start) / args.train_steps
