@@ -310,19 +310,25 @@ def test_episode_lengths_counts_primitive_steps_open_loop():
 
     env = CadenceEnv(env_id=1)  # episode 0: 5 steps, terminated; episode 1: 6 steps, truncated
     model = SRL("MlpSequencePolicy", env, seq_len=4, learning_starts=0, seed=0)
-    predict_sequence, observed = model.predict_sequence, []
+    predict_sequence, observed, prev_actions = model.predict_sequence, [], []
 
-    def spy(observation: np.ndarray, n_actions: int) -> np.ndarray:
+    def spy(observation: np.ndarray, n_actions: int, prev_action: np.ndarray | None = None) -> np.ndarray:
         observed.append((int(observation[0, 1]), n_actions))  # the env's step counter t, and k
-        return predict_sequence(observation, n_actions=n_actions)
+        prev_actions.append(prev_action)
+        return predict_sequence(observation, n_actions=n_actions, prev_action=prev_action)
 
     model.predict_sequence = spy  # type: ignore[method-assign]
     for k, expected_length, expected_observations in [(2, 5, [0, 2, 4]), (4, 6, [0, 4])]:
         observed.clear()
+        prev_actions.clear()
         start = len(env.log)
         length, episode_return, x = episode_lengths.play(model, env, k, seed=0)
         # One observation every k steps, k actions open loop, stopping mid-sequence where the episode ends
         assert observed == [(t, k) for t in expected_observations]
+        # As FAS plays it: the GRU is fed the action executed just before the decision, none at the episode's start
+        assert prev_actions[0] is None
+        for t, prev_action in zip(expected_observations[1:], prev_actions[1:]):
+            np.testing.assert_array_equal(prev_action[0], env.log[start + t - 1][2])
         assert length == expected_length == len(env.log) - start
         assert episode_return == pytest.approx(sum(-np.sum(action**2) for _, _, action in env.log[start:]))
         assert np.isnan(x)  # the env reports no x_position

@@ -33,16 +33,22 @@ def play(model: Any, env: gym.Env, k: int, seed: int, vec_normalize: VecNormaliz
     """
     obs, info = env.reset(seed=seed)
     length, episode_return = 0, 0.0
+    # As FAS evaluation plays it: SRL's GRU is fed the action executed just before each decision (none at the
+    # start), a recurrent policy keeps its state
+    prev_action, state, episode_start = None, None, np.ones(1, dtype=bool)
     while True:
         seen = obs if vec_normalize is None else vec_normalize.normalize_obs(obs[None])[0]
         if uses_sequences(model):
-            actions = model.predict_sequence(seen[None], n_actions=k)[0]
+            prev = None if prev_action is None else np.asarray(prev_action, dtype=np.float32)[None]
+            actions = model.predict_sequence(seen[None], n_actions=k, prev_action=prev)[0]
         else:
-            actions = [model.predict(seen, deterministic=True)[0]] * k
+            action, state = model.predict(seen, state=state, episode_start=episode_start, deterministic=True)
+            actions, episode_start = [action] * k, np.zeros(1, dtype=bool)
         for action in actions:
             obs, reward, terminated, truncated, info = env.step(action)
             length += 1
             episode_return += float(reward)
+            prev_action = action
             if terminated or truncated:
                 return length, episode_return, float(info.get("x_position", np.nan))
 
