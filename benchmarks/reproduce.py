@@ -12,7 +12,9 @@ a time: two invocations of one grid (two terminals, two machines sharing ``--out
 runs between them, each skipping those the other holds. ``--jobs`` runs that many runs side by side, each with
 ``--threads`` torch threads (default one), with glibc told to keep freed memory (``MALLOC_TUNING``, docs/performance.md).
 Each JSON records the resolved configuration of the model (``config``: every constructor argument with its value),
-the package version and the git commit of each sitting. SIGTERM is treated as Ctrl-C: the runs stop (to resume
+the package version, the git commit and the CPU of each sitting. ``--env-kwargs KEY:VALUE`` makes every env of the runs
+(training, evaluations, FAS) with those ``gymnasium.make`` arguments, recorded in each JSON. A run trained in full is
+checkpointed before its FAS evaluations, so that a stop during them leaves only the evaluations to do. SIGTERM is treated as Ctrl-C: the runs stop (to resume
 from their checkpoints) and the command exits with status 130.
 
     python benchmarks/reproduce.py run --env Pendulum-v1 --algos srl sac --js 2 4 8 16 --seeds 0 1 2 --jobs 2
@@ -47,7 +49,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_srl.common.utils import check_env_id, non_negative_int_arg, positive_int_arg
+from sb3_srl.common.utils import check_env_id, env_kwarg_arg, make_env_with_kwargs, non_negative_int_arg, positive_int_arg
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from checkpoints import delete_checkpoints, latest_checkpoint, run_lock, save_checkpoint
@@ -122,6 +124,12 @@ class RunSpec:
     checkpoint_every: int = 0
     checkpoint_dir: str | None = None
     torch_threads: int = 1
+    #: Keyword arguments for ``gymnasium.make`` of every env of the run: training, each evaluation, the FAS
+    env_kwargs: dict = field(default_factory=dict)
+
+    def make_env(self, seed: int) -> Any:
+        """:return: One env of the run (a VecEnv of one, as SB3 makes it), made with the run's ``env_kwargs``"""
+        return make_vec_env(self.env_id, n_envs=1, seed=seed, env_kwargs=self.env_kwargs)
 
     @property
     def planning_algo(self) -> str:
@@ -249,8 +257,29 @@ def versions() -> dict[str, str]:
         "numpy": np.__version__,
         "malloc": malloc_setting(),
         "sb3_srl": sb3_srl.__version__,
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "machine": machine(),
     }
+
+
+def machine() -> str:
+    """
+    :return: The CPU as a run's speed and precision depend on it: ``AMD EPYC, x86_64, 2 cores, bf16 native
+        (avx512_bf16)``; where bf16 is not native, ``bf16 emulated`` (a run asking bf16 trained in fp32)
+    """
+    model, flags = None, ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() == "model name" and model is None:
+                    model = value.strip()
+                elif key.strip() == "flags" and not flags:
+                    flags = value
+    except OSError:  # not Linux: the name Python knows
+        pass
+    native = [flag for flag in ("amx_bf16", "avx512_bf16") if flag in flags.split()]
+    bf16 = f"bf16 native ({', '.join(native)})" if native else "bf16 emulated"
+    return f"{model or platform.processor() or 'CPU'}, {platform.machine()}, {os.cpu_count()} cores, {bf16}"
 
 
 class CurveCallback(BaseCallback):
@@ -291,14 +320,15 @@ class CurveCallback(BaseCallback):
         self.primitive_steps: int = state.get("primitive_steps", 0)
         self.train_time_before: float = state.get("train_wall_clock_s", 0.0)
         self.sittings: list[dict[str, Any]] = state.get("sittings", [])
-        self.sittings.append({"from_step": self.primitive_steps, "commit": git_commit()})
+        # The CPU of each sitting: a run resumed on another machine can have trained parts at another precision
+        self.sittings.append({"from_step": self.primitive_steps, "commit": git_commit(), "machine": machine()})
         self.checkpoints_done = self.primitive_steps // spec.checkpoint_every if spec.checkpoint_every else 0
         self.reported = self.primitive_steps
         self.eval_env: Any = None
         self.start = time.perf_counter()
 
     def _on_training_start(self) -> None:
-        self.eval_env = make_vec_env(self.spec.env_id, n_envs=1, seed=self.spec.seed + 10_000)
+        self.eval_env = self.spec.make_env(self.spec.seed + 10_000)
         self.start = time.perf_counter()
         self._report(self.primitive_steps, resumed=self.primitive_steps > 0)
 
@@ -331,15 +361,21 @@ class CurveCallback(BaseCallback):
         every = self.spec.checkpoint_every
         if every and step < self.spec.budget and step // every > self.checkpoints_done:
             self.checkpoints_done = step // every
-            state = {
-                "primitive_steps": step,
-                "curve": self.curve,
-                "best": self.best,
-                "train_wall_clock_s": self.train_time,
-                "sittings": self.sittings,
-            }
-            save_checkpoint(self.spec.checkpoints, self.model, state, os.path.join(self.run_dir, "best_model.zip"))
+            save_checkpoint(self.spec.checkpoints, self.model, self.state(), os.path.join(self.run_dir, "best_model.zip"))
         return step < self.spec.budget
+
+    def state(self, train_time: float | None = None) -> dict[str, Any]:
+        """
+        :param train_time: The training time to record (default: up to now)
+        :return: The run's state for a checkpoint: steps, learning curve, best return, training time, sittings
+        """
+        return {
+            "primitive_steps": self.primitive_steps,
+            "curve": self.curve,
+            "best": self.best,
+            "train_wall_clock_s": self.train_time if train_time is None else train_time,
+            "sittings": self.sittings,
+        }
 
     def evaluate(self, step: int) -> None:
         from sb3_srl.fas import run_episodes
@@ -399,7 +435,7 @@ def _train_and_evaluate(spec: RunSpec, command: str | None, report: Any) -> list
     th.set_num_threads(spec.torch_threads)
     run_dir = os.path.join(spec.out, "models", spec.name)
     os.makedirs(run_dir, exist_ok=True)
-    venv = make_vec_env(spec.env_id, n_envs=1, seed=spec.seed)
+    venv = spec.make_env(spec.seed)
     if spec.algo == "sac" and spec.j > 1:
         env = SequenceVecWrapper(venv, steps_per_decision=spec.j, mode="repeat")
     elif spec.algo == "sacr":
@@ -460,18 +496,30 @@ def _train_and_evaluate(spec: RunSpec, command: str | None, report: Any) -> list
         if os.path.isfile(os.path.join(folder, "best_model.zip")):
             shutil.copy2(os.path.join(folder, "best_model.zip"), os.path.join(run_dir, "best_model.zip"))
     curve = CurveCallback(spec, per_decision, as_policy, run_dir, state, report)
-    # SAC-R: an upper bound (every decision is at least one step); its callback stops the run at the budget
-    model.learn(spec.budget // (per_decision or 1) - model.num_timesteps, callback=curve, reset_num_timesteps=state is None)
-    train_time = curve.train_time
+    if state is not None and state["primitive_steps"] >= spec.budget:
+        # Trained in full in an earlier sitting, stopped during its evaluations: only those are left to do
+        train_time = curve.train_time_before
+    else:
+        # SAC-R: an upper bound (every decision is at least one step); its callback stops the run at the budget
+        model.learn(
+            spec.budget // (per_decision or 1) - model.num_timesteps, callback=curve, reset_num_timesteps=state is None
+        )
+        train_time = curve.train_time
+        if spec.checkpoint_every:
+            # The trained model kept before the FAS evaluations, so that a stop during them does not lose it
+            save_checkpoint(spec.checkpoints, model, curve.state(train_time), os.path.join(run_dir, "best_model.zip"))
     model.save(os.path.join(run_dir, "final_model"))
 
     def fas_of(m: Any, planning: bool) -> dict[str, Any]:
+        eval_env = spec.make_env(1000 + spec.seed)
         result = evaluate_fas(
             OnlinePlanningPolicy(m) if planning else as_policy(m),
-            spec.env_id,
+            eval_env,
             n_eval_episodes=spec.fas_episodes,
+            env_id=spec.env_id,
             seed=1000 + spec.seed,
         )
+        eval_env.close()
         return {"fas": result.fas, "mean_returns": result.mean_returns, "std_returns": result.std_returns, "asls": result.asls}
 
     assert curve.best is not None
@@ -489,7 +537,7 @@ def _train_and_evaluate(spec: RunSpec, command: str | None, report: Any) -> list
         )
         results = {}
         for name, m in (("final", final), ("best", best)):
-            eval_env = make_vec_env(spec.env_id, n_envs=1, seed=1000 + spec.seed)
+            eval_env = spec.make_env(1000 + spec.seed)
             results[f"{key}_{name}"] = evaluate(m, eval_env, spec.fas_episodes)
             eval_env.close()
         return results
@@ -587,6 +635,7 @@ def run(args: argparse.Namespace) -> None:
     if checkpoint_every is None:
         # Long runs checkpoint by default, often enough that a killed run loses minutes, not hours
         checkpoint_every = DEFAULT_CHECKPOINT_EVERY if budget >= 100_000 else 0
+    env_kwargs = dict(args.env_kwargs or [])
     specs = []
     # The default written out, so that a record says which loss it ran whatever the default was when it ran
     # (records without the key ran the paper's loss, the default until then); candidates set their own
@@ -618,7 +667,17 @@ def run(args: argparse.Namespace) -> None:
                         checkpoint_every,
                         args.checkpoint_dir,
                         args.threads,
+                        env_kwargs,
                     )
+                )
+    for spec in specs:
+        for path in spec.finished() or []:
+            with open(path) as f:
+                recorded = json.load(f).get("env_kwargs") or {}
+            if recorded != spec.env_kwargs:
+                raise SystemExit(
+                    f"{path} was trained with env keyword arguments {recorded}, not {spec.env_kwargs}: give this grid "
+                    "another --out, so that its runs are not taken for that one's."
                 )
     todo = [spec for spec in specs if spec.finished() is None]
     # Longest first (SRL with long sequences), so that parallel jobs finish together
@@ -629,7 +688,10 @@ def run(args: argparse.Namespace) -> None:
         checkpoint = latest_checkpoint(spec.checkpoints)
         if checkpoint is not None:
             steps = checkpoint[1]["primitive_steps"]
-            print(f"  {spec.name} resumes from its checkpoint at {steps:,} of {spec.budget:,} steps")
+            if steps >= spec.budget:
+                print(f"  {spec.name} was trained in full ({steps:,} steps): its FAS evaluations are left to do")
+            else:
+                print(f"  {spec.name} resumes from its checkpoint at {steps:,} of {spec.budget:,} steps")
     for key, value in MALLOC_TUNING.items():
         # Unless the caller's environment sets them; the spawned workers are fresh interpreters that read it at start
         os.environ.setdefault(key, value)
@@ -720,7 +782,8 @@ def summary(args: argparse.Namespace) -> None:
         "returned and of the checkpoint with the best evaluation return at J "
         f"({setting(lambda r: r['fas_episodes'])} episodes per ASL); mean +- population std over seeds; the return at J "
         "of every evaluation from a third of the budget, all seeds pooled, mean +- std. torch threads per run: "
-        f"{setting(lambda r: r['torch_threads'])}. Machine: {setting(lambda r: r['versions']['machine'])}; torch "
+        f"{setting(lambda r: r['torch_threads'])}. Env keyword arguments: {setting(lambda r: r.get('env_kwargs') or 'none')}. "
+        f"Machine: {setting(lambda r: r['versions']['machine'])}; torch "
         f"{setting(lambda r: r['versions']['torch'])}, SB3 {setting(lambda r: r['versions']['stable_baselines3'])}.\n"
     )
     with open(os.path.join(args.out, "summary.md"), "w") as f:
@@ -834,6 +897,15 @@ def main() -> None:
     p.add_argument(
         "--precision", choices=["fp32", "bf16"], default="fp32", help="SRL's and SAC's matrix products (docs/performance.md)"
     )
+    p.add_argument(
+        "--env-kwargs",
+        type=env_kwarg_arg,
+        nargs="+",
+        default=None,
+        metavar="KEY:VALUE",
+        help="keyword arguments for gymnasium.make of every env of the runs (training, evaluations, FAS), e.g. "
+        "include_cfrc_ext_in_observation:False; recorded in each JSON",
+    )
     p.add_argument("--jobs", type=positive_int_arg, default=2, help="runs side by side (default: 2)")
     p.add_argument(
         "--threads",
@@ -873,6 +945,7 @@ def main() -> None:
     if args.command == "run":
         try:
             check_env_id(args.env)
+            make_env_with_kwargs(args.env, dict(args.env_kwargs or [])).close()
         except ValueError as error:
             p.error(str(error))
         srl_class: Any = None

@@ -669,6 +669,9 @@ def test_cli_env_kwargs_make_the_env_a_zip_was_trained_on(tmp_path, capsys):
     capsys.readouterr()
     assert fas_main([*argv, "--env-kwargs", "gravity:5.0", "--no-plot", "--out", str(tmp_path / "out2")]) == 2
     assert "cannot make Pendulum-v1 with keyword arguments {'gravity': 5.0}" in capsys.readouterr().err
+    # a value of the wrong type: refused as well, not a TypeError from the env's step mid-evaluation
+    assert fas_main([*argv, "--env-kwargs", "g:abc", "--no-plot", "--out", str(tmp_path / "out3")]) == 2
+    assert "made with keyword arguments {'g': 'abc'} fails on its first step (TypeError" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         fas_main([*argv, "--env-kwargs", "g=5.0"])
     assert "'g=5.0' is not KEY:VALUE (e.g. g:5.0)" in capsys.readouterr().err

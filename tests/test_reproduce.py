@@ -195,6 +195,9 @@ def test_a_run_trains_with_the_torch_threads_asked_for(tmp_path):
         ('--srl-kwargs {"polcy_delay":2}', "polcy_delay is not an argument of SRL; those it takes: action_noise,"),
         ('--srl-kwargs {"learning_starts":5}', "learning_starts is set by --learning-starts, not in --srl-kwargs"),
         ('--candidate share50 --srl-kwargs {"model_shar":1}', "model_shar is not an argument of ShareSRL"),
+        ("--env-kwargs g", "argument --env-kwargs: 'g' is not KEY:VALUE"),
+        ("--env-kwargs bogus:1", "cannot make Pendulum-v1 with keyword arguments {'bogus': 1}"),
+        ("--env-kwargs g:abc", "Pendulum-v1 made with keyword arguments {'g': 'abc'} fails on its first step (TypeError"),
     ],
 )
 def test_bad_run_arguments_are_usage_errors_before_any_run(tmp_path, monkeypatch, capsys, argv, message):
@@ -288,3 +291,70 @@ def test_a_killed_run_resumes_from_its_checkpoint_and_finishes_the_budget(tmp_pa
     assert final.num_timesteps == 900
     assert (out / "models" / "srl-2-term-s0" / "best_model.zip").is_file()
     assert not (ck / "srl-2-term-s0" / "checkpoints").exists()  # deleted once the run finished
+
+
+def test_a_run_stopped_during_its_final_evaluations_keeps_its_training(tmp_path, monkeypatch):
+    """A SIGTERM (a KeyboardInterrupt here) in the FAS of a trained run: the next sitting only evaluates."""
+    import sb3_srl
+
+    spec = reproduce.RunSpec(**{**vars(tiny_spec(tmp_path)), "checkpoint_every": 150})
+    evaluate_fas = sb3_srl.evaluate_fas
+
+    def stopped(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sb3_srl, "evaluate_fas", stopped)
+    with pytest.raises(KeyboardInterrupt):
+        reproduce.train_and_evaluate(spec)
+    folder, state = checkpoints.latest_checkpoint(spec.checkpoints)
+    assert os.path.basename(folder) == "step-300" and state["primitive_steps"] == 300
+    monkeypatch.setattr(sb3_srl, "evaluate_fas", evaluate_fas)
+    monkeypatch.setattr(MixedPrecisionSAC, "learn", lambda *a, **k: pytest.fail("the trained run was trained again"))
+    assert reproduce.train_and_evaluate(spec) == [spec.path()]
+    record = json.loads(Path(spec.path()).read_text())
+    assert record["resumed_at"] == [300] and [point["step"] for point in record["curve"]] == [150, 300]
+    assert record["train_wall_clock_s"] == state["train_wall_clock_s"]
+    assert MixedPrecisionSAC.load(os.path.join(spec.out, "models", spec.name, "final_model.zip")).num_timesteps == 300
+    assert not os.path.exists(spec.checkpoints)
+
+
+def test_env_kwargs_make_every_env_of_a_run_and_are_recorded(tmp_path, monkeypatch):
+    import sb3_srl
+
+    spec = reproduce.RunSpec(**{**vars(tiny_spec(tmp_path)), "env_kwargs": {"g": 4.0}})
+    made = []
+    make_env = reproduce.RunSpec.make_env
+
+    def recording(self, seed):
+        env = make_env(self, seed)
+        made.append(env.get_attr("g")[0])
+        return env
+
+    evaluate_fas, fas_envs = sb3_srl.evaluate_fas, []
+
+    def evaluating(model, env, **kwargs):
+        fas_envs.append(env.get_attr("g")[0])
+        return evaluate_fas(model, env, **kwargs)
+
+    monkeypatch.setattr(reproduce.RunSpec, "make_env", recording)
+    monkeypatch.setattr(sb3_srl, "evaluate_fas", evaluating)
+    reproduce.train_and_evaluate(spec)
+    # Training, the learning curve's evaluations, and the FAS of the final model and of the best checkpoint
+    assert made == [4.0] * 4 and fas_envs == [4.0, 4.0]
+    assert json.loads(Path(spec.path()).read_text())["env_kwargs"] == {"g": 4.0}
+    # The same folder run again with other arguments: refused, not taken for finished
+    monkeypatch.setattr(reproduce, "run_local", lambda *a, **k: pytest.fail("a run started"))
+    monkeypatch.setattr(reproduce.signal, "signal", lambda *a: None)
+    argv = "run --env Pendulum-v1 --algos sac --js 1 --seeds 0 --budget 300 --eval-freq 150".split()
+    monkeypatch.setattr(sys, "argv", ["reproduce.py", *argv, "--learning-starts", "100", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match=r"sac-1-s0.json was trained with env keyword arguments \{'g': 4.0\}, not \{\}"):
+        reproduce.main()
+
+
+def test_records_name_the_cpu_and_whether_bf16_is_native():
+    from sb3_srl.common.precision import _cpu_has_bf16
+
+    machine = reproduce.machine()
+    assert f"{os.cpu_count()} cores" in machine
+    assert ("bf16 native" in machine) == _cpu_has_bf16() and ("bf16 emulated" in machine) != _cpu_has_bf16()
+    assert not machine.startswith(",")  # a CPU name comes first

@@ -1,6 +1,7 @@
 """Argument checks and loaders shared by the algorithm, the FAS stack, the baselines, export and the CLIs."""
 
 import argparse
+import ast
 import importlib
 import os
 import pathlib
@@ -8,6 +9,7 @@ import pickle
 import re
 import signal
 import threading
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -247,6 +249,52 @@ def positive_int_arg(text: str) -> int:
 def non_negative_int_arg(text: str) -> int:
     """argparse ``type`` of the CLIs: an integer >= 0 (else argparse's usage error, exit status 2)"""
     return _int_arg(text, 0)
+
+
+def env_kwarg_arg(text: str) -> tuple[str, Any]:
+    """
+    argparse type of ``--env-kwargs``: ``KEY:VALUE``, the value a Python literal (``g:5.0``, ``frame_skip:2``,
+    ``continuous:True``) or else a string (``xml_file:/path/to/hopper.xml``), as RL Zoo's ``--env-kwargs`` reads it.
+    """
+    key, sep, value = text.partition(":")
+    if not sep or not key.isidentifier():
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY:VALUE (e.g. g:5.0)")
+    try:
+        return key, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return key, value
+
+
+def make_env_with_kwargs(
+    env_id: str, env_kwargs: dict[str, Any], wrapper: Callable[[gym.Env], gym.Env] | None = None
+) -> gym.Env:
+    """
+    One env made with keyword arguments for ``gymnasium.make``; with arguments, reset and stepped once, so that one the
+    env does not take, or a value of the wrong type (``g:abc``), is refused before any work rather than mid-evaluation.
+
+    :param env_id: Gymnasium id
+    :param env_kwargs: Keyword arguments for ``gymnasium.make``
+    :param wrapper: Applied to the env after it is made (an RL Zoo run's ``env_wrapper``)
+    :return: The env (the caller closes it)
+    :raises ValueError: in one line, naming the arguments and what the env said of them
+    """
+    try:
+        env = gym.make(env_id, **env_kwargs)
+    except TypeError as error:  # what gymnasium.make raises for a keyword argument the env does not take
+        raise ValueError(f"cannot make {env_id} with keyword arguments {env_kwargs}: {error}.") from None
+    if wrapper is not None:
+        env = wrapper(env)
+    if env_kwargs:
+        try:
+            env.reset(seed=0)
+            env.step(env.action_space.sample())
+        except Exception as error:  # whatever the env raises for a value it cannot use: said as the arguments' fault
+            env.close()
+            raise ValueError(
+                f"{env_id} made with keyword arguments {env_kwargs} fails on its first step ({type(error).__name__}: "
+                f"{error}); check each value's type (KEY:VALUE reads VALUE as a Python literal, e.g. g:5.0)."
+            ) from None
+    return env
 
 
 def check_writable_folder(folder: str, name: str) -> None:

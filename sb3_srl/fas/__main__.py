@@ -10,7 +10,6 @@ Examples::
 """
 
 import argparse
-import ast
 import csv
 import glob
 import importlib.util
@@ -33,7 +32,9 @@ from sb3_srl.common.utils import (
     check_env_id,
     check_writable_folder,
     chunk_length,
+    env_kwarg_arg,
     help_text,
+    make_env_with_kwargs,
     non_negative_int_arg,
     positive_int_arg,
     sigterm_as_interrupt,
@@ -113,11 +114,10 @@ class ModelSpec:
         :return: One env as :meth:`env` makes it, to check the model against
         :raises ValueError: where the env does not take the keyword arguments
         """
-        source = self.env(env_id)
         try:
-            return gym.make(source) if isinstance(source, str) else source()
-        except TypeError as error:  # what gymnasium.make raises for a keyword argument the env does not take
-            raise ValueError(f"{self.path}: cannot make {env_id} with keyword arguments {self.env_kwargs}: {error}.") from None
+            return make_env_with_kwargs(env_id, self.env_kwargs, self.env_wrapper)
+        except ValueError as error:
+            raise ValueError(f"{self.path}: {error}") from None
 
 
 def latest_zoo_model(folder: str, algo: str, env_id: str, which: str = "last") -> tuple[str, str | None]:
@@ -150,20 +150,6 @@ def latest_zoo_model(folder: str, algo: str, env_id: str, which: str = "last") -
         if os.path.isfile(stats):
             return path, stats
     return path, None
-
-
-def env_kwarg_arg(text: str) -> tuple[str, Any]:
-    """
-    argparse type of ``--env-kwargs``: ``KEY:VALUE``, the value a Python literal (``g:5.0``, ``frame_skip:2``,
-    ``continuous:True``) or else a string (``xml_file:/path/to/hopper.xml``), as RL Zoo's ``--env-kwargs`` reads it.
-    """
-    key, sep, value = text.partition(":")
-    if not sep or not key.isidentifier():
-        raise argparse.ArgumentTypeError(f"{text!r} is not KEY:VALUE (e.g. g:5.0)")
-    try:
-        return key, ast.literal_eval(value)
-    except (ValueError, SyntaxError):
-        return key, value
 
 
 def zoo_run_env(run: str, env_id: str) -> tuple[dict[str, Any], Callable[[gym.Env], gym.Env] | None]:
