@@ -88,11 +88,11 @@ class GridProgress:
         self._advance(name, step)
 
     def drain(self, queue: Any) -> None:
-        """:param queue: Where the runs put their progress (a manager's or Ray's queue): report all it holds"""
+        """:param queue: Where the runs put their progress (the pool's manager queue): report all it holds"""
         while True:
             try:
                 message = queue.get_nowait()
-            except Empty:  # Ray's queue raises a subclass of it
+            except Empty:
                 return
             self.report(message)
 
@@ -211,7 +211,7 @@ def ray_run(train: Callable[..., list[str]], spec: Any, command: str, report: An
     :param train: reproduce.py's ``train_and_evaluate``
     :param spec: The run (its ``out`` is the driver's)
     :param command: The driver's command line, recorded in the JSON as a local run records its own
-    :param report: The driver's progress queue (a Ray queue)
+    :param report: Where the run puts its progress (:class:`RayProgressChannel`)
     :return: ``{"records": {file name: text}, "models": {path under --out: bytes}}``
     """
     with tempfile.TemporaryDirectory(prefix="sb3_srl_run_") as folder:
@@ -230,6 +230,39 @@ def ray_run(train: Callable[..., list[str]], spec: Any, command: str, report: An
                 with open(path, "rb") as f:
                     models[os.path.join("models", spec.name, name)] = f.read()
     return {"records": records, "models": models}
+
+
+class ProgressMessages:
+    """The Ray actor that keeps the runs' progress messages until the driver takes them."""
+
+    def __init__(self) -> None:
+        self.messages: list[dict[str, Any]] = []
+
+    def put(self, message: dict[str, Any]) -> None:
+        """:param message: A run's progress (:func:`progress_message`)"""
+        self.messages.append(message)
+
+    def take(self) -> list[dict[str, Any]]:
+        """:return: The messages put since the last take, in the order each run put them"""
+        messages, self.messages = self.messages, []
+        return messages
+
+
+class RayProgressChannel:
+    """
+    What a Ray task puts its progress into: a call to the :class:`ProgressMessages` actor that does not wait for its
+    answer. A task that waits (``ray.get``, as ``ray.util.queue.Queue.put`` does) gives its CPUs back meanwhile, and
+    Ray starts a pending run on them: more runs than CPUs.
+
+    :param actor: The driver's :class:`ProgressMessages` actor
+    """
+
+    def __init__(self, actor: Any):
+        self.actor = actor
+
+    def put(self, message: dict[str, Any]) -> None:
+        """:param message: A run's progress, sent without waiting"""
+        self.actor.put.remote(message)
 
 
 def run_ray(
@@ -256,14 +289,14 @@ def run_ray(
         # Ray starts its workers at niceness 15, so beside any other busy process (the driver's, another pool's) the
         # runs would crawl; a local instance runs them at the priority a --jobs pool has
         init["_system_config"] = {"worker_niceness": 0}
-    ray.init(address=address, **init)
+    # "local": a new instance of this machine's own, whatever cluster RAY_ADDRESS or an earlier `ray start` names
+    ray.init(address="local" if address is None else address, **init)
     task = ray.remote(num_cpus=1, max_retries=3, retry_exceptions=False)(ray_run)
     command = " ".join([sys.executable, *sys.argv])
     progress = progress_factory(int(ray.cluster_resources().get("CPU", 1)))
-    from ray.util.queue import Queue
-
-    queue = Queue(actor_options={"num_cpus": 0})  # an actor that holds no CPU a run could use
-    pending = {task.options(num_cpus=spec.torch_threads).remote(train, spec, command, queue): spec for spec in specs}
+    messages = ray.remote(num_cpus=0)(ProgressMessages).remote()  # an actor that holds no CPU a run could use
+    channel = RayProgressChannel(messages)
+    pending = {task.options(num_cpus=spec.torch_threads).remote(train, spec, command, channel): spec for spec in specs}
 
     def stop() -> None:
         for ref in pending:
@@ -273,7 +306,8 @@ def run_ray(
     with interrupts_resume(progress, stop):
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=POLL_S)
-            progress.drain(queue)
+            for message in ray.get(messages.take.remote()):
+                progress.report(message)
             for ref in ready:
                 spec = pending.pop(ref)
                 try:

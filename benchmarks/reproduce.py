@@ -14,8 +14,8 @@ runs between them, each skipping those the other holds. ``--jobs`` runs that man
 Each JSON records the resolved configuration of the model (``config``: every constructor argument with its value),
 the package version, the git commit and the CPU of each sitting. ``--env-kwargs KEY:VALUE`` makes every env of the runs
 (training, evaluations, FAS) with those ``gymnasium.make`` arguments, recorded in each JSON. A run trained in full is
-checkpointed before its FAS evaluations, so that a stop during them leaves only the evaluations to do. SIGTERM is treated as Ctrl-C: the runs stop (to resume
-from their checkpoints) and the command exits with status 130.
+checkpointed before its FAS evaluations, so that a stop during them leaves only the evaluations to do. SIGTERM is
+treated as Ctrl-C: the runs stop (to resume from their checkpoints) and the command exits with status 130.
 
     python benchmarks/reproduce.py run --env Pendulum-v1 --algos srl sac --js 2 4 8 16 --seeds 0 1 2 --jobs 2
     python benchmarks/reproduce.py run --env Pendulum-v1 --algos chunked --js 16 --planning-js 16 --seeds 0 1 2

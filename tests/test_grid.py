@@ -1,5 +1,6 @@
 """The reproduction grid on Ray (``reproduce.py run --ray``): the same runs and JSONs as the local pool, faults, resume."""
 
+import itertools
 import json
 import os
 import queue
@@ -101,11 +102,12 @@ def test_the_grid_on_a_local_ray_instance_matches_the_local_pool(tmp_path):
     assert "3 runs, 2 already finished, 1 to do" in again.stdout and again.returncode == 1
 
 
-# A stand-in for reproduce.py's train_and_evaluate: records the priority its Ray worker ran at
-NICENESS_GRID = """
-import dataclasses, json, os, sys
+# A stand-in for reproduce.py's train_and_evaluate: records the priority its Ray worker ran at, when it ran, and
+# reports progress as a run does
+STAND_IN_GRID = """
+import dataclasses, json, os, sys, time
 sys.path.insert(0, {benchmarks!r})
-from grid import GridProgress, run_ray
+from grid import GridProgress, progress_message, run_ray
 
 @dataclasses.dataclass(frozen=True)
 class Spec:
@@ -115,23 +117,54 @@ class Spec:
     torch_threads: int = 1
 
 def train(spec, command=None, report=None):
+    start = time.time()
+    for step in range(1, {reports} + 1):
+        report.put(progress_message(spec.name, step))
+        time.sleep(0.02)
     path = os.path.join(spec.out, spec.name + ".json")
     with open(path, "w") as f:
-        json.dump({{"niceness": os.nice(0)}}, f)
+        json.dump({{"niceness": os.nice(0), "start": start, "end": time.time()}}, f)
     return [path]
 
-out = {out!r}
-progress = lambda slots: GridProgress({{"a": 1}}, slots, os.path.join(out, "progress.log"), "grid")
-failed = run_ray(train, [Spec("a", out)], None, progress)
+out, names = {out!r}, {names!r}
+progress = lambda slots: GridProgress(dict.fromkeys(names, {reports}), slots, os.path.join(out, "progress.log"), "grid")
+failed = run_ray(train, [Spec(name, out, torch_threads={threads}) for name in names], None, progress)
 print("failed", failed)
 """
+
+
+def stand_in_grid(out, names=("a",), reports=1, threads=1, env=None):
+    code = STAND_IN_GRID.format(
+        benchmarks=str(ROOT / "benchmarks"), out=str(out), names=list(names), reports=reports, threads=threads
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_TIMEOUT, env=env)
+    assert "failed 0" in run.stdout, run.stderr[-3000:]
+    return {name: json.loads((out / f"{name}.json").read_text()) for name in names}
 
 
 @pytest.mark.slow
 def test_a_local_ray_instance_runs_at_the_priority_of_a_local_pool(tmp_path):
     # Ray's default worker niceness (15) starves the runs beside any busy process (docs/performance.md)
     pytest.importorskip("ray", reason='Ray is not installed: pip install "sb3-srl[ray]"')
-    code = NICENESS_GRID.format(benchmarks=str(ROOT / "benchmarks"), out=str(tmp_path))
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_TIMEOUT)
-    assert "failed 0" in run.stdout, run.stderr[-3000:]
-    assert json.loads((tmp_path / "a.json").read_text()) == {"niceness": os.nice(0)}
+    assert stand_in_grid(tmp_path)["a"]["niceness"] == os.nice(0)
+
+
+@pytest.mark.slow
+def test_ray_alone_starts_its_own_instance_whatever_cluster_the_machine_names(tmp_path):
+    """``RAY_ADDRESS`` (as an earlier ``ray start`` leaves its address to ``ray.init``) names a cluster that is gone."""
+    pytest.importorskip("ray", reason='Ray is not installed: pip install "sb3-srl[ray]"')
+    stand_in_grid(tmp_path, env={**os.environ, "RAY_ADDRESS": "127.0.0.1:9"})
+
+
+@pytest.mark.slow
+def test_ray_runs_one_run_per_cpu_while_the_runs_report_progress(tmp_path):
+    """A run waiting on its progress report gave its CPU back, and Ray started the next run beside it."""
+    pytest.importorskip("ray", reason='Ray is not installed: pip install "sb3-srl[ray]"')
+    from ray._private.utils import get_num_cpus
+
+    # Each run asks for every CPU of the local instance: no two may overlap
+    runs = stand_in_grid(tmp_path, names=("a", "b", "c"), reports=150, threads=get_num_cpus())
+    spans = sorted((run["start"], run["end"]) for run in runs.values())
+    assert all(end <= next_start for (_, end), (next_start, _) in itertools.pairwise(spans)), spans
+    log = (tmp_path / "progress.log").read_text()
+    assert all(f"done {name}: {name}.json" in log for name in runs)
