@@ -1,4 +1,22 @@
-"""The paper's published FAS (5 seeds, mean; reference section 8), keyed by env and (algorithm, J)."""
+"""The paper's tasks: its budgets, env arguments and published FAS (5 seeds, mean; reference sections 6 and 8)."""
+
+#: The paper's tasks in its order, with its training budget in primitive steps
+PAPER_BUDGETS = {
+    "Pendulum-v1": 30_000,
+    "LunarLanderContinuous-v3": 500_000,
+    "Hopper-v5": 1_000_000,
+    "Walker2d-v5": 1_000_000,
+    "Ant-v5": 5_000_000,
+    "HalfCheetah-v5": 5_000_000,
+    "Humanoid-v5": 10_000_000,
+    "InvertedPendulum-v5": 1_000_000,
+    "InvertedDoublePendulum-v5": 1_000_000,
+    "Reacher-v5": 500_000,
+    "Swimmer-v5": 1_000_000,
+}
+#: The env arguments of the paper's tasks where they differ from Gymnasium's defaults (Ant's 27-d observation)
+PAPER_ENV_KWARGS = {"Ant-v5": {"include_cfrc_ext_in_observation": False}}
+
 
 _SAC_J = {  # J = 1, 2, 4, 8, 16
     "Pendulum-v1": (0.44, 0.42, 0.50, 0.49, 0.33),

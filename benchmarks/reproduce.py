@@ -49,27 +49,21 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_srl.common.utils import check_env_id, env_kwarg_arg, make_env_with_kwargs, non_negative_int_arg, positive_int_arg
+from sb3_srl.common.utils import (
+    check_env_id,
+    check_writable_folder,
+    env_kwarg_arg,
+    make_env_with_kwargs,
+    non_negative_int_arg,
+    positive_int_arg,
+)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from checkpoints import delete_checkpoints, latest_checkpoint, run_lock, save_checkpoint
 from grid import GridProgress, import_ray, progress_message, run_local, run_ray
 from malloc_tuning import MALLOC_TUNING, malloc_setting
-from paper_numbers import PAPER_FAS
+from paper_numbers import PAPER_BUDGETS, PAPER_FAS
 
-BUDGETS = {
-    "Pendulum-v1": 30_000,
-    "LunarLanderContinuous-v3": 500_000,
-    "Reacher-v5": 500_000,
-    "Hopper-v5": 1_000_000,
-    "Walker2d-v5": 1_000_000,
-    "InvertedPendulum-v5": 1_000_000,
-    "InvertedDoublePendulum-v5": 1_000_000,
-    "Swimmer-v5": 1_000_000,
-    "Ant-v5": 5_000_000,
-    "HalfCheetah-v5": 5_000_000,
-    "Humanoid-v5": 10_000_000,
-}
 ALGOS = ("srl", "latent", "sac", "sacr", "chunked", "temporl", "gpm")
 #: The algorithms that are SRL, by their policy
 SRL_POLICIES = {"srl": "MlpSequencePolicy", "latent": "LatentMlpSequencePolicy"}
@@ -397,44 +391,18 @@ class CurveCallback(BaseCallback):
         self.eval_env.close()
 
 
-def train_and_evaluate(spec: RunSpec, command: str | None = None, report: Any = None) -> list[str]:
+def make_model(spec: RunSpec) -> tuple[Any, Any, Any, int | None]:
     """
-    Train one run (from its last checkpoint, if it has one); evaluate FAS of the model ``learn()`` returned and of
-    the best checkpoint; write its JSONs; delete its checkpoints. The run is held for this process meanwhile
-    (:func:`checkpoints.run_lock`), and one that another process finished while this one waited is not trained again.
+    The model a run trains, as constructed (before any checkpoint is loaded).
 
     :param spec: The run
-    :param command: The command line to record (default: this process's)
-    :param report: Where the run puts its progress (the grid's queue: :func:`grid.progress_message`), or None
-    :return: The JSONs written (or found written)
-    :raises checkpoints.RunInProgress: Another process is training the run
+    :return: The model, the env it trains on (wrapped for SAC-J, SAC-R and chunked SAC), the plain env of primitive
+        steps, and the primitive steps per model timestep (J for SAC-J and chunked SAC, 1 for the others; None for
+        SAC-R, whose decisions span 1..J steps)
     """
-    with run_lock(os.path.dirname(spec.checkpoints)):
-        return spec.finished() or _train_and_evaluate(spec, command, report)
+    from sb3_srl import SRL, SequenceVecWrapper
+    from sb3_srl.baselines import GPM, ChunkReplayBuffer, MixedPrecisionSAC, RandomFrameSkip, TempoRL
 
-
-def _train_and_evaluate(spec: RunSpec, command: str | None, report: Any) -> list[str]:
-    """:func:`train_and_evaluate`'s work, with the run held."""
-    import shutil
-
-    import torch as th
-
-    from sb3_srl import SRL, SequenceVecWrapper, evaluate_fas
-    from sb3_srl.baselines import (
-        GPM,
-        ChunkedPolicy,
-        ChunkReplayBuffer,
-        MixedPrecisionSAC,
-        OnlinePlanningPolicy,
-        RandomFrameSkip,
-        TempoRL,
-        evaluate_own_repeats,
-        evaluate_own_replanning,
-    )
-
-    th.set_num_threads(spec.torch_threads)
-    run_dir = os.path.join(spec.out, "models", spec.name)
-    os.makedirs(run_dir, exist_ok=True)
     venv = spec.make_env(spec.seed)
     if spec.algo == "sac" and spec.j > 1:
         env = SequenceVecWrapper(venv, steps_per_decision=spec.j, mode="repeat")
@@ -482,6 +450,44 @@ def _train_and_evaluate(spec: RunSpec, command: str | None, report: Any) -> list
             precision=spec.precision,
             **kwargs,
         )
+
+    return model, env, venv, per_decision
+
+
+def train_and_evaluate(spec: RunSpec, command: str | None = None, report: Any = None) -> list[str]:
+    """
+    Train one run (from its last checkpoint, if it has one); evaluate FAS of the model ``learn()`` returned and of
+    the best checkpoint; write its JSONs; delete its checkpoints. The run is held for this process meanwhile
+    (:func:`checkpoints.run_lock`), and one that another process finished while this one waited is not trained again.
+
+    :param spec: The run
+    :param command: The command line to record (default: this process's)
+    :param report: Where the run puts its progress (the grid's queue: :func:`grid.progress_message`), or None
+    :return: The JSONs written (or found written)
+    :raises checkpoints.RunInProgress: Another process is training the run
+    """
+    with run_lock(os.path.dirname(spec.checkpoints)):
+        return spec.finished() or _train_and_evaluate(spec, command, report)
+
+
+def _train_and_evaluate(spec: RunSpec, command: str | None, report: Any) -> list[str]:
+    """:func:`train_and_evaluate`'s work, with the run held."""
+    import shutil
+
+    import torch as th
+
+    from sb3_srl import evaluate_fas
+    from sb3_srl.baselines import (
+        ChunkedPolicy,
+        OnlinePlanningPolicy,
+        evaluate_own_repeats,
+        evaluate_own_replanning,
+    )
+
+    th.set_num_threads(spec.torch_threads)
+    run_dir = os.path.join(spec.out, "models", spec.name)
+    os.makedirs(run_dir, exist_ok=True)
+    model, env, venv, per_decision = make_model(spec)
 
     def as_policy(m: Any) -> Any:
         return ChunkedPolicy(m, venv.action_space) if spec.algo == "chunked" else m
@@ -616,7 +622,7 @@ def label(record: dict) -> str:
 
 def run(args: argparse.Namespace) -> None:
 
-    budget = args.budget or BUDGETS.get(args.env)
+    budget = args.budget or PAPER_BUDGETS.get(args.env)
     if budget is None:
         raise SystemExit(f"No default budget for {args.env}: give --budget.")
     learning_starts = (
@@ -712,14 +718,41 @@ def run(args: argparse.Namespace) -> None:
         raise SystemExit(min(failed, 100))
 
 
+#: What every run's JSON holds, for the summary and the table
+RECORD_KEYS = ("env_id", "algo", "j", "seed", "budget", "fas_final", "fas_best", "asls", "mean_returns_final", "curve")
+
+
+def read_records(folder: str) -> tuple[list[str], list[dict[str, Any]]]:
+    """
+    :param folder: A results folder
+    :return: The names of its runs' JSON files and their records, sorted by name; a file that is not JSON or not a
+        run's record (another tool's, a hand edit) is skipped with a warning naming it
+    """
+    names, records = [], []
+    for name in sorted(os.listdir(folder)):
+        if not name.endswith(".json"):
+            continue
+        path = os.path.join(folder, name)
+        try:
+            with open(path) as f:
+                record = json.load(f)
+        except (OSError, ValueError) as error:
+            warnings.warn(f"Skipping {path}: not a readable JSON file ({error}).", stacklevel=2)
+            continue
+        missing = [key for key in RECORD_KEYS if key not in record] if isinstance(record, dict) else list(RECORD_KEYS)
+        if missing:
+            warnings.warn(f"Skipping {path}: not a run's record of reproduce.py (no {', '.join(missing)}).", stacklevel=2)
+            continue
+        names.append(name)
+        records.append(record)
+    return names, records
+
+
 def summary(args: argparse.Namespace) -> None:
     """Table (mean +- population std over seeds), FAS-vs-ASL plot and learning curves of the finished runs in ``args.out``."""
     if not os.path.isdir(args.out):
         raise SystemExit(f"--out {args.out}: no such folder (the --out of a reproduce.py run).")
-    records, names = [], [name for name in sorted(os.listdir(args.out)) if name.endswith(".json")]
-    for name in names:
-        with open(os.path.join(args.out, name)) as f:
-            records.append(json.load(f))
+    names, records = read_records(args.out)
     if not records:
         raise SystemExit(f"No finished runs in {args.out}.")
     env_id = records[0]["env_id"]
@@ -832,6 +865,66 @@ def plot_curves(groups: dict, order: list, env_id: str, path: str) -> None:
     plot_learning_curves(curves, f"{env_id}: learning curves (mean +- std over seeds)", path)
 
 
+def default_config(record: dict[str, Any], cache: dict[str, Any] = {}) -> dict[str, Any]:  # noqa: B006 (a cache)
+    """
+    :param record: A run's JSON record
+    :return: The resolved configuration the harness builds today for a run of its env (and env arguments), algorithm,
+        J and learning_starts with nothing else asked for: the default a cell of the paper's table admits
+    """
+    from sb3_srl import SRL
+
+    key = json.dumps(
+        [record["env_id"], record.get("env_kwargs") or {}, record["algo"], record["j"], record["learning_starts"]]
+    )
+    if key not in cache:
+        termination = {"termination_model": inspect.signature(SRL).parameters["termination_model"].default}
+        spec = RunSpec(
+            env_id=record["env_id"],
+            algo=record["algo"],
+            j=record["j"],
+            seed=0,
+            budget=record["budget"],
+            learning_starts=record["learning_starts"],
+            eval_freq=record["budget"],
+            eval_episodes=1,
+            fas_episodes=1,
+            planning=False,
+            out="",
+            srl_kwargs=termination if record["algo"] in SRL_POLICIES else {},
+            env_kwargs=record.get("env_kwargs") or {},
+        )
+        model, env, _, _ = make_model(spec)
+        cache[key] = resolved_config(model)
+        env.close()
+    return cache[key]
+
+
+def table(args: argparse.Namespace) -> None:
+    """The paper's table from every run under ``args.results`` (paper_table.py): printed; ``--write``: into the docs."""
+    import paper_table
+
+    rows = paper_table.collect(paper_table.results_records(args.results, read_records), default_config)
+    text, line = paper_table.markdown(rows), paper_table.summary_line(rows)
+    print(text + "\n\n" + line)
+    if args.plot is not None:
+        paper_table.plot(rows, args.plot)
+        print(f"Wrote {args.plot}")
+    if args.write:
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        for name, what in DOCUMENTS:
+            path = os.path.join(root, name)
+            with open(path) as f:
+                document = f.read()
+            markers, content = (paper_table.TABLE_MARKERS, text) if what == "table" else (paper_table.LINE_MARKERS, line)
+            with open(path, "w") as f:
+                f.write(paper_table.replace_between(document, markers, content))
+            print(f"Wrote the {what} into {name}")
+
+
+#: Where ``table --write`` puts the table, and the README its summary line
+DOCUMENTS = (("docs/results.md", "table"), ("docs/srl.md", "table"), ("README.md", "line"))
+
+
 def check_srl_kwargs(parser: argparse.ArgumentParser, srl_kwargs: Any, srl_class: Any = None) -> None:
     """
     ``--srl-kwargs`` before any run starts: a JSON object of arguments the SRL class (or the candidate) takes,
@@ -938,6 +1031,18 @@ def main() -> None:
     p.add_argument("--out", default=None, help="results folder (default: benchmarks/results/ENV)")
     s = sub.add_parser("summary", help="table and plot of the finished runs")
     s.add_argument("--out", required=True)
+    t = sub.add_parser("table", help="the paper's table from every run's JSON under --results")
+    t.add_argument("--results", default=os.path.join("benchmarks", "results"), help="(default: benchmarks/results)")
+    t.add_argument(
+        "--plot",
+        nargs="?",
+        const=os.path.join("benchmarks", "results", "paper_table.png"),
+        default=None,
+        help="also draw our FAS against the paper's (default path: benchmarks/results/paper_table.png)",
+    )
+    t.add_argument(
+        "--write", action="store_true", help="put the table into docs/results.md and docs/srl.md, its line into the README"
+    )
     args = parser.parse_args()
     if importlib.util.find_spec("matplotlib") is None:
         # The summary's plots come last, after hours of training: said now
@@ -956,11 +1061,21 @@ def main() -> None:
                 p.error(f"--candidate {args.candidate!r} is not one of benchmarks/candidates': {', '.join(CANDIDATES)}")
             srl_class = CANDIDATES[args.candidate][0]
         check_srl_kwargs(p, args.srl_kwargs, srl_class)
+        try:
+            check_writable_folder(args.out or os.path.join("benchmarks", "results", args.env), "--out")
+            if args.checkpoint_dir is not None:
+                check_writable_folder(args.checkpoint_dir, "--checkpoint-dir")
+        except ValueError as error:
+            p.error(str(error))
         # Schedulers and `timeout` stop a job with SIGTERM: the same as Ctrl-C
         signal.signal(signal.SIGTERM, signal.default_int_handler)
         if args.ray is not None:
             import_ray()  # before anything else: without the extra, the install command at once
         run(args)
+    elif args.command == "table":
+        if not os.path.isdir(args.results):
+            parser.error(f"--results {args.results}: no such folder")
+        table(args)
     else:
         summary(args)
 

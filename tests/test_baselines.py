@@ -427,3 +427,38 @@ def test_sequence_predictors_act_open_loop_and_sac_repeats():
     for predictor in (model, model.policy, OnlinePlanningPolicy(model), chunked):
         assert isinstance(predictor, SequencePredictor) and uses_sequences(predictor)
     assert not uses_sequences(SAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8])))
+
+
+def tiny_algorithm(name, env, **kwargs):
+    """SRL, TempoRL or GPM with tiny networks, updating from the third step on."""
+    from sb3_srl.baselines import GPM, TempoRL
+    from tests.conftest import TINY
+
+    if name == "srl":
+        return SRL("MlpSequencePolicy", env, learning_starts=3, batch_size=2, **TINY, **kwargs)
+    if name == "temporl":
+        return TempoRL("MlpPolicy", env, learning_starts=3, batch_size=2, skip_net_arch=[8], policy_kwargs=dict(net_arch=[8]))
+    return GPM("MlpPolicy", env, learning_starts=3, batch_size=2, policy_kwargs=dict(net_arch=[8], gru_hidden_size=8))
+
+
+@pytest.mark.parametrize("algo", ["srl", "temporl", "gpm"])
+@pytest.mark.parametrize("where, what", [("obs", "observation"), ("reward", "reward")])
+def test_every_algorithm_refuses_a_non_finite_env_output_before_storing_it(algo, where, what):
+    """Else a NaN observation poisons the networks, and an inf ends in torch's 'Expected parameter loc ...'."""
+    from tests.envs import NanEnv
+
+    model = tiny_algorithm(algo, DummyVecEnv([lambda: NanEnv(bad_step=7, where=where)]))
+    with pytest.raises(ValueError, match=f"non-finite \\(NaN or inf\\) {what} in env 0 at step 7.*Nothing of this step"):
+        model.learn(20)
+    assert model.replay_buffer.size() == 6 and np.all(np.isfinite(model.replay_buffer.observations[:6]))
+    assert all(np.all(np.isfinite(p.detach().numpy())) for p in model.policy.parameters())
+
+
+@pytest.mark.parametrize("algo", ["srl", "temporl", "gpm"])
+def test_every_algorithm_refuses_an_action_dimension_without_a_range(algo):
+    from tests.envs import SpacesEnv
+
+    action_space = gymnasium.spaces.Box(np.array([-1.0, 0.5], np.float32), np.array([1.0, 0.5], np.float32))
+    env = SpacesEnv(gymnasium.spaces.Box(-1, 1, (3,), np.float32), action_space)
+    with pytest.raises(ValueError, match=r"needs every action dimension to have low < high.*dimension\(s\) \[1\]"):
+        tiny_algorithm(algo, env)

@@ -218,3 +218,45 @@ def test_import_sb3_srl_does_not_import_the_exporters():
     code = "import sys, sb3_srl, sb3_srl.export; print('onnx' in sys.modules or 'onnxruntime' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_TIMEOUT)
     assert out.stdout.strip() == "False", out.stderr
+
+
+def damaged_copy(source, target, drop=None, data=None):
+    """A copy of a saved model without the entry ``drop``, or with ``data`` as its ``data`` entry."""
+    import zipfile
+
+    with zipfile.ZipFile(source) as original, zipfile.ZipFile(target, "w") as copy:
+        for item in original.infolist():
+            if item.filename == drop:
+                continue
+            copy.writestr(item, data if (item.filename == "data" and data is not None) else original.read(item.filename))
+    return target
+
+
+@pytest.mark.parametrize(
+    "drop, data, message",
+    [
+        ("data", None, r"has no `data` entry \(the model's attributes\): the file is damaged"),
+        (None, b"{not json", r"its `data` entry is not JSON \(Expecting property name"),
+        ("policy.pth", None, r"has no `policy.pth` entry \(the policy's weights\): the file is damaged"),
+    ],
+)
+def test_a_damaged_zip_is_one_line_naming_the_file_and_what_is_broken(tmp_path, capsys, drop, data, message):
+    """SB3 says 'its policy is None', a bare JSON error, or KeyError: 'policy.optimizer'."""
+    import re
+
+    from sb3_srl.baselines import TempoRL
+    from sb3_srl.fas.__main__ import main as fas_main
+
+    SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, **SMALL).save(tmp_path / "srl.zip")
+    TempoRL("MlpPolicy", CadenceEnv(), skip_net_arch=[8], policy_kwargs=dict(net_arch=[8])).save(tmp_path / "temporl.zip")
+    for algo, cls in (("srl", SRL), ("temporl", TempoRL)):
+        damaged = str(damaged_copy(tmp_path / f"{algo}.zip", tmp_path / f"damaged_{algo}.zip", drop, data))
+        with pytest.raises(ValueError, match=re.escape(damaged) + ".*" + message):
+            cls.load(damaged)
+    damaged = str(tmp_path / "damaged_srl.zip")
+    capsys.readouterr()
+    assert export_main([damaged, "--out", str(tmp_path / "x.onnx")]) == 2
+    assert re.search(re.escape(damaged) + ".*" + message, capsys.readouterr().err)
+    assert fas_main([damaged, "--env", "Pendulum-v1", "--asls", "1", "2", "--no-plot", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert re.search(re.escape(damaged) + ".*" + message, err) and "Traceback" not in err

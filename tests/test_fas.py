@@ -372,6 +372,9 @@ def test_callback_bad_input():
         FASEvalCallback(env_id="MountainCarContinuous-v0")
     with pytest.raises(ValueError, match="at least two"):
         FASEvalCallback(asls=[])
+    # else accepted, and an IndexError inside DummyVecEnv once training starts
+    with pytest.raises(ValueError, match=r"`n_envs` must be an integer >= 1 \(evaluation envs .*\), got 0"):
+        FASEvalCallback("Pendulum-v1", n_envs=0)
 
 
 def test_a_callback_on_another_env_or_an_unwritable_folder_fails_before_training(tmp_path, monkeypatch):
@@ -778,8 +781,10 @@ def test_cli_interrupted_keeps_the_asls_done_as_partial(tmp_path, srl_model, cap
     assert fas_main(argv) == 130
     captured = capsys.readouterr()
     assert "Interrupted" in captured.err and "partial" in captured.out
-    summary = json.loads((out / "results.json").read_text())
+    # Strict JSON (JavaScript's JSON.parse and jq refuse NaN): a partial row's FAS is null
+    summary = json.loads((out / "results.json").read_text(), parse_constant=lambda name: pytest.fail(f"{name} in JSON"))
     assert summary["partial"] and summary["models"][0]["asls"] == [1, 2] and summary["models"][0]["partial"]
+    assert summary["models"][0]["fas"] is None and (out / "results.csv").read_text().splitlines()[1].endswith(",")
 
 
 @pytest.mark.parametrize("option", ["--n-envs", "--n-eval-episodes"])

@@ -252,3 +252,9 @@ def test_latent_srl_trains_on_float64_observations():
     assert model.replay_buffer.observations.dtype == np.float64
     model.learn(60)
     assert model._n_updates > 0
+
+
+@pytest.mark.parametrize("sizes", [256, "big", [16, 0], [16.5]])
+def test_a_bad_encoder_net_arch_is_named_before_any_network_is_built(sizes):
+    with pytest.raises(ValueError, match=r"`encoder_net_arch` must be a list of hidden layer sizes, integers >= 1"):
+        SRL("LatentMlpSequencePolicy", CadenceEnv(), policy_kwargs=dict(encoder_net_arch=sizes))

@@ -198,6 +198,8 @@ def test_a_run_trains_with_the_torch_threads_asked_for(tmp_path):
         ("--env-kwargs g", "argument --env-kwargs: 'g' is not KEY:VALUE"),
         ("--env-kwargs bogus:1", "cannot make Pendulum-v1 with keyword arguments {'bogus': 1}"),
         ("--env-kwargs g:abc", "Pendulum-v1 made with keyword arguments {'g': 'abc'} fails on its first step (TypeError"),
+        ("--out /proc/sb3_srl_results", "--out '/proc/sb3_srl_results' cannot be created"),
+        ("--checkpoint-dir /proc/sb3_srl_checkpoints", "--checkpoint-dir '/proc/sb3_srl_checkpoints' cannot be created"),
     ],
 )
 def test_bad_run_arguments_are_usage_errors_before_any_run(tmp_path, monkeypatch, capsys, argv, message):
@@ -222,6 +224,18 @@ def test_without_matplotlib_the_grid_says_so_before_any_run(tmp_path, monkeypatc
         reproduce.main()
     assert exit_info.value.code == 2
     assert "the summary's plots need matplotlib: pip install 'sb3-srl[plots]'" in capsys.readouterr().err
+
+
+def test_the_summary_skips_a_file_that_is_no_runs_record_and_names_it(tmp_path):
+    spec = tiny_spec(tmp_path)
+    reproduce.train_and_evaluate(spec)
+    (tmp_path / "broken.json").write_text('{"env_id": ')
+    (tmp_path / "foreign.json").write_text('{"name": "another tool"}')
+    with pytest.warns(UserWarning) as warned:
+        reproduce.summary(reproduce.argparse.Namespace(out=str(tmp_path)))
+    messages = " ".join(str(w.message) for w in warned)
+    assert "broken.json: not a readable JSON file" in messages and "foreign.json: not a run's record" in messages
+    assert "| SAC | 1 | 1 |" in (tmp_path / "summary.md").read_text()
 
 
 def test_a_budget_without_evaluations_or_a_missing_summary_folder_is_refused_before_any_run(tmp_path, monkeypatch):

@@ -591,3 +591,5 @@ def test_a_run_that_never_reaches_learning_starts_says_it_is_untrained():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         model.learn(60, reset_num_timesteps=False, log_interval=1000)  # it trains now: no warning
+        # No gradient steps asked for, past learning_starts: not a run that ended too early
+        SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, learning_starts=30, gradient_steps=0, **TINY).learn(80)

@@ -29,7 +29,10 @@ from torch.nn import functional as F
 from sb3_srl.baselines.loading import CheckedLoad
 from sb3_srl.common.buffers import check_buffer_spaces, read_replay_buffer
 from sb3_srl.common.utils import (
+    check_action_space,
     check_finite_input,
+    check_finite_reset,
+    check_finite_transition,
     check_layer_sizes,
     check_observation_space,
     check_policy_class,
@@ -193,6 +196,7 @@ class TempoRL(CheckedLoad, SAC):
         self._repeat: RepeatState | None = None
         if env is not None:
             env = make_env_or_explain(env, "TempoRL", kwargs.get("verbose", 0))
+            check_action_space("TempoRL", env.action_space)
             check_observation_space("TempoRL", env.observation_space, "its skip network is an MLP on the flat state")
         super().__init__(policy, env, **kwargs)
 
@@ -342,6 +346,7 @@ class TempoRL(CheckedLoad, SAC):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
+        check_finite_transition(new_obs, reward, dones, infos, self.num_timesteps)  # type: ignore[arg-type]
         # The skip buffer takes the unnormalized observations and rewards, as SB3's buffer does
         if self._vec_normalize_env is not None:
             last_obs, next_obs = self._last_original_obs, self._vec_normalize_env.get_original_obs()
@@ -379,7 +384,9 @@ class TempoRL(CheckedLoad, SAC):
             # The envs are reset: no repetition is in progress
             self._repeat = None
             self._segments = [[] for _ in range(self.n_envs)]
-        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        check_finite_reset(self._last_obs)  # type: ignore[arg-type]
+        return result
 
     # ------------------------------------------------------------------ training
 

@@ -44,6 +44,41 @@ def saved_data(path: str | os.PathLike | io.BufferedIOBase) -> dict[str, Any]:
     return data if isinstance(data, dict) else {}
 
 
+def check_saved_model(path: str | os.PathLike | io.BufferedIOBase) -> None:
+    """
+    What SB3's ``save`` always writes, checked before a ``load``: SB3 itself reports a zip without its ``data`` as a
+    model without a policy, a ``data`` that is not JSON as a bare JSON error naming no file, and one without its
+    ``policy.pth`` as ``KeyError: 'policy.optimizer'``.
+
+    :param path: A saved model (``.zip`` added where missing, as SB3's ``load`` does), or a file-like, left at its
+        start; a path that does not exist is left to the caller's own error
+    :raises ValueError: in one line naming the file and what is missing or broken
+    """
+    if isinstance(path, (str, os.PathLike)) and not os.path.exists(path) and os.path.exists(f"{path}.zip"):
+        path = f"{path}.zip"
+    if isinstance(path, (str, os.PathLike)) and not os.path.isfile(path):
+        return
+    damaged = "the file is damaged, or was not written by an SB3 model's save(); save the model again"
+    try:
+        with zipfile.ZipFile(path) as archive:  # type: ignore[arg-type]
+            names = set(archive.namelist())
+            if "data" not in names:
+                raise ValueError(f"{path} has no `data` entry (the model's attributes): {damaged}.")
+            try:
+                data = json.loads(archive.read("data"))
+            except ValueError as error:
+                raise ValueError(f"{path}: its `data` entry is not JSON ({error}): {damaged}.") from None
+            if not isinstance(data, dict):
+                raise ValueError(f"{path}: its `data` entry is not a JSON object: {damaged}.")
+            if "policy.pth" not in names:
+                raise ValueError(f"{path} has no `policy.pth` entry (the policy's weights): {damaged}.")
+    except zipfile.BadZipFile:
+        raise ValueError(f"{path} is not a saved model (not a zip file, or corrupt).") from None
+    finally:
+        if isinstance(path, io.IOBase):
+            path.seek(0)
+
+
 def saved_policy_name(data: dict[str, Any]) -> str | None:
     """
     :param data: A saved model's ``data`` as raw JSON (:func:`saved_data`)
@@ -79,6 +114,7 @@ def check_baseline_load(algorithm: str, path: str | os.PathLike | io.BufferedIOB
     :raises ValueError: for a file saved by another algorithm, naming it where it is one of the package's
     """
     check_load_env(env)
+    check_saved_model(path)
     data = saved_data(path)
     if not data:
         return  # not a readable model: SB3's own error says so

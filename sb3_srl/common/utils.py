@@ -104,6 +104,32 @@ def make_env_or_explain(env: Any, user: str, verbose: int = 0) -> Any:
         raise ValueError(f"Cannot make the env {env!r}: {error}") from error
 
 
+def check_action_space(user: str, action_space: gym.Space) -> None:
+    """
+    :param user: The algorithm, for the message (``"SRL"``)
+    :param action_space: The env's action space
+    :raises TypeError: for an action space that is not a Box
+    :raises ValueError: for unbounded bounds, or a dimension without a range (``low == high``): squashed into
+        [low, high] by tanh and scaled by ``high - low``, either gives NaN actions deep in training
+    """
+    if not isinstance(action_space, gym.spaces.Box):
+        raise TypeError(
+            f"{user} needs a continuous (Box) action space, got {action_space}. "
+            "For discrete actions use a discrete-action algorithm such as DQN or PPO."
+        )
+    if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
+        raise ValueError(
+            f"{user} needs a bounded action space (it squashes actions with tanh into [low, high]), got {action_space}. "
+            "Give the env finite action bounds, e.g. with gymnasium.wrappers.ClipAction or RescaleAction."
+        )
+    dims = np.flatnonzero(action_space.high.ravel() <= action_space.low.ravel()).tolist()
+    if dims:
+        raise ValueError(
+            f"{user} needs every action dimension to have low < high (it scales actions into [low, high]); dimension(s) "
+            f"{dims} of {action_space} have none. Remove the dimension from the action space, or give it a range."
+        )
+
+
 def check_observation_space(user: str, observation_space: gym.Space, why: str, images: bool = False) -> None:
     """
     :param user: The algorithm, for the message (``"SRL"``)
@@ -128,6 +154,42 @@ def check_observation_space(user: str, observation_space: gym.Space, why: str, i
             f"{user} supports flat (1-d) Box observations only ({why}), got {observation_space}; image observations "
             "are not supported. Use a flat state vector or flatten the observation (gymnasium.wrappers.FlattenObservation)."
         )
+
+
+def check_finite_transition(
+    new_obs: np.ndarray, reward: np.ndarray, dones: np.ndarray, infos: list[dict[str, Any]], step: int
+) -> None:
+    """
+    :param new_obs: The env's observations after a step, shape (n_envs, ...)
+    :param reward: Its rewards, shape (n_envs,)
+    :param dones: Its episode ends, shape (n_envs,)
+    :param infos: Its infos (the terminal observations of the envs that ended)
+    :param step: The model's ``num_timesteps``, for the message
+    :raises ValueError: naming the first non-finite value and the env, before anything of the step is stored (SRL,
+        TempoRL and GPM call it on every step, as their networks would turn one such value into NaN weights)
+    """
+    bad = [("reward", i) for i in np.flatnonzero(~np.isfinite(reward))]
+    bad += [("observation", i) for i in np.flatnonzero(~np.isfinite(new_obs.reshape(len(reward), -1)).all(axis=1))]
+    for i in np.flatnonzero(dones):
+        terminal = infos[i].get("terminal_observation")
+        if terminal is not None and not np.all(np.isfinite(terminal)):
+            bad.append(("terminal observation", i))
+    if bad:
+        what, env_idx = bad[0]
+        raise ValueError(
+            f"The env returned a non-finite (NaN or inf) {what} in env {env_idx} at step {step}. "
+            "Nothing of this step was written to the replay buffer. Fix the environment "
+            "(VecCheckNan from stable_baselines3.common.vec_env finds the action that caused it)."
+        )
+
+
+def check_finite_reset(observations: np.ndarray) -> None:
+    """
+    :param observations: The envs' observations after the reset that starts ``learn()``, shape (n_envs, ...)
+    :raises ValueError: as :func:`check_finite_transition`, at step 0
+    """
+    n_envs = len(observations)
+    check_finite_transition(observations, np.zeros(n_envs), np.zeros(n_envs, dtype=bool), [{}] * n_envs, 0)
 
 
 def policy_from_name(user: str, aliases: dict[str, type], policy_name: str, base: str, observations: str) -> type:

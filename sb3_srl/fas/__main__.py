@@ -27,7 +27,13 @@ import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_srl.common.save_util import BASELINE_ATTRIBUTES, saved_baseline, saved_data, saved_policy_name
+from sb3_srl.common.save_util import (
+    BASELINE_ATTRIBUTES,
+    check_saved_model,
+    saved_baseline,
+    saved_data,
+    saved_policy_name,
+)
 from sb3_srl.common.utils import (
     check_env_id,
     check_writable_folder,
@@ -272,6 +278,7 @@ def load_model(spec: ModelSpec, device: str, env_id: str) -> tuple[Any, VecNorma
     cls = classes[WRAPPED.get(spec.algo, spec.algo)]
     if not zipfile.is_zipfile(spec.path):
         raise ValueError(f"{spec.path} is not a saved SB3 model (not a zip file, or corrupt).")
+    check_saved_model(spec.path)
     data = saved_data(spec.path)
     saved_policy, baseline = saved_policy_name(data), saved_baseline(data)
     if baseline is not None and classes[baseline[1]] is not cls:
@@ -551,12 +558,17 @@ def partial_entry(spec: ModelSpec, env_id: str, done: list[dict[str, Any]]) -> d
         "path": spec.path,
         "env": env_id,
         "partial": True,
-        "fas": float("nan"),
+        "fas": None,  # JSON's null: NaN is not JSON (JSON.parse and jq refuse it)
         "asls": [d["asl"] for d in done],
         "mean_returns": [d["mean_return"] for d in done],
         "std_returns": [d["std_return"] for d in done],
         "decisions_per_episode": [d["decisions_per_episode"] for d in done],
     }
+
+
+def fas_cell(value: float | None) -> str:
+    """:return: A model's FAS for results.csv: empty for a partial row, which has none"""
+    return "" if value is None else f"{value:.6f}"
 
 
 def write_outputs(results: list[dict[str, Any]], args: argparse.Namespace, asls: tuple[int, ...], partial: bool) -> None:
@@ -584,7 +596,7 @@ def write_outputs(results: list[dict[str, Any]], args: argparse.Namespace, asls:
                 rows = zip(r["asls"], r["mean_returns"], r["std_returns"], r["decisions_per_episode"])
                 for k, m, s, d in rows:
                     writer.writerow(
-                        [r["label"], r["algo"], r["path"], k, f"{m:.4f}", f"{s:.4f}", f"{d:.2f}", f"{r['fas']:.6f}"]
+                        [r["label"], r["algo"], r["path"], k, f"{m:.4f}", f"{s:.4f}", f"{d:.2f}", fas_cell(r["fas"])]
                     )
         if not args.no_plot and not partial:
             plot(results, args.env, os.path.join(args.out, "fas.png"))

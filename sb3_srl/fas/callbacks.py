@@ -81,6 +81,7 @@ class FASEvalCallback(EventCallback):
             callback_on_new_best.parent = self
         check_positive_int("eval_freq", eval_freq, "timesteps between evaluations")
         check_positive_int("n_eval_episodes", n_eval_episodes)
+        check_positive_int("n_envs", n_envs, "evaluation envs built from an id or a factory")
         self.asls = check_asls(asls)
         # Said once, naming the line that made the callback, not at every evaluation
         warn_if_not_the_papers_span(self.asls, stacklevel=2)
@@ -96,7 +97,7 @@ class FASEvalCallback(EventCallback):
         self.offset = offset
         self.max_reward = max_reward
         self.save_path = save_path
-        self.n_envs = n_envs
+        self.n_envs = int(n_envs)
         self.env_kwargs = env_kwargs
         self.seed = seed
         self.best_fas = -np.inf

@@ -14,8 +14,8 @@ from stable_baselines3.common.save_util import json_to_data, open_path
 
 from sb3_srl.common.buffers import check_buffer_spaces
 from sb3_srl.common.precision import PRECISIONS
-from sb3_srl.common.save_util import saved_baseline
-from sb3_srl.common.utils import check_observation_space, is_positive_int
+from sb3_srl.common.save_util import check_saved_model, saved_baseline
+from sb3_srl.common.utils import check_action_space, check_observation_space, is_positive_int
 from sb3_srl.srl.buffers import SequenceReplayBuffer
 from sb3_srl.srl.policies import SequencePolicy
 
@@ -93,49 +93,8 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) ->
     :param observation_space: Observation space of the env
     :param action_space: Action space of the env
     """
-    if not isinstance(action_space, spaces.Box):
-        raise TypeError(
-            f"SRL needs a continuous (Box) action space, got {action_space}. "
-            "For discrete actions use a discrete-action algorithm such as DQN or PPO."
-        )
-    if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
-        raise ValueError(
-            f"SRL needs a bounded action space (it squashes actions with tanh into [low, high]), got {action_space}. "
-            "Give the env finite action bounds, e.g. with gymnasium.wrappers.ClipAction or RescaleAction."
-        )
-    dims = np.flatnonzero(action_space.high.ravel() <= action_space.low.ravel()).tolist()
-    if dims:
-        raise ValueError(
-            f"SRL needs every action dimension to have low < high (it scales actions into [low, high]); dimension(s) "
-            f"{dims} of {action_space} have none. Remove the dimension from the action space, or give it a range."
-        )
+    check_action_space("SRL", action_space)
     check_observation_space("SRL", observation_space, "its dynamics model predicts a flat state")
-
-
-def check_finite_transition(
-    new_obs: np.ndarray, reward: np.ndarray, dones: np.ndarray, infos: list[dict[str, Any]], step: int
-) -> None:
-    """
-    :param new_obs: The env's observations after a step, shape (n_envs, ...)
-    :param reward: Its rewards, shape (n_envs,)
-    :param dones: Its episode ends, shape (n_envs,)
-    :param infos: Its infos (the terminal observations of the envs that ended)
-    :param step: The model's ``num_timesteps``, for the message
-    :raises ValueError: naming the first non-finite value and the env, before anything of the step is stored
-    """
-    bad = [("reward", i) for i in np.flatnonzero(~np.isfinite(reward))]
-    bad += [("observation", i) for i in np.flatnonzero(~np.isfinite(new_obs.reshape(len(reward), -1)).all(axis=1))]
-    for i in np.flatnonzero(dones):
-        terminal = infos[i].get("terminal_observation")
-        if terminal is not None and not np.all(np.isfinite(terminal)):
-            bad.append(("terminal observation", i))
-    if bad:
-        what, env_idx = bad[0]
-        raise ValueError(
-            f"The env returned a non-finite (NaN or inf) {what} in env {env_idx} at step {step}. "
-            "Nothing of this step was written to the replay buffer. Fix the environment "
-            "(VecCheckNan from stable_baselines3.common.vec_env finds the action that caused it)."
-        )
 
 
 def check_replay_buffer(loaded: Any, current: Any, path: Any) -> None:
@@ -185,6 +144,7 @@ def check_load(
         replay_buffer_class=overrides.get("replay_buffer_class"),
         optimize_memory_usage=bool(overrides.get("optimize_memory_usage", False)),
     )
+    check_saved_model(path)
     file = open_path(path, "r", suffix="zip")
     try:
         with zipfile.ZipFile(file) as archive:

@@ -23,7 +23,7 @@ from torch.nn import functional as F
 
 from sb3_srl.common.buffers import WindowSamples
 from sb3_srl.common.precision import matmul_precision
-from sb3_srl.common.utils import check_positive_int
+from sb3_srl.common.utils import check_layer_sizes, check_positive_int
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples
 from sb3_srl.srl.dynamics import DynamicsModelTrainer
 from sb3_srl.srl.policies import SequencePolicy
@@ -48,10 +48,9 @@ class LatentEncoder(BaseFeaturesExtractor):
         activation_fn: type[nn.Module] = nn.ReLU,
     ):
         check_positive_int("latent_dim", latent_dim)
-        if not all(isinstance(size, int) and size >= 1 for size in net_arch):
-            raise ValueError(f"`encoder_net_arch` must be a sequence of positive integers, got {net_arch!r}.")
+        layers = check_layer_sizes("encoder_net_arch", net_arch)
         super().__init__(observation_space, latent_dim)
-        self.net = nn.Sequential(*create_mlp(int(observation_space.shape[0]), latent_dim, list(net_arch), activation_fn))
+        self.net = nn.Sequential(*create_mlp(int(observation_space.shape[0]), latent_dim, layers, activation_fn))
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         # float32 as SB3's preprocessing gives it: the consistency loss feeds the buffer's own dtype (float64 in MuJoCo)
@@ -87,7 +86,7 @@ class LatentSequencePolicy(SequencePolicy):
                 raise ValueError(f"LatentMlpSequencePolicy's features extractor is its encoder: `{name}` cannot be set.")
             kwargs.pop(name, None)
         self.latent_dim = check_positive_int("latent_dim", latent_dim)
-        self.encoder_net_arch = tuple(encoder_net_arch)
+        self.encoder_net_arch = tuple(check_layer_sizes("encoder_net_arch", encoder_net_arch))
         self.latent_space = spaces.Box(-float("inf"), float("inf"), shape=(self.latent_dim,))
         super().__init__(
             observation_space,

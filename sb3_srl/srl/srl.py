@@ -23,10 +23,16 @@ from sb3_srl.common.buffers import read_replay_buffer
 from sb3_srl.common.precision import matmul_precision, resolve_precision
 from sb3_srl.common.progress import close_progress_bars
 from sb3_srl.common.save_util import check_load_env
-from sb3_srl.common.utils import check_finite_input, check_policy_class, make_env_or_explain, policy_from_name
+from sb3_srl.common.utils import (
+    check_finite_input,
+    check_finite_reset,
+    check_finite_transition,
+    check_policy_class,
+    make_env_or_explain,
+    policy_from_name,
+)
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
 from sb3_srl.srl.checks import (
-    check_finite_transition,
     check_load,
     check_replay_buffer,
     check_sac_args,
@@ -555,7 +561,7 @@ class SRL(SAC):
             n_envs = self.n_envs
             self._sequence_state = SequenceState.start(n_envs, self.seq_len, self.actor.action_dim)
             self.replay_buffer.start_episodes()
-            check_finite_transition(self._last_obs, np.zeros(n_envs), np.zeros(n_envs, dtype=bool), [{}] * n_envs, 0)  # type: ignore[arg-type]
+            check_finite_reset(self._last_obs)  # type: ignore[arg-type]
         return result
 
     def learn(
@@ -580,7 +586,7 @@ class SRL(SAC):
         finally:
             # SB3's callbacks keep learn()'s globals (modules): held on, they would make the model impossible to copy
             self._learn_callback = None
-        if self._n_updates == 0:
+        if self._n_updates == 0 and self.num_timesteps <= self.learning_starts:
             warnings.warn(
                 f"learn() ended at {self.num_timesteps} steps, before learning_starts={self.learning_starts}: no "
                 "gradient step was taken and the model is untrained. Give a larger budget or a smaller learning_starts.",

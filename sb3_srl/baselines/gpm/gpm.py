@@ -25,7 +25,10 @@ from sb3_srl.baselines.gpm.policies import GPMPolicy
 from sb3_srl.baselines.loading import CheckedLoad
 from sb3_srl.common.buffers import EpisodeReplayBuffer, WindowSamples, check_buffer_spaces, read_replay_buffer
 from sb3_srl.common.utils import (
+    check_action_space,
     check_finite_input,
+    check_finite_reset,
+    check_finite_transition,
     check_observation_space,
     check_policy_class,
     check_positive_int,
@@ -139,6 +142,7 @@ class GPM(CheckedLoad, SAC):
         self.commitment_sum, self.commitment_weight = 0.0, 0.0
         if env is not None:
             env = make_env_or_explain(env, "GPM", kwargs.get("verbose", 0))
+            check_action_space("GPM", env.action_space)
             check_observation_space("GPM", env.observation_space, "its policy is an MLP, as SAC's MlpPolicy", images=True)
         # SAC's signature names its own policy class; SB3 builds whichever class the alias gives
         super().__init__(policy, env, learning_rate=learning_rate, batch_size=batch_size, **kwargs)  # type: ignore[arg-type]
@@ -299,6 +303,7 @@ class GPM(CheckedLoad, SAC):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
+        check_finite_transition(new_obs, reward, dones, infos, self.num_timesteps)  # type: ignore[arg-type]
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         if self._episode_starts is not None:
             # An episode that ended cuts its plan: the next step starts with a fresh one
@@ -318,6 +323,7 @@ class GPM(CheckedLoad, SAC):
             # The envs were reset: no plan is in progress, and no window may join the old and the new episodes
             self._plan_state, self._episode_starts = None, None
             self.replay_buffer.start_episodes()
+            check_finite_reset(self._last_obs)  # type: ignore[arg-type]
         return result
 
     # ------------------------------------------------------------------ training
