@@ -400,8 +400,8 @@ def make_model(spec: RunSpec) -> tuple[Any, Any, Any, int | None]:
         steps, and the primitive steps per model timestep (J for SAC-J and chunked SAC, 1 for the others; None for
         SAC-R, whose decisions span 1..J steps)
     """
-    from sb3_srl import SRL, SequenceVecWrapper
-    from sb3_srl.baselines import GPM, ChunkReplayBuffer, MixedPrecisionSAC, RandomFrameSkip, TempoRL
+    from sb3_srl import GPM, SRL, SequenceVecWrapper, TempoRL
+    from sb3_srl.baselines import ChunkReplayBuffer, MixedPrecisionSAC, RandomFrameSkip
 
     venv = spec.make_env(spec.seed)
     if spec.algo == "sac" and spec.j > 1:
@@ -477,12 +477,9 @@ def _train_and_evaluate(spec: RunSpec, command: str | None, report: Any) -> list
     import torch as th
 
     from sb3_srl import evaluate_fas
-    from sb3_srl.baselines import (
-        ChunkedPolicy,
-        OnlinePlanningPolicy,
-        evaluate_own_repeats,
-        evaluate_own_replanning,
-    )
+    from sb3_srl.baselines import ChunkedPolicy, OnlinePlanningPolicy
+    from sb3_srl.gpm import evaluate_own_replanning
+    from sb3_srl.temporl import evaluate_own_repeats
 
     th.set_num_threads(spec.torch_threads)
     run_dir = os.path.join(spec.out, "models", spec.name)

@@ -61,8 +61,8 @@ def make_model(
     :param paper_loss: SRL with the paper's actor loss (``termination_model=False``), not the default's
     :return: The model, on ``device``, seed 0, ``LEARNING_STARTS`` random steps before training, one update per env step
     """
-    from sb3_srl import SRL
-    from sb3_srl.baselines import GPM, MixedPrecisionSAC
+    from sb3_srl import GPM, SRL
+    from sb3_srl.baselines import MixedPrecisionSAC
 
     common = dict(learning_starts=LEARNING_STARTS, buffer_size=buffer_size, seed=0, device=device)
     if algo == "sac":

@@ -1,6 +1,6 @@
 # GPM (Zhang et al., ICLR 2022) on SAC, the SRL paper's main-text comparison:
 #   python -m rl_zoo3.train --algo gpm --env Pendulum-v1
-# sb3_srl.baselines.GPM with the authors' Pendulum configuration (gpm_pendulum.gin): plans of 3 actions, 100-unit
+# sb3_srl.GPM with the authors' Pendulum configuration (gpm_pendulum.gin): plans of 3 actions, 100-unit
 # networks, learning rate 5e-4, batch 64, a target commitment of 1.5 steps; the budgets and learning_starts of
 # hyperparams/sac.yml. The authors give no other task's setting with L = 3, so every task takes it.
 

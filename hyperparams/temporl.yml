@@ -1,6 +1,6 @@
 # TempoRL (Biedenkapp et al., ICML 2021) on SAC, the paper's appendix A.13 baseline:
 #   python -m rl_zoo3.train --algo temporl --env Pendulum-v1 -conf hyperparams/temporl.yml
-# sb3_srl.baselines.TempoRL: SAC's settings of hyperparams/sac.yml plus max_skip, the longest repeat in primitive
+# sb3_srl.TempoRL: SAC's settings of hyperparams/sac.yml plus max_skip, the longest repeat in primitive
 # steps, the paper's per task (its table A.13), and the authors' epsilon-greedy repeat exploration of 0.1.
 
 default: &default

@@ -10,12 +10,15 @@ from sb3_srl.fas import (
     fas,
     uniform_steps,
 )
+from sb3_srl.gpm import GPM
 from sb3_srl.srl import SRL, DynamicsModel, DynamicsModelLearner, DynamicsModelTrainer, MlpSequencePolicy, SequenceReplayBuffer
+from sb3_srl.temporl import TempoRL
 from sb3_srl.version import __version__
 
 __all__ = [
     "DEFAULT_ASLS",
     "FAS_CONSTANTS",
+    "GPM",
     "SRL",
     "DynamicsModel",
     "DynamicsModelLearner",
@@ -25,6 +28,7 @@ __all__ = [
     "MlpSequencePolicy",
     "SequenceReplayBuffer",
     "SequenceVecWrapper",
+    "TempoRL",
     "__version__",
     "evaluate_fas",
     "fas",

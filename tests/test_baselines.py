@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_the_baselines_load_refuses_another_algorithms_file_and_an_env_id(tmp_path):
-    from sb3_srl.baselines import GPM, TempoRL
+    from sb3_srl import GPM, TempoRL
 
     tiny = dict(policy_kwargs=dict(net_arch=[8]))
     SAC("MlpPolicy", "Pendulum-v1", **tiny).save(tmp_path / "sac")
@@ -37,14 +37,14 @@ def test_the_baselines_load_refuses_another_algorithms_file_and_an_env_id(tmp_pa
     cases = [
         (TempoRL, "sac", r"sac.zip is not a TempoRL model: it was saved by another algorithm \(its policy is SACPolicy\)"),
         (GPM, "sac", "sac.zip is not a GPM model: it was saved by another algorithm"),
-        (TempoRL, "gpm", r"gpm.zip is not a TempoRL model: it is a GPM model\. Load it with sb3_srl\.baselines\.GPM\.load"),
-        (GPM, "temporl", r"temporl.zip is not a GPM model: it is a TempoRL model\. Load it with sb3_srl\.baselines\.TempoRL"),
+        (TempoRL, "gpm", r"gpm.zip is not a TempoRL model: it is a GPM model\. Load it with sb3_srl\.GPM\.load"),
+        (GPM, "temporl", r"temporl.zip is not a GPM model: it is a TempoRL model\. Load it with sb3_srl\.TempoRL"),
         (GPM, "srl", r"srl.zip is not a GPM model: .*Load it with sb3_srl\.SRL\.load"),
     ]
     for algorithm, name, match in cases:
         with pytest.raises(ValueError, match=match):
             algorithm.load(tmp_path / f"{name}.zip")
-    with pytest.raises(ValueError, match=r"is a GPM model, not an SRL model: load it with sb3_srl\.baselines\.GPM\.load"):
+    with pytest.raises(ValueError, match=r"is a GPM model, not an SRL model: load it with sb3_srl\.GPM\.load"):
         SRL.load(tmp_path / "gpm.zip")
     with pytest.raises(TypeError, match=r"got the env id 'Pendulum-v1'.*gymnasium\.make\('Pendulum-v1'\)"):
         TempoRL.load(tmp_path / "temporl.zip", env="Pendulum-v1")
@@ -58,7 +58,8 @@ def test_a_policy_class_of_another_family_is_refused_at_construction():
     from stable_baselines3.sac.policies import SACPolicy
     from stable_baselines3.td3.policies import TD3Policy
 
-    from sb3_srl.baselines import GPM, GPMPolicy, TempoRL
+    from sb3_srl import GPM, TempoRL
+    from sb3_srl.gpm import GPMPolicy
 
     # SB3 builds any class; these failed at the first gradient step ("'SACPolicy' object has no attribute 'generate'")
     cases = [(SRL, SACPolicy, "SRL builds a SequencePolicy"), (GPM, SACPolicy, "GPM builds a GPMPolicy")]
@@ -73,7 +74,9 @@ def test_a_policy_class_of_another_family_is_refused_at_construction():
 def test_their_own_evaluation_of_a_vecnormalize_model_uses_frozen_statistics_and_raw_rewards(algorithm):
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from sb3_srl.baselines import GPM, TempoRL, evaluate_own_repeats, evaluate_own_replanning
+    from sb3_srl import GPM, TempoRL
+    from sb3_srl.gpm import evaluate_own_replanning
+    from sb3_srl.temporl import evaluate_own_repeats
 
     cls, evaluate = {"temporl": (TempoRL, evaluate_own_repeats), "gpm": (GPM, evaluate_own_replanning)}[algorithm]
     train_env = VecNormalize(make_vec_env("Pendulum-v1", seed=1))
@@ -431,7 +434,7 @@ def test_sequence_predictors_act_open_loop_and_sac_repeats():
 
 def tiny_algorithm(name, env, **kwargs):
     """SRL, TempoRL or GPM with tiny networks, updating from the third step on."""
-    from sb3_srl.baselines import GPM, TempoRL
+    from sb3_srl import GPM, TempoRL
     from tests.conftest import TINY
 
     if name == "srl":
@@ -462,3 +465,29 @@ def test_every_algorithm_refuses_an_action_dimension_without_a_range(algo):
     env = SpacesEnv(gymnasium.spaces.Box(-1, 1, (3,), np.float32), action_space)
     with pytest.raises(ValueError, match=r"needs every action dimension to have low < high.*dimension\(s\) \[1\]"):
         tiny_algorithm(algo, env)
+
+
+def test_files_saved_by_0_2_load_or_say_in_one_line_what_to_do(tmp_path, capsys):
+    """0.3 moved GPM and TempoRL out of sb3_srl.baselines: a 0.2 GPM zip names its policy class at the old module."""
+    from sb3_srl import GPM, TempoRL
+    from sb3_srl.fas.__main__ import main as fas_main
+    from sb3_srl.gpm import GPMPolicy
+
+    data = ROOT / "tests" / "data"
+    fix = r"custom_objects=\{'policy_class': sb3_srl\.gpm\.policies\.GPMPolicy\} and save it again"
+    with pytest.raises(
+        ValueError, match=r"gpm_0\.2\.zip was saved by sb3-srl 0\.2, whose policy_class \(GPMPolicy\) .*" + fix
+    ):
+        GPM.load(data / "gpm_0.2.zip")
+    gpm = GPM.load(data / "gpm_0.2.zip", custom_objects={"policy_class": GPMPolicy})
+    assert gpm.predict_sequence(np.zeros(3, np.float32), 4).shape == (4, 1)
+    argv = [f"gpm:{data / 'gpm_0.2.zip'}", "--env", "Pendulum-v1", "--asls", "1", "2", "--no-plot", "--out", str(tmp_path)]
+    assert fas_main(argv) == 2 and "was saved by sb3-srl 0.2" in capsys.readouterr().err
+    # TempoRL's zip names SB3's SACPolicy: it loads; its replay buffer pickled the skip buffer's 0.2 class
+    temporl = TempoRL.load(data / "temporl_0.2.zip", env=gymnasium.make("Pendulum-v1"))
+    buffer = temporl.replay_buffer
+    with pytest.raises(
+        ValueError, match=r"saved by sb3-srl 0\.2, whose sb3_srl\.baselines\.temporl moved to sb3_srl\.temporl"
+    ):
+        temporl.load_replay_buffer(data / "temporl_0.2_replay_buffer.pkl")
+    assert temporl.replay_buffer is buffer  # kept

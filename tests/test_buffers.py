@@ -129,7 +129,7 @@ def test_sac_replay_buffer_is_refused_and_the_current_one_kept(tmp_path):
 @pytest.mark.parametrize("algo", ["srl", "temporl", "gpm"])
 def test_a_file_of_something_else_is_refused_and_the_current_buffer_kept(tmp_path, algo):
     """SB3 installs what it read before checking it: ours keep their buffer whatever the file held."""
-    from sb3_srl.baselines import GPM, TempoRL
+    from sb3_srl import GPM, TempoRL
 
     make = {
         "srl": lambda: SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, learning_starts=5, **TINY, batch_size=8),

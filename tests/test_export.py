@@ -118,7 +118,7 @@ def test_bad_input(model, tmp_path, capsys):
     sac.save(tmp_path / "sac.zip")
     with pytest.raises(TypeError, match="Only SRL models"):
         export_actor(sac, str(tmp_path / "x.onnx"))
-    from sb3_srl.baselines import GPM, TempoRL
+    from sb3_srl import GPM, TempoRL
 
     for baseline in (TempoRL, GPM):  # they have predict_sequence, and no SRL actor
         with pytest.raises(TypeError, match=f"Only SRL models have a sequence actor to export, got {baseline.__name__}"):
@@ -244,7 +244,7 @@ def test_a_damaged_zip_is_one_line_naming_the_file_and_what_is_broken(tmp_path, 
     """SB3 says 'its policy is None', a bare JSON error, or KeyError: 'policy.optimizer'."""
     import re
 
-    from sb3_srl.baselines import TempoRL
+    from sb3_srl import TempoRL
     from sb3_srl.fas.__main__ import main as fas_main
 
     SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, **SMALL).save(tmp_path / "srl.zip")

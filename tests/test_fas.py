@@ -17,8 +17,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
-from sb3_srl import DEFAULT_ASLS, SRL, FASEvalCallback, SequenceVecWrapper, evaluate_fas, fas
-from sb3_srl.baselines import GPM
+from sb3_srl import DEFAULT_ASLS, GPM, SRL, FASEvalCallback, SequenceVecWrapper, evaluate_fas, fas
 from sb3_srl.common.utils import check_env_id
 from sb3_srl.fas import __main__ as fas_cli
 from sb3_srl.fas import evaluation as fas_evaluation

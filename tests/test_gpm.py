@@ -14,11 +14,10 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_srl import evaluate_fas
-from sb3_srl.baselines import GPM
-from sb3_srl.baselines.gpm import PlanState, PrefixCritic
+from sb3_srl import GPM, evaluate_fas
 from sb3_srl.common.buffers import WindowSamples
 from sb3_srl.common.type_aliases import SequencePredictor
+from sb3_srl.gpm import PlanState, PrefixCritic
 from tests.conftest import HANG_TIMEOUT
 from tests.envs import CadenceEnv, SpacesEnv
 
@@ -265,7 +264,9 @@ def test_a_bad_predict_state_or_observation_is_a_clear_error():
 
 def test_its_own_replanning_is_evaluated_on_one_env_of_a_gpm_model():
     """It follows one env: more would be stepped with that env's plans and their episodes left uncounted."""
-    from sb3_srl.baselines import TempoRL, evaluate_own_repeats, evaluate_own_replanning
+    from sb3_srl import TempoRL
+    from sb3_srl.gpm import evaluate_own_replanning
+    from sb3_srl.temporl import evaluate_own_repeats
 
     model = gpm()
     with pytest.raises(ValueError, match=r"takes a VecEnv of one env, got one of 2: make one with .*make_vec_env"):

@@ -23,8 +23,7 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from sb3_srl import SRL
-from sb3_srl.baselines import GPM, TempoRL
+from sb3_srl import GPM, SRL, TempoRL
 from sb3_srl.common.precision import bf16_supported
 from tests.envs import PointMassEnv
 

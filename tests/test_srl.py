@@ -554,7 +554,7 @@ def test_lunar_lander_trains_where_box2d_is_installed():
 
 def make_algorithm(name, env):
     """SRL, TempoRL or GPM of their defaults on ``env``: all three make and check the env the same way."""
-    from sb3_srl.baselines import GPM, TempoRL
+    from sb3_srl import GPM, TempoRL
 
     classes = {"SRL": (SRL, "MlpSequencePolicy"), "TempoRL": (TempoRL, "MlpPolicy"), "GPM": (GPM, "MlpPolicy")}
     algorithm, policy = classes[name]

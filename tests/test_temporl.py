@@ -9,8 +9,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_srl.baselines import TempoRL
-from sb3_srl.baselines.temporl import SkipSamples
+from sb3_srl import TempoRL
+from sb3_srl.temporl import SkipSamples
 from tests.envs import CadenceEnv, SpacesEnv
 
 TINY = dict(policy_kwargs=dict(net_arch=[16]), skip_net_arch=[16], batch_size=16)
@@ -202,7 +202,7 @@ def test_bad_max_skip(max_skip):
 
 def test_evaluation_with_its_own_repeats_and_at_forced_intervals():
     from sb3_srl import evaluate_fas
-    from sb3_srl.baselines import evaluate_own_repeats
+    from sb3_srl.temporl import evaluate_own_repeats
 
     model = always_repeat(TempoRL("MlpPolicy", CadenceEnv(), max_skip=3, learning_starts=0, **TINY), 3)
     model.learn(30)

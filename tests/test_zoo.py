@@ -232,7 +232,7 @@ def test_temporl_through_the_zoo_and_the_fas_cli(tmp_path):
     """--algo temporl with the packaged hyperparams/temporl.yml (found without -conf), then the FAS CLI at forced ASLs."""
     run(["--algo", "temporl", "--env", "Pendulum-v1", "-n", "300", "-f", "logs", *FAST], tmp_path)
     path = tmp_path / "logs" / "temporl" / "Pendulum-v1_1" / "Pendulum-v1.zip"
-    from sb3_srl.baselines import TempoRL
+    from sb3_srl import TempoRL
 
     assert TempoRL.load(path).max_skip == 6  # the paper's for Pendulum
     out = run(
@@ -248,7 +248,7 @@ def test_gpm_through_the_zoo_and_the_fas_cli(tmp_path):
     """--algo gpm with the packaged hyperparams/gpm.yml (the authors' Pendulum configuration), then the FAS CLI."""
     run(["--algo", "gpm", "--env", "Pendulum-v1", "-n", "300", "-f", "logs", *FAST], tmp_path)
     path = tmp_path / "logs" / "gpm" / "Pendulum-v1_1" / "Pendulum-v1.zip"
-    from sb3_srl.baselines import GPM
+    from sb3_srl import GPM
 
     model = GPM.load(path)
     assert model.plan_length == 3 and model.lr_schedule(1) == 5e-4 and model.policy.gru_hidden_size == 100

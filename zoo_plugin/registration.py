@@ -31,8 +31,7 @@ def packaged_config(config: str | None) -> str | None:
 
 def patch_utils(module: ModuleType) -> None:
     """Add SRL, TempoRL and GPM to ``rl_zoo3.utils.ALGOS`` (the dict train, enjoy and the experiment manager share)."""
-    from sb3_srl import SRL
-    from sb3_srl.baselines import GPM, TempoRL
+    from sb3_srl import GPM, SRL, TempoRL
 
     module.ALGOS.setdefault(ALGO, SRL)
     module.ALGOS.setdefault("temporl", TempoRL)

@@ -15,8 +15,7 @@ from typing import Any
 
 import torch as th
 
-from sb3_srl import SRL
-from sb3_srl.baselines import GPM, TempoRL
+from sb3_srl import GPM, SRL, TempoRL
 
 SMALL_SRL = dict(
     learning_starts=150,

@@ -24,11 +24,22 @@ def read_replay_buffer(model: OffPolicyAlgorithm, load: Callable[[], None]) -> A
     :param model: The model whose ``load_replay_buffer`` is overridden
     :param load: SB3's method, bound with its arguments
     :return: What the file held (SB3 has checked it is a ReplayBuffer)
+    :raises ValueError: for a file whose pickled classes lived in a module that moved in 0.3
     """
+    from sb3_srl.common.save_util import moved_module
+
     current = model.replay_buffer
     try:
         load()
         return model.replay_buffer
+    except ModuleNotFoundError as error:
+        new = moved_module(error.name)
+        if new is None:
+            raise
+        raise ValueError(
+            f"This replay buffer was saved by sb3-srl 0.2, whose {error.name} moved to {new} in 0.3, and cannot be read "
+            "by 0.3: the current buffer is kept. Collect new data, or finish the run with sb3-srl 0.2."
+        ) from None
     finally:
         model.replay_buffer = current
 

@@ -14,6 +14,36 @@ from typing import Any
 BASELINE_ATTRIBUTES = {"max_skip": ("TempoRL", "temporl"), "plan_length": ("GPM", "gpm")}
 
 
+#: The modules that moved in 0.3, and where they are now
+MOVED_IN_0_3 = {"sb3_srl.baselines.gpm": "sb3_srl.gpm", "sb3_srl.baselines.temporl": "sb3_srl.temporl"}
+
+
+def moved_module(module: str | None) -> str | None:
+    """:return: The 0.3 home of ``module`` (a class's module in a 0.2 file), or None where it did not move"""
+    for old, new in MOVED_IN_0_3.items():
+        if module is not None and (module == old or module.startswith(old + ".")):
+            return new + module[len(old) :]
+    return None
+
+
+def check_moved_classes(path: Any, data: dict[str, Any], custom_objects: dict[str, Any] | None) -> None:
+    """
+    :param path: The saved model, for the message
+    :param data: Its ``data`` as raw JSON (:func:`saved_data`)
+    :param custom_objects: The replacements given to ``load`` (a replaced attribute is not read)
+    :raises ValueError: in one line, for a class a 0.2 file names at its 0.2 module, with the fix
+    """
+    for name, value in data.items():
+        module = value.get("__module__") if isinstance(value, dict) else None
+        new = moved_module(module)
+        if new is not None and name not in (custom_objects or {}):
+            cls = saved_class_name(value) or name
+            raise ValueError(
+                f"{path} was saved by sb3-srl 0.2, whose {name} ({cls}) lived in {module}; 0.3 moved it to {new}. "
+                f"Load it with custom_objects={{{name!r}: {new}.{cls}}} and save it again (or load it with sb3-srl 0.2)."
+            )
+
+
 def saved_baseline(data: dict[str, Any]) -> tuple[str, str] | None:
     """
     The package's baselines save SAC's policy class (TempoRL) or a subclass of SRL's (GPM): their own arguments
@@ -84,15 +114,23 @@ def saved_policy_name(data: dict[str, Any]) -> str | None:
     :param data: A saved model's ``data`` as raw JSON (:func:`saved_data`)
     :return: The class name of the policy it holds (None where unknown)
     """
-    policy = data.get("policy_class", {})
+    return saved_class_name(data.get("policy_class", {}))
+
+
+def saved_class_name(value: Any) -> str | None:
+    """
+    :param value: A class as SB3 writes it into ``data`` (raw JSON)
+    :return: The class's name (None where unknown)
+    """
     # SB3 writes a class's members as text; its constructor's reads "<function SequencePolicy.__init__ at ...>"
-    match = re.match(r"<function (\w+)\.__init__", str(policy.get("__init__", ""))) if isinstance(policy, dict) else None
+    match = re.match(r"<function (\w+)\.__init__", str(value.get("__init__", ""))) if isinstance(value, dict) else None
     return match.group(1) if match else None
 
 
 def check_load_env(env: Any) -> None:
     """
     :param env: The env given to ``load``
+    :param custom_objects: The replacements given to ``load``
     :raises TypeError: for an env id: SB3's ``load`` wraps it as an Env and fails with a message about OpenAI Gym
     """
     if isinstance(env, str):
@@ -102,7 +140,9 @@ def check_load_env(env: Any) -> None:
         )
 
 
-def check_baseline_load(algorithm: str, path: str | os.PathLike | io.BufferedIOBase, env: Any) -> None:
+def check_baseline_load(
+    algorithm: str, path: str | os.PathLike | io.BufferedIOBase, env: Any, custom_objects: dict[str, Any] | None = None
+) -> None:
     """
     What the baselines' ``load`` checks before SB3's: SB3 fails on another algorithm's file with a ``KeyError`` on
     a network it lacks (``'policy.optimizer'``), and on an env id with a message about OpenAI Gym.
@@ -111,18 +151,20 @@ def check_baseline_load(algorithm: str, path: str | os.PathLike | io.BufferedIOB
     :param path: The saved model
     :param env: The env given to ``load``
     :raises TypeError: for an env id
-    :raises ValueError: for a file saved by another algorithm, naming it where it is one of the package's
+    :raises ValueError: for a file saved by another algorithm, naming it where it is one of the package's, and for a
+        0.2 file that names a class where 0.2 kept it
     """
     check_load_env(env)
     check_saved_model(path)
     data = saved_data(path)
+    check_moved_classes(path, data, custom_objects)
     if not data:
         return  # not a readable model: SB3's own error says so
     baseline = saved_baseline(data)
     if baseline is not None and baseline[0] == algorithm:
         return
     if baseline is not None:
-        what, fix = f"it is a {baseline[0]} model", f"sb3_srl.baselines.{baseline[0]}.load"
+        what, fix = f"it is a {baseline[0]} model", f"sb3_srl.{baseline[0]}.load"
     else:
         policy = saved_policy_name(data) or "unknown"
         what = f"it was saved by another algorithm (its policy is {policy})"

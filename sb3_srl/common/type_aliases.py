@@ -11,8 +11,8 @@ class SequencePredictor(PolicyPredictor, Protocol):
     """
     What FAS evaluation needs of a model that acts open loop: SB3's ``predict``, and an action sequence from one
     observation. :class:`~sb3_srl.SRL`, its policy, :class:`~sb3_srl.baselines.ChunkedPolicy`,
-    :class:`~sb3_srl.baselines.OnlinePlanningPolicy`, :class:`~sb3_srl.baselines.GPM` (its plan) and
-    :class:`~sb3_srl.baselines.TempoRL` (its action held) implement it.
+    :class:`~sb3_srl.baselines.OnlinePlanningPolicy`, :class:`~sb3_srl.GPM` (its plan) and
+    :class:`~sb3_srl.TempoRL` (its action held) implement it.
     """
 
     def predict_sequence(

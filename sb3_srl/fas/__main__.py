@@ -71,8 +71,7 @@ def algorithm_classes() -> dict[str, type[BaseAlgorithm]]:
     from sb3_contrib import ARS, TQC, TRPO, CrossQ, RecurrentPPO
     from stable_baselines3 import A2C, DDPG, PPO, SAC, TD3
 
-    from sb3_srl import SRL
-    from sb3_srl.baselines import GPM, TempoRL
+    from sb3_srl import GPM, SRL, TempoRL
 
     return {
         "srl": SRL,

@@ -162,7 +162,7 @@ def check_load(
     if baseline is not None:
         algorithm, prefix = baseline
         raise ValueError(
-            f"{path} is a {algorithm} model, not an SRL model: load it with sb3_srl.baselines.{algorithm}.load; "
+            f"{path} is a {algorithm} model, not an SRL model: load it with sb3_srl.{algorithm}.load; "
             f"python -m sb3_srl.fas evaluates it as {prefix}:PATH, and python -m sb3_srl.export exports SRL models only."
         )
     if not (isinstance(policy_class, type) and issubclass(policy_class, SequencePolicy)):

@@ -1,4 +1,4 @@
-"""The baselines' ``load``: SB3's, with a clear error for a file of another algorithm and for an env id."""
+"""TempoRL's and GPM's ``load``: SB3's, with a clear error for a file of another algorithm and for an env id."""
 
 import io
 import pathlib
@@ -41,5 +41,5 @@ class CheckedLoad:
         :param kwargs: extra arguments to change the model when loading
         :return: new model instance with loaded parameters
         """
-        check_baseline_load(cls.__name__, path, env)
+        check_baseline_load(cls.__name__, path, env, custom_objects)
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc]

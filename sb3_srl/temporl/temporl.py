@@ -11,23 +11,20 @@ from typing import Any, ClassVar, NamedTuple, cast
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import get_action_dim, get_flattened_obs_dim
-from stable_baselines3.common.torch_layers import create_mlp
+from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.utils import is_vectorized_observation
 from stable_baselines3.common.vec_env import VecNormalize
 from stable_baselines3.sac.policies import SACPolicy
-from torch import nn
 from torch.nn import functional as F
 
-from sb3_srl.baselines.loading import CheckedLoad
 from sb3_srl.common.buffers import check_buffer_spaces, read_replay_buffer
+from sb3_srl.common.loading import CheckedLoad
 from sb3_srl.common.utils import (
     check_action_space,
     check_finite_input,
@@ -42,102 +39,11 @@ from sb3_srl.common.utils import (
     policy_from_name,
 )
 from sb3_srl.fas.evaluation import check_env_spaces, observation_normalizer
+from sb3_srl.temporl.buffers import SkipReplayBuffer, SkipSamples
+from sb3_srl.temporl.policies import SkipNetwork
 
 #: The attribute of the replay buffer that carries the skip buffer in a file written by TempoRL.save_replay_buffer
 SKIP_BUFFER_ATTRIBUTE = "temporl_skip_buffer"
-
-
-class SkipSamples(NamedTuple):
-    """A minibatch of the skip buffer: a repetition's sub-segment (s_k, a, length, s', discounted reward, terminated)."""
-
-    observations: th.Tensor
-    actions: th.Tensor
-    lengths: th.Tensor
-    next_observations: th.Tensor
-    rewards: th.Tensor
-    terminated: th.Tensor
-
-
-class SkipReplayBuffer:
-    """
-    The skip network's data: after each primitive step of a repetition of action a, every sub-segment that ends
-    there, (s_k, a, n - k, s', sum_{i>=k} gamma^(i-k) r_i, terminated) for each step k of the repetition so far,
-    so a repetition of n steps gives n (n + 1) / 2 entries. A ring buffer of ``buffer_size`` entries.
-
-    :param buffer_size: Number of entries kept
-    :param observation_space: Observation space (flat Box)
-    :param action_space: Action space (Box)
-    :param device: Torch device of the samples
-    """
-
-    def __init__(self, buffer_size: int, observation_space: spaces.Space, action_space: spaces.Space, device: th.device):
-        obs_dim, action_dim = get_flattened_obs_dim(observation_space), get_action_dim(action_space)
-        self.buffer_size = buffer_size
-        self.observations = np.zeros((buffer_size, obs_dim), dtype=np.float32)
-        self.next_observations = np.zeros((buffer_size, obs_dim), dtype=np.float32)
-        self.actions = np.zeros((buffer_size, action_dim), dtype=np.float32)
-        self.lengths = np.zeros(buffer_size, dtype=np.int64)
-        self.rewards = np.zeros(buffer_size, dtype=np.float32)
-        self.terminated = np.zeros(buffer_size, dtype=np.float32)
-        self.pos, self.full, self.device = 0, False, device
-
-    def size(self) -> int:
-        """:return: The number of entries stored"""
-        return self.buffer_size if self.full else self.pos
-
-    def add(
-        self, obs: np.ndarray, action: np.ndarray, length: int, next_obs: np.ndarray, reward: float, terminated: bool
-    ) -> None:
-        """
-        :param obs: s_k, where the sub-segment starts
-        :param action: The action held (scaled)
-        :param length: Primitive steps of the sub-segment, 1..max_skip
-        :param next_obs: s', where it ends (the terminal observation at an episode end)
-        :param reward: Its discounted reward sum
-        :param terminated: Whether s' is a termination (not a time-limit truncation)
-        """
-        self.observations[self.pos] = np.asarray(obs).ravel()
-        self.actions[self.pos] = np.asarray(action).ravel()
-        self.lengths[self.pos] = length
-        self.next_observations[self.pos] = np.asarray(next_obs).ravel()
-        self.rewards[self.pos] = reward
-        self.terminated[self.pos] = float(terminated)
-        self.pos = (self.pos + 1) % self.buffer_size
-        self.full = self.full or self.pos == 0
-
-    def sample(self, batch_size: int, env: VecNormalize | None = None) -> SkipSamples:
-        """
-        :param batch_size: Number of entries, drawn uniformly
-        :param env: VecNormalize to normalize observations and rewards with, as SB3's buffers do at sampling
-        :return: The entries
-        """
-        index = np.random.randint(0, self.size(), size=batch_size)
-        obs, next_obs, rewards = self.observations[index], self.next_observations[index], self.rewards[index]
-        if env is not None:
-            obs, next_obs = cast(np.ndarray, env.normalize_obs(obs)), cast(np.ndarray, env.normalize_obs(next_obs))
-            rewards = env.normalize_reward(rewards).astype(np.float32)
-        columns = (obs, self.actions[index], self.lengths[index], next_obs, rewards, self.terminated[index])
-        return SkipSamples(*(th.as_tensor(column, device=self.device) for column in columns))
-
-
-class SkipNetwork(nn.Module):
-    """
-    Q_skip(s, a): one value per repeat length 1..max_skip, an MLP on [s, a].
-
-    :param observation_space: Observation space (flat Box)
-    :param action_space: Action space (Box)
-    :param max_skip: The longest repeat
-    :param net_arch: Hidden layers
-    """
-
-    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, max_skip: int, net_arch: list[int]):
-        super().__init__()
-        inputs = get_flattened_obs_dim(observation_space) + get_action_dim(action_space)
-        self.net = nn.Sequential(*create_mlp(inputs, max_skip, net_arch))
-
-    def forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """:return: Q-values of the repeat lengths 1..max_skip, shape (batch, max_skip)"""
-        return self.net(th.cat([obs.flatten(1).float(), actions.flatten(1).float()], dim=1))
 
 
 class RepeatState(NamedTuple):

@@ -21,9 +21,8 @@ from stable_baselines3.common.utils import is_vectorized_observation, polyak_upd
 from stable_baselines3.common.vec_env import VecNormalize
 from torch.nn import functional as F
 
-from sb3_srl.baselines.gpm.policies import GPMPolicy
-from sb3_srl.baselines.loading import CheckedLoad
 from sb3_srl.common.buffers import EpisodeReplayBuffer, WindowSamples, check_buffer_spaces, read_replay_buffer
+from sb3_srl.common.loading import CheckedLoad
 from sb3_srl.common.utils import (
     check_action_space,
     check_finite_input,
@@ -37,6 +36,7 @@ from sb3_srl.common.utils import (
     policy_from_name,
 )
 from sb3_srl.fas.evaluation import check_env_spaces, observation_normalizer
+from sb3_srl.gpm.policies import GPMPolicy
 
 #: GPM's rate of the running mean of the steps executed before a switch (the authors' ``averager_update_rate``)
 COMMITMENT_AVERAGING_RATE = 1e-3
@@ -87,7 +87,7 @@ class GPM(CheckedLoad, SAC):
     ring, which for their 10k-step Pendulum run held the whole history as SB3's does for the budgets here.
     Observations are Box, flattened as SAC's ``MlpPolicy`` does (images included); Dict spaces are refused.
 
-    :param policy: The policy model to use (``"MlpPolicy"``: :class:`~sb3_srl.baselines.gpm.policies.GPMPolicy`)
+    :param policy: The policy model to use (``"MlpPolicy"``: :class:`~sb3_srl.gpm.policies.GPMPolicy`)
     :param env: The environment to learn from (if registered in Gym, can be str)
     :param plan_length: L, the actions in a plan (the SRL paper's comparison and the authors' Pendulum: 3)
     :param target_commitment: The mean number of a plan's actions to execute before switching, which epsilon is
