@@ -49,6 +49,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
+from sb3_srl.common.registry import BY_NAME
 from sb3_srl.common.utils import (
     check_env_id,
     check_writable_folder,
@@ -64,7 +65,8 @@ from grid import GridProgress, import_ray, progress_message, run_local, run_ray
 from malloc_tuning import MALLOC_TUNING, malloc_setting
 from paper_numbers import PAPER_BUDGETS, PAPER_FAS
 
-ALGOS = ("srl", "latent", "sac", "sacr", "chunked", "temporl", "gpm")
+#: The package's algorithms (its registry), latent SRL (SRL's latent policy) and the SAC-based rows
+ALGOS = (*BY_NAME, "latent", "sac", "sacr", "chunked")
 #: The algorithms that are SRL, by their policy
 SRL_POLICIES = {"srl": "MlpSequencePolicy", "latent": "LatentMlpSequencePolicy"}
 #: Primitive steps between the checkpoints of runs of 100k steps and more (``--checkpoint-every``)

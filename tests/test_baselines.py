@@ -470,7 +470,7 @@ def test_every_algorithm_refuses_an_action_dimension_without_a_range(algo):
 def test_files_saved_by_0_2_load_or_say_in_one_line_what_to_do(tmp_path, capsys):
     """0.3 moved GPM and TempoRL out of sb3_srl.baselines: a 0.2 GPM zip names its policy class at the old module."""
     from sb3_srl import GPM, TempoRL
-    from sb3_srl.fas.__main__ import main as fas_main
+    from sb3_srl.cli.fas import main as fas_main
     from sb3_srl.gpm import GPMPolicy
 
     data = ROOT / "tests" / "data"

@@ -110,7 +110,7 @@ def test_the_help_names_the_command(capsys):
     assert capsys.readouterr().out.startswith("usage: python -m sb3_srl ")
 
 
-@pytest.mark.parametrize("module", ["sb3_srl.__main__", "sb3_srl.fas.__main__", "sb3_srl.export.__main__", "sb3_srl.zoo"])
+@pytest.mark.parametrize("module", ["sb3_srl.__main__", "sb3_srl.cli.fas", "sb3_srl.export.__main__", "sb3_srl.zoo"])
 def test_the_help_is_plain_text(module, capsys):
     # The CLIs' descriptions are their reST docstrings: the terminal shows them without the markup
     cli = importlib.import_module(module)

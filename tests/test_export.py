@@ -245,7 +245,7 @@ def test_a_damaged_zip_is_one_line_naming_the_file_and_what_is_broken(tmp_path, 
     import re
 
     from sb3_srl import TempoRL
-    from sb3_srl.fas.__main__ import main as fas_main
+    from sb3_srl.cli.fas import main as fas_main
 
     SRL("MlpSequencePolicy", CadenceEnv(), seq_len=3, **SMALL).save(tmp_path / "srl.zip")
     TempoRL("MlpPolicy", CadenceEnv(), skip_net_arch=[8], policy_kwargs=dict(net_arch=[8])).save(tmp_path / "temporl.zip")

@@ -18,10 +18,10 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
 from sb3_srl import DEFAULT_ASLS, GPM, SRL, FASEvalCallback, SequenceVecWrapper, evaluate_fas, fas
+from sb3_srl.cli import fas as fas_cli
+from sb3_srl.cli.fas import main as fas_main
 from sb3_srl.common.utils import check_env_id
-from sb3_srl.fas import __main__ as fas_cli
 from sb3_srl.fas import evaluation as fas_evaluation
-from sb3_srl.fas.__main__ import main as fas_main
 from sb3_srl.fas.score import fas_constants
 from tests.conftest import SMALL
 from tests.envs import ImageObservation, SplitObservation, image_pendulum

@@ -30,19 +30,19 @@ def packaged_config(config: str | None) -> str | None:
 
 
 def patch_utils(module: ModuleType) -> None:
-    """Add SRL, TempoRL and GPM to ``rl_zoo3.utils.ALGOS`` (the dict train, enjoy and the experiment manager share)."""
-    from sb3_srl import GPM, SRL, TempoRL
+    """Add the package's algorithms to ``rl_zoo3.utils.ALGOS`` (the dict train, enjoy and the experiment manager share)."""
+    from sb3_srl.common.registry import algorithm_classes
 
-    module.ALGOS.setdefault(ALGO, SRL)
-    module.ALGOS.setdefault("temporl", TempoRL)
-    module.ALGOS.setdefault("gpm", GPM)
+    for name, cls in algorithm_classes().items():
+        module.ALGOS.setdefault(name, cls)
 
 
 def patch_hyperparams_opt(module: ModuleType) -> None:
-    """Register the Optuna search spaces and converters of SRL, TempoRL and GPM."""
+    """Register the Optuna search space and converter of each of the package's algorithms."""
+    from sb3_srl.common.registry import ALGORITHMS
     from zoo_plugin import hyperparams_opt
 
-    for algo in (ALGO, "temporl", "gpm"):
+    for algo in (algorithm.name for algorithm in ALGORITHMS):
         module.HYPERPARAMS_SAMPLER.setdefault(algo, getattr(hyperparams_opt, f"sample_{algo}_params"))
         module.HYPERPARAMS_CONVERTER.setdefault(algo, getattr(hyperparams_opt, f"convert_{algo}_params"))
 

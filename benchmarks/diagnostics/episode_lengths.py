@@ -18,7 +18,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_srl.fas.__main__ import load_model, parse_models
+from sb3_srl.cli.fas import load_model, parse_models
 from sb3_srl.fas.evaluation import uses_sequences
 
 

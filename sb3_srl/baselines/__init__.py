@@ -13,10 +13,11 @@ The comparisons that are algorithms of their own have their folders beside SRL's
 (``sb3_srl/temporl/``) and :class:`sb3_srl.GPM` (``sb3_srl/gpm/``).
 """
 
-from sb3_srl.baselines.chunked import ChunkedPolicy, ChunkReplayBuffer
+from sb3_srl.baselines.chunked import ChunkReplayBuffer
 from sb3_srl.baselines.frame_skip import RandomFrameSkip
 from sb3_srl.baselines.planning import OnlinePlanningPolicy
 from sb3_srl.baselines.sac import MixedPrecisionSAC, MixedPrecisionSACPolicy
+from sb3_srl.common.chunks import ChunkedPolicy
 
 __all__ = [
     "ChunkReplayBuffer",

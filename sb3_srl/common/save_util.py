@@ -10,9 +10,7 @@ import re
 import zipfile
 from typing import Any
 
-#: A saved argument only each of the package's baselines has, and the baseline's class and FAS CLI prefix
-BASELINE_ATTRIBUTES = {"max_skip": ("TempoRL", "temporl"), "plan_length": ("GPM", "gpm")}
-
+from sb3_srl.common.registry import ALGORITHMS
 
 #: The modules that moved in 0.3, and where they are now
 MOVED_IN_0_3 = {"sb3_srl.baselines.gpm": "sb3_srl.gpm", "sb3_srl.baselines.temporl": "sb3_srl.temporl"}
@@ -52,7 +50,14 @@ def saved_baseline(data: dict[str, Any]) -> tuple[str, str] | None:
     :param data: The ``data`` of a saved model, as SB3 reads it or as raw JSON
     :return: The baseline's class name and FAS CLI prefix (``("GPM", "gpm")``), or None for any other model
     """
-    return next((names for attribute, names in BASELINE_ATTRIBUTES.items() if attribute in data), None)
+    return next(
+        (
+            (algorithm.class_name, algorithm.name)
+            for algorithm in ALGORITHMS
+            if algorithm.saved_attribute is not None and algorithm.saved_attribute in data
+        ),
+        None,
+    )
 
 
 def saved_data(path: str | os.PathLike | io.BufferedIOBase) -> dict[str, Any]:

@@ -428,16 +428,3 @@ def _statistics_shapes(obs_rms: Any, observation_space: gym.spaces.Space) -> tup
     # VecNormalize keeps statistics for the keys it normalises only
     keys = obs_rms.keys() if dict_stats else observation_space.spaces.keys()
     return shapes, {key: observation_space[key].shape if key in observation_space.spaces else None for key in keys}
-
-
-def chunk_length(chunk_space: gym.spaces.Space, action_space: gym.spaces.Space) -> int | None:
-    """
-    :param chunk_space: A model's action space
-    :param action_space: The env's
-    :return: J where ``chunk_space`` is a chunk of J of the env's Box actions, shape (J, *action_shape) (a chunked-SAC
-        model's, trained through SequenceVecWrapper in sequence mode), else None
-    """
-    if not (isinstance(chunk_space, gym.spaces.Box) and isinstance(action_space, gym.spaces.Box)):
-        return None
-    shape, own = chunk_space.shape, action_space.shape
-    return shape[0] if len(shape) == len(own) + 1 and shape[1:] == own else None

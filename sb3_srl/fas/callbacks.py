@@ -10,7 +10,8 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EventCallback
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from sb3_srl.common.utils import check_positive_int, check_writable_folder, chunk_length
+from sb3_srl.common.chunks import ChunkedPolicy, chunk_length
+from sb3_srl.common.utils import check_positive_int, check_writable_folder
 from sb3_srl.fas.evaluation import _spec, _spec_id, check_box_actions, check_env_spaces, evaluate_fas, make_eval_env
 from sb3_srl.fas.score import DEFAULT_ASLS, NOT_THE_PAPERS_FAS, check_asls, fas_constants, warn_if_not_the_papers_span
 
@@ -149,8 +150,6 @@ class FASEvalCallback(EventCallback):
         chunk = chunk_length(self.model.action_space, self.eval_env.action_space)
         if chunk is not None:
             # SAC trained through SequenceVecWrapper in sequence mode: each of its actions is a chunk, played open loop
-            from sb3_srl.baselines.chunked import ChunkedPolicy
-
             self._policy = ChunkedPolicy(self.model, self.eval_env.action_space)  # type: ignore[arg-type]
         try:
             check_env_spaces(self.eval_env, self._policy)

@@ -1,0 +1,55 @@
+"""The package's rooms: the libraries below (common, fas) import no algorithm; the algorithms are named in one registry."""
+
+import ast
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+#: The rooms that hold algorithms or load them: what the libraries below them may not import
+ABOVE = ("sb3_srl.srl", "sb3_srl.gpm", "sb3_srl.temporl", "sb3_srl.baselines", "sb3_srl.export", "sb3_srl.cli")
+
+
+def imported_modules(path: Path) -> set[str]:
+    """:return: Every module a file imports, at its top or inside a function (``from sb3_srl import SRL`` as sb3_srl.SRL)"""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module is not None:
+            names |= {node.module} | {f"{node.module}.{alias.name}" for alias in node.names}
+    return names
+
+
+@pytest.mark.parametrize("room", ["common", "fas"])
+def test_the_libraries_import_no_algorithm(room):
+    for path in sorted((ROOT / "sb3_srl" / room).glob("*.py")):
+        if path.name == "__main__.py":
+            continue  # the program `python -m sb3_srl.fas`, which runs the CLI above
+        algorithms = {"sb3_srl.SRL", "sb3_srl.GPM", "sb3_srl.TempoRL"}
+        wrong = sorted(m for m in imported_modules(path) if m.startswith(ABOVE) or m in algorithms)
+        assert not wrong, f"sb3_srl/{room}/{path.name} imports {wrong}"
+
+
+def test_one_registry_names_the_algorithms_for_the_zoo_the_fas_cli_and_the_harness():
+    from sb3_srl import GPM, SRL, TempoRL
+    from sb3_srl.cli.fas import algorithm_classes
+    from sb3_srl.common.registry import ALGORITHMS
+    from sb3_srl.common.save_util import saved_baseline
+
+    classes = {algorithm.name: algorithm.load_class() for algorithm in ALGORITHMS}
+    assert classes == {"srl": SRL, "temporl": TempoRL, "gpm": GPM}
+    assert {name: algorithm_classes()[name] for name in classes} == classes
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import reproduce
+
+    assert set(classes) <= set(reproduce.ALGOS)
+    assert saved_baseline({"plan_length": 3}) == ("GPM", "gpm") and saved_baseline({"seq_len": 4}) is None
+    pytest.importorskip("rl_zoo3")
+    import rl_zoo3.utils
+
+    from zoo_plugin import registration
+
+    registration.patch_utils(rl_zoo3.utils)
+    assert all(rl_zoo3.utils.ALGOS[name] is cls for name, cls in classes.items())
