@@ -15,9 +15,10 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_srl import GPM, evaluate_fas
+from sb3_srl.common.action_queue import ActionQueue
 from sb3_srl.common.buffers import WindowSamples
 from sb3_srl.common.type_aliases import SequencePredictor
-from sb3_srl.gpm import PlanState, PrefixCritic
+from sb3_srl.gpm import PrefixCritic
 from tests.conftest import HANG_TIMEOUT
 from tests.envs import CadenceEnv, SpacesEnv
 
@@ -45,6 +46,14 @@ def with_fresh_plans(model, plans):
     return model
 
 
+def plans_in_progress(pending, remaining):
+    """The queue of envs executing ``pending[i, :remaining[i]]``, next action first."""
+    queue = ActionQueue.empty(len(remaining), pending.shape[1], pending.shape[2:])
+    for i, left in enumerate(remaining):
+        queue.push([i], pending[i : i + 1, :left])
+    return queue
+
+
 def test_the_switching_rule_on_a_hand_made_critic():
     model = gpm()
     epsilon = model.switch_epsilon
@@ -57,14 +66,14 @@ def test_the_switching_rule_on_a_hand_made_critic():
     # env 1: two left, head 1: 0.8 - 0.6 < epsilon, keep; env 2: its plan ran out, switch
     # env 3: three left, head 2: 0.7 + 0.9 > epsilon, switch
     with_fresh_plans(model, fresh)
-    state = PlanState(old, np.array([1, 2, 0, 3]))
+    state = plans_in_progress(old, [1, 2, 0, 3])
     actions, new_state, switched, executed = model.step_plans(np.zeros((4, 3), np.float32), state, deterministic=True)
     np.testing.assert_array_equal(switched, [True, False, True, True])
     np.testing.assert_array_equal(executed, [2, 1, 3, 0])
     np.testing.assert_allclose(actions[:, 0], [0.9, 0.5, 0.9, 0.9])
     # Shifted by one: a switched env has L - 1 = 2 actions left, the kept one its 1 remaining
     np.testing.assert_array_equal(new_state.remaining, [2, 1, 2, 2])
-    np.testing.assert_allclose(new_state.plans[:, 0, 0], [0.8, 0.6, 0.8, 0.8])
+    np.testing.assert_allclose(new_state.pending()[:, 0, 0], [0.8, 0.6, 0.8, 0.8])
     # An episode start switches whatever the values: env 1 would keep
     scaled, _ = model.predict(np.zeros((4, 3)), state, episode_start=np.array([False, True, False, False]), deterministic=True)
     np.testing.assert_allclose(model.policy.scale_action(scaled)[:, 0], [0.9, 0.9, 0.9, 0.9], atol=1e-6)
@@ -73,7 +82,7 @@ def test_the_switching_rule_on_a_hand_made_critic():
     many_old[:, 1, 0] = 0.8 - epsilon
     with_fresh_plans(model, np.repeat(fresh[:1], 4000, axis=0))
     np.random.seed(0)
-    _, _, switched, _ = model.step_plans(np.zeros((4000, 3), np.float32), PlanState(many_old, np.full(4000, 2)), False)
+    _, _, switched, _ = model.step_plans(np.zeros((4000, 3), np.float32), plans_in_progress(many_old, np.full(4000, 2)), False)
     assert 0.47 < switched.mean() < 0.53
     # Far from epsilon the draw is certain, without an overflow warning (critics' values reach the hundreds)
     far = np.zeros((2, 3, 2), np.float32)
@@ -81,7 +90,7 @@ def test_the_switching_rule_on_a_hand_made_critic():
     with_fresh_plans(model, np.repeat(fresh[:1], 2, axis=0))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        _, _, switched, _ = model.step_plans(np.zeros((2, 3), np.float32), PlanState(far, np.full(2, 2)), False)
+        _, _, switched, _ = model.step_plans(np.zeros((2, 3), np.float32), plans_in_progress(far, np.full(2, 2)), False)
     np.testing.assert_array_equal(switched, [True, False])
 
 

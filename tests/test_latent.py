@@ -205,7 +205,7 @@ def test_save_load_predict_and_fas(tmp_path):
     loaded.learn(20, reset_num_timesteps=False)  # and training goes on
     assert loaded.num_timesteps == 80
     action, state = model.predict(obs[0], deterministic=True)
-    assert action.shape == (2,) and state.step.tolist() == [1]
+    assert action.shape == (2,) and state.remaining.tolist() == [model.seq_len - 1]
     result = evaluate_fas(model, CadenceEnv(), asls=(1, 2, 4), n_eval_episodes=2, offset=100.0, max_reward=100.0)
     assert np.isfinite(result.fas)
 

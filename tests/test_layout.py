@@ -53,3 +53,20 @@ def test_one_registry_names_the_algorithms_for_the_zoo_the_fas_cli_and_the_harne
 
     registration.patch_utils(rl_zoo3.utils)
     assert all(rl_zoo3.utils.ALGOS[name] is cls for name, cls in classes.items())
+
+
+def test_one_action_queue_for_every_open_loop_commitment():
+    """SRL's sequences, TempoRL's repeats, GPM's plans and SequenceVecWrapper's delay all use ActionQueue."""
+    queues = []
+    for path in sorted((ROOT / "sb3_srl").rglob("*.py")):
+        tree = ast.parse(path.read_text())
+        states = [node.name for node in ast.walk(tree) if isinstance(node, ast.ClassDef) and node.name.endswith("State")]
+        assert not states, f"{path.relative_to(ROOT)} defines {states}: use sb3_srl.common.action_queue.ActionQueue"
+        if "sb3_srl.common.action_queue.ActionQueue" in imported_modules(path):
+            queues.append(path.relative_to(ROOT).as_posix())
+    assert queues == [
+        "sb3_srl/fas/sequence_wrapper.py",
+        "sb3_srl/gpm/gpm.py",
+        "sb3_srl/srl/srl.py",
+        "sb3_srl/temporl/temporl.py",
+    ]

@@ -38,8 +38,8 @@ def test_shapes_and_dtypes():
     obs = model.get_env().reset()
     action, state = model.predict(obs)
     assert action.shape == (1, 1) and action.dtype == np.float32
-    queue, step, prev = state
-    assert queue.shape == (1, 3, 1) and step.tolist() == [1] and prev.shape == (1, 1)
+    queue, remaining, prev = state
+    assert queue.shape == (1, 3, 1) and remaining.tolist() == [2] and prev.shape == (1, 1)
     single_action, _ = model.predict(obs[0])
     assert single_action.shape == (1,)
     for k in (1, 3, 7):

@@ -8,6 +8,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
+from sb3_srl.common.action_queue import ActionQueue
 from sb3_srl.common.utils import check_positive_int
 
 MODES = ("sequence", "repeat")
@@ -136,8 +137,8 @@ class SequenceVecWrapper(VecEnvWrapper):
             )
         super().__init__(venv, action_space=action_space)
         self.next_steps = self._draw_steps()
-        # Actions still owed by the previous plan (the delay), per env; None at an episode start
-        self._carry: list[np.ndarray | None] = [None] * self.num_envs
+        # Per env, the actions the previous plan still owes (the delay); none at an episode start
+        self._owed = ActionQueue.empty(self.num_envs, self.delay, self.primitive_action_space.shape, action_space.dtype)
         self._actions: np.ndarray | None = None
 
     def _draw_steps(self, n: int | None = None) -> np.ndarray:
@@ -152,7 +153,7 @@ class SequenceVecWrapper(VecEnvWrapper):
         return steps
 
     def reset(self) -> VecEnvObs:
-        self._carry = [None] * self.num_envs
+        self._owed.restart(slice(None))
         self.next_steps = self._draw_steps()
         return self.venv.reset()
 
@@ -181,11 +182,13 @@ class SequenceVecWrapper(VecEnvWrapper):
             new = np.repeat(self._actions[env_idx][None], k + self.delay, axis=0)
         else:
             new = self._actions[env_idx]
-        carry = self._carry[env_idx]
         n = self.delay
+        if n == 0:
+            return new[:k]
         # The first n actions of the new plan are late: the previous plan's next n actions cover those steps
-        executed = new[:k] if carry is None or n == 0 else np.concatenate([carry, new[n:k]])
-        self._carry[env_idx] = new[k : k + n] if n > 0 else None
+        owed = self._owed
+        executed = new[:k] if owed.remaining[env_idx] == 0 else np.concatenate([owed.take(env_idx, n), new[n:k]])
+        owed.push([env_idx], new[None, k : k + n])
         return executed
 
     def _step_envs(self, indices: list[int], actions: list[np.ndarray]) -> list[tuple]:
@@ -234,7 +237,7 @@ class SequenceVecWrapper(VecEnvWrapper):
             if dones[i]:
                 # The rest of the sequence is dropped; the next episode starts with the next decision
                 obs, _ = self._reset_env(i)
-                self._carry[i] = None
+                self._owed.restart([i])
             new_obs.append(obs)
         rewards = np.array([sum(r) for r in rew_list], dtype=np.float32)
         self.next_steps = self._draw_steps()

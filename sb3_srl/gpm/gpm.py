@@ -6,7 +6,7 @@ Reinforcement Learning", ICLR 2022), on SB3's SAC.
 import functools
 import io
 import pathlib
-from typing import Any, ClassVar, NamedTuple, cast
+from typing import Any, ClassVar, cast
 
 import numpy as np
 import torch as th
@@ -21,6 +21,7 @@ from stable_baselines3.common.utils import is_vectorized_observation, polyak_upd
 from stable_baselines3.common.vec_env import VecNormalize
 from torch.nn import functional as F
 
+from sb3_srl.common.action_queue import ActionQueue
 from sb3_srl.common.buffers import EpisodeReplayBuffer, WindowSamples, check_buffer_spaces, read_replay_buffer
 from sb3_srl.common.loading import CheckedLoad
 from sb3_srl.common.utils import (
@@ -40,16 +41,6 @@ from sb3_srl.gpm.policies import GPMPolicy
 
 #: GPM's rate of the running mean of the steps executed before a switch (the authors' ``averager_update_rate``)
 COMMITMENT_AVERAGING_RATE = 1e-3
-
-
-class PlanState(NamedTuple):
-    """
-    What :meth:`GPM.predict` carries between calls, per env: the plan being executed (scaled actions, the next one
-    first; its first ``remaining`` entries are still to run) and how many of its actions are left.
-    """
-
-    plans: np.ndarray
-    remaining: np.ndarray
 
 
 class GPM(CheckedLoad, SAC):
@@ -136,7 +127,7 @@ class GPM(CheckedLoad, SAC):
             )
         self.target_commitment = float(target_commitment)
         self.epsilon_learning_rate = float(epsilon_learning_rate)
-        self._plan_state: PlanState | None = None
+        self._plan_state: ActionQueue | None = None
         self._episode_starts: np.ndarray | None = None
         # The bias-corrected running mean of the steps executed before a switch, as sum and weight (saved)
         self.commitment_sum, self.commitment_weight = 0.0, 0.0
@@ -175,20 +166,21 @@ class GPM(CheckedLoad, SAC):
 
     # ------------------------------------------------------------------ acting
 
-    def _empty_plans(self, n_envs: int) -> PlanState:
-        action_dim = get_action_dim(self.action_space)
-        return PlanState(np.zeros((n_envs, self.plan_length, action_dim), np.float32), np.zeros(n_envs, np.int64))
+    def empty_plans(self, n_envs: int) -> ActionQueue:
+        """:return: The plans of envs that all start an episode: a fresh plan due in each"""
+        return ActionQueue.empty(n_envs, self.plan_length, (get_action_dim(self.action_space),))
 
     @th.no_grad()
     def step_plans(
-        self, obs: np.ndarray, state: PlanState, deterministic: bool
-    ) -> tuple[np.ndarray, PlanState, np.ndarray, np.ndarray]:
+        self, obs: np.ndarray, state: ActionQueue, deterministic: bool
+    ) -> tuple[np.ndarray, ActionQueue, np.ndarray, np.ndarray]:
         """
         One primitive step of GPM's acting: per env, keep the current plan or switch to a fresh one, and take the
         plan's next action.
 
         :param obs: Observations, shape (n_envs, *obs_shape)
-        :param state: The plans in progress (``remaining`` 0 where a plan has run out or an episode starts)
+        :param state: The plans in progress (``remaining`` 0 where a plan has run out or an episode starts); not
+            modified
         :param deterministic: The mean plan and the greedy switch (delta > epsilon) instead of a sampled plan and
             a switch drawn with probability sigmoid(delta - epsilon)
         :return: The scaled actions (n_envs, action_dim), the next state, which envs switched, and how many of the
@@ -198,10 +190,11 @@ class GPM(CheckedLoad, SAC):
         policy.set_training_mode(False)
         obs_tensor, _ = policy.obs_to_tensor(obs)
         fresh = policy.generate(obs_tensor, self.plan_length, deterministic)[0]
-        plans, remaining = np.array(state.plans), np.array(state.remaining)
+        queue = ActionQueue(*(np.array(part) for part in state))
+        remaining = queue.remaining
         switch = remaining <= 0
         if not switch.all():
-            old = th.as_tensor(plans, device=self.device)
+            old = th.as_tensor(queue.pending(), device=self.device)
             head = th.as_tensor(np.maximum(remaining - 1, 0), device=self.device).unsqueeze(1)
             q_new = th.min(th.stack(self.critic(obs_tensor, fresh), dim=0), dim=0).values.gather(1, head).squeeze(1)
             q_old = th.min(th.stack(self.critic(obs_tensor, old), dim=0), dim=0).values.gather(1, head).squeeze(1)
@@ -215,20 +208,16 @@ class GPM(CheckedLoad, SAC):
                 decided = np.random.random(len(delta)) < 1.0 / (1.0 + np.exp(-gain))
             switch |= decided
         executed = self.plan_length - remaining
-        plans[switch] = fresh[th.as_tensor(switch, device=self.device)].cpu().numpy()
-        remaining[switch] = self.plan_length
-        actions = plans[:, 0].copy()
-        # The plan shifted by one: its next action first
-        plans = np.concatenate([plans[:, 1:], np.zeros_like(plans[:, :1])], axis=1)
-        return actions, PlanState(plans, remaining - 1), switch, executed
+        queue.push(switch, fresh[th.as_tensor(switch, device=self.device)].cpu().numpy())
+        return queue.pop(), queue, switch, executed
 
     def predict(  # type: ignore[override]
         self,
         observation: np.ndarray,
-        state: PlanState | None = None,
+        state: ActionQueue | None = None,
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
-    ) -> tuple[np.ndarray, PlanState]:
+    ) -> tuple[np.ndarray, ActionQueue]:
         """
         One primitive action per call with GPM's replanning; the plan in progress travels in ``state``. Works with
         SB3's ``evaluate_policy``. (FAS evaluation uses :meth:`predict_sequence` instead: one plan per observation.)
@@ -245,16 +234,12 @@ class GPM(CheckedLoad, SAC):
         vectorized = is_vectorized_observation(obs, self.observation_space)
         obs = obs.reshape(-1, *self.observation_space.shape)  # type: ignore[misc]
         n_envs = len(obs)
-        if state is None:
-            state = self._empty_plans(n_envs)
-        elif not (isinstance(state, tuple) and len(state) == 2 and np.shape(state[1]) == (n_envs,)):
-            raise ValueError("`state` must be the state returned by the previous predict() call of this model (or None).")
-        state = PlanState(np.asarray(state[0]), np.asarray(state[1]))
+        state = ActionQueue.resume(state, n_envs, self.plan_length, (get_action_dim(self.action_space),))
         if episode_start is not None:
             starts = np.asarray(episode_start, dtype=bool).reshape(-1)
             if len(starts) != n_envs:
                 raise ValueError(f"`episode_start` has {len(starts)} entries for {n_envs} observation(s).")
-            state = PlanState(state.plans, np.where(starts, 0, state.remaining))
+            state.restart(starts)
         scaled, state, _, _ = self.step_plans(obs, state, deterministic)
         actions = self.policy.unscale_action(scaled.reshape(n_envs, *self.action_space.shape))  # type: ignore[misc]
         return (actions if vectorized else actions[0]), state
@@ -279,9 +264,9 @@ class GPM(CheckedLoad, SAC):
             # SB3's uniform warm-up; the first plan is drawn at learning_starts
             return super()._sample_action(learning_starts, action_noise, n_envs)
         if self._plan_state is None or self._episode_starts is None:
-            self._plan_state, self._episode_starts = self._empty_plans(n_envs), np.ones(n_envs, dtype=bool)
+            self._plan_state, self._episode_starts = self.empty_plans(n_envs), np.ones(n_envs, dtype=bool)
         state = self._plan_state
-        state = PlanState(state.plans, np.where(self._episode_starts, 0, state.remaining))
+        state.restart(self._episode_starts)
         scaled, self._plan_state, switched, executed = self.step_plans(self._last_obs, state, deterministic=False)  # type: ignore[arg-type]
         counted = switched & ~self._episode_starts
         if counted.any():
@@ -482,7 +467,7 @@ def evaluate_own_replanning(
     plans: list[int] = []
     lengths: list[int] = []
     obs = env.reset()
-    state = model._empty_plans(1)
+    state = model.empty_plans(1)
     episode_return, episode_plans, episode_length = 0.0, 0, 0
     while len(returns) < n_eval_episodes:
         seen = cast(np.ndarray, normalizer.normalize_obs(obs)) if normalizer is not None else obs
@@ -496,7 +481,7 @@ def evaluate_own_replanning(
             returns.append(episode_return)
             plans.append(episode_plans)
             lengths.append(episode_length)
-            state = model._empty_plans(1)
+            state = model.empty_plans(1)
             episode_return, episode_plans, episode_length = 0.0, 0, 0
     return {
         "mean_return": float(np.mean(returns)),

@@ -19,6 +19,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
+from sb3_srl.common.action_queue import ActionQueue
 from sb3_srl.common.buffers import read_replay_buffer
 from sb3_srl.common.precision import matmul_precision, resolve_precision
 from sb3_srl.common.progress import close_progress_bars
@@ -42,12 +43,11 @@ from sb3_srl.srl.checks import (
 from sb3_srl.srl.dynamics import DynamicsModelTrainer, check_dynamics_args
 from sb3_srl.srl.latent import LatentDynamicsTrainer, LatentSequencePolicy
 from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
-from sb3_srl.srl.sequence_state import SequenceState
 
 SelfSRL = TypeVar("SelfSRL", bound="SRL")
 
 # A model's dynamics trainer is saved as its state dicts; its rollout state and callbacks are rebuilt, never saved
-_NOT_SAVED = ["dynamics_trainer", "_sequence_state", "_learn_callback"]
+_NOT_SAVED = ["dynamics_trainer", "_action_queue", "_learn_callback"]
 
 
 class SRL(SAC):
@@ -204,7 +204,7 @@ class SRL(SAC):
         self.backprop_through_model = bool(backprop_through_model)
         self.termination_model = bool(termination_model)
         self.precision = precision
-        self._sequence_state: SequenceState | None = None
+        self._action_queue: ActionQueue | None = None
 
         super().__init__(
             policy,  # type: ignore[arg-type]
@@ -448,10 +448,10 @@ class SRL(SAC):
     def predict(  # type: ignore[override]
         self,
         observation: np.ndarray,
-        state: SequenceState | None = None,
+        state: ActionQueue | None = None,
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
-    ) -> tuple[np.ndarray, SequenceState]:
+    ) -> tuple[np.ndarray, ActionQueue]:
         """
         One primitive action per call, re-planning a sequence of ``seq_len`` actions every ``seq_len`` calls
         and at every episode start; the open-loop queue and the previous action travel in ``state``.
@@ -467,7 +467,7 @@ class SRL(SAC):
         check_finite_input("observation", observation)
         obs_tensor, vectorized = self.policy.obs_to_tensor(observation)
         n_envs = obs_tensor.shape[0]  # type: ignore[union-attr]
-        state = SequenceState.resume(state, n_envs, self.seq_len, self.actor.action_dim)
+        state = ActionQueue.resume(state, n_envs, self.seq_len, (self.actor.action_dim,))
         if episode_start is not None:
             starts = np.asarray(episode_start, dtype=bool)
             if starts.size != n_envs:
@@ -511,7 +511,7 @@ class SRL(SAC):
             # Warm-up: uniform random primitive actions, the policy is not consulted
             scaled_action = self.policy.scale_action(np.array([self.action_space.sample() for _ in range(n_envs)]))
         else:
-            assert self._sequence_state is not None
+            assert self._action_queue is not None
             self.policy.set_training_mode(False)
             obs_tensor = self.policy.obs_to_tensor(self._last_obs)[0]  # type: ignore[arg-type]
 
@@ -520,7 +520,7 @@ class SRL(SAC):
                 return self._plan_exploration(obs_tensor[envs], prev).cpu().numpy()  # type: ignore[index]
 
             # The queue is flat (n_envs, action_dim); SB3's noise, bounds and buffer take the env's action shape
-            scaled_action = self._sequence_state.next_actions(plan).reshape((n_envs, *self.action_space.shape))  # type: ignore[misc, arg-type]
+            scaled_action = self._action_queue.next_actions(plan).reshape((n_envs, *self.action_space.shape))  # type: ignore[misc, arg-type]
         if action_noise is not None:
             scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
         return self.policy.unscale_action(scaled_action), scaled_action
@@ -543,8 +543,8 @@ class SRL(SAC):
         # The buffer derives the previous action of each transition from its own previous row
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         # What the GRU is fed at the next decision: the action executed (with its noise), none after an episode end
-        assert self._sequence_state is not None
-        self._sequence_state.executed(buffer_action, dones)
+        assert self._action_queue is not None
+        self._action_queue.executed(buffer_action, dones)
 
     def _setup_learn(
         self,
@@ -556,10 +556,10 @@ class SRL(SAC):
     ) -> tuple[int, BaseCallback]:
         env_reset = reset_num_timesteps or self._last_obs is None
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        if env_reset or self._sequence_state is None:
+        if env_reset or self._action_queue is None:
             # The env was reset: every env starts with an empty sequence and a zero previous action
             n_envs = self.n_envs
-            self._sequence_state = SequenceState.start(n_envs, self.seq_len, self.actor.action_dim)
+            self._action_queue = ActionQueue.empty(n_envs, self.seq_len, (self.actor.action_dim,))
             self.replay_buffer.start_episodes()
             check_finite_reset(self._last_obs)  # type: ignore[arg-type]
         return result

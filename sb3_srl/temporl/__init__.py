@@ -2,6 +2,6 @@
 
 from sb3_srl.temporl.buffers import SkipReplayBuffer, SkipSamples
 from sb3_srl.temporl.policies import SkipNetwork
-from sb3_srl.temporl.temporl import RepeatState, TempoRL, evaluate_own_repeats
+from sb3_srl.temporl.temporl import TempoRL, evaluate_own_repeats
 
-__all__ = ["RepeatState", "SkipNetwork", "SkipReplayBuffer", "SkipSamples", "TempoRL", "evaluate_own_repeats"]
+__all__ = ["SkipNetwork", "SkipReplayBuffer", "SkipSamples", "TempoRL", "evaluate_own_repeats"]

@@ -7,7 +7,7 @@ import functools
 import io
 import pathlib
 import warnings
-from typing import Any, ClassVar, NamedTuple, cast
+from typing import Any, ClassVar, cast
 
 import numpy as np
 import torch as th
@@ -23,6 +23,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from stable_baselines3.sac.policies import SACPolicy
 from torch.nn import functional as F
 
+from sb3_srl.common.action_queue import ActionQueue
 from sb3_srl.common.buffers import check_buffer_spaces, read_replay_buffer
 from sb3_srl.common.loading import CheckedLoad
 from sb3_srl.common.utils import (
@@ -44,13 +45,6 @@ from sb3_srl.temporl.policies import SkipNetwork
 
 #: The attribute of the replay buffer that carries the skip buffer in a file written by TempoRL.save_replay_buffer
 SKIP_BUFFER_ATTRIBUTE = "temporl_skip_buffer"
-
-
-class RepeatState(NamedTuple):
-    """What :meth:`TempoRL.predict` carries between calls: per env, the action held (env units) and the steps left."""
-
-    actions: np.ndarray
-    remaining: np.ndarray
 
 
 class TempoRL(CheckedLoad, SAC):
@@ -99,7 +93,7 @@ class TempoRL(CheckedLoad, SAC):
             raise ValueError(f"`skip_exploration` must be a probability in [0, 1], got {skip_exploration!r}.")
         self.skip_exploration = float(skip_exploration)
         self.skip_net_arch = check_layer_sizes("skip_net_arch", skip_net_arch) if skip_net_arch is not None else [256, 256]
-        self._repeat: RepeatState | None = None
+        self._repeat: ActionQueue | None = None
         if env is not None:
             env = make_env_or_explain(env, "TempoRL", kwargs.get("verbose", 0))
             check_action_space("TempoRL", env.action_space)
@@ -151,10 +145,10 @@ class TempoRL(CheckedLoad, SAC):
     def predict(  # type: ignore[override]
         self,
         observation: np.ndarray,
-        state: RepeatState | None = None,
+        state: ActionQueue | None = None,
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
-    ) -> tuple[np.ndarray, RepeatState]:
+    ) -> tuple[np.ndarray, ActionQueue]:
         """
         One primitive action per call, choosing a new action and its repeat length when the last one has been held
         for its length and at every episode start; the held action and the steps left travel in ``state``. Works
@@ -172,22 +166,19 @@ class TempoRL(CheckedLoad, SAC):
         vectorized = is_vectorized_observation(obs, self.observation_space)
         obs = obs.reshape(-1, *self.observation_space.shape)  # type: ignore[misc]
         n_envs = len(obs)
-        if state is None:
-            state = RepeatState(np.zeros((n_envs, *self.action_space.shape), np.float32), np.zeros(n_envs, np.int64))  # type: ignore[misc]
-        elif not (isinstance(state, tuple) and len(state) == 2 and np.shape(state[1]) == (n_envs,)):
-            raise ValueError("`state` must be the state returned by the previous predict() call of this model (or None).")
-        actions, remaining = np.array(state[0]), np.array(state[1])
+        queue = ActionQueue.resume(state, n_envs, self.max_skip, self.action_space.shape)  # type: ignore[arg-type]
         if episode_start is not None:
             starts = np.asarray(episode_start, dtype=bool).reshape(-1)
             if len(starts) != n_envs:
                 raise ValueError(f"`episode_start` has {len(starts)} entries for {n_envs} observation(s).")
-            remaining[starts] = 0
-        due = np.flatnonzero(remaining <= 0)
+            queue.restart(starts)
+        due = queue.due()
         if len(due) > 0:
             new_actions, repeats = self.predict_skip(obs[due], deterministic)
-            actions[due], remaining[due] = new_actions, repeats
-        remaining -= 1
-        return (actions if vectorized else actions[0]), RepeatState(actions, remaining)
+            for i, action, repeat in zip(due, new_actions, repeats):
+                queue.push([i], np.repeat(action[None, None], repeat, axis=1))
+        actions = queue.pop()
+        return (actions if vectorized else actions[0]), queue
 
     def predict_sequence(
         self,
@@ -222,11 +213,8 @@ class TempoRL(CheckedLoad, SAC):
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
         if self._repeat is None:
-            self._repeat = RepeatState(
-                np.zeros((n_envs, get_action_dim(self.action_space)), np.float32), np.zeros(n_envs, np.int64)
-            )
-        held, remaining = self._repeat
-        due = np.flatnonzero(remaining <= 0)
+            self._repeat = ActionQueue.empty(n_envs, self.max_skip, (get_action_dim(self.action_space),))
+        due = self._repeat.due()
         if len(due) > 0:
             _, scaled = super()._sample_action(learning_starts, action_noise, n_envs)
             scaled = scaled.reshape(n_envs, -1)
@@ -236,11 +224,10 @@ class TempoRL(CheckedLoad, SAC):
                 repeats = self._choose_repeat(self._last_obs, scaled)  # type: ignore[arg-type]
                 explore = np.random.random(n_envs) < self.skip_exploration
                 repeats[explore] = np.random.randint(1, self.max_skip + 1, size=int(explore.sum()))
-            held[due], remaining[due] = scaled[due], repeats[due]
             for i in due:
+                self._repeat.push([i], np.repeat(scaled[i][None, None], repeats[i], axis=1))
                 self._segments[i] = []
-        remaining -= 1
-        buffer_actions = held.reshape(n_envs, *self.action_space.shape).copy()  # type: ignore[misc]
+        buffer_actions = self._repeat.pop().reshape(n_envs, *self.action_space.shape)  # type: ignore[misc]
         return self.policy.unscale_action(buffer_actions), buffer_actions
 
     def _store_transition(
@@ -275,7 +262,7 @@ class TempoRL(CheckedLoad, SAC):
                 self.skip_buffer.add(segment[k][0], buffer_action[i], len(segment) - k, real_next, discounted, terminated)
             if dones[i]:
                 # The episode ended inside the repetition: the next step starts a new decision
-                self._repeat.remaining[i] = 0
+                self._repeat.restart([i])
                 self._segments[i] = []
 
     def _setup_learn(
