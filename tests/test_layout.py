@@ -65,8 +65,20 @@ def test_one_action_queue_for_every_open_loop_commitment():
         if "sb3_srl.common.action_queue.ActionQueue" in imported_modules(path):
             queues.append(path.relative_to(ROOT).as_posix())
     assert queues == [
+        "sb3_srl/common/open_loop.py",
         "sb3_srl/fas/sequence_wrapper.py",
         "sb3_srl/gpm/gpm.py",
         "sb3_srl/srl/srl.py",
         "sb3_srl/temporl/temporl.py",
     ]
+
+
+def test_the_three_algorithms_share_one_base():
+    from sb3_srl import GPM, SRL, TempoRL
+    from sb3_srl.common.open_loop import OpenLoopSAC
+
+    for algorithm in (SRL, TempoRL, GPM):
+        assert issubclass(algorithm, OpenLoopSAC)
+        # predict, load and load_replay_buffer are the base's; each algorithm fills in its hooks only
+        assert "predict" not in vars(algorithm) and "load_replay_buffer" not in vars(algorithm)
+        assert {"_act", "_commitment_capacity"} <= set(vars(algorithm))

@@ -3,38 +3,29 @@ GPM, the Generative Planning Method (Zhang et al., "Generative Planning for Temp
 Reinforcement Learning", ICLR 2022), on SB3's SAC.
 """
 
-import functools
 import io
 import pathlib
 from typing import Any, ClassVar, cast
 
 import numpy as np
 import torch as th
-from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import get_action_dim
-from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
-from stable_baselines3.common.utils import is_vectorized_observation, polyak_update
+from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.common.vec_env import VecNormalize
 from torch.nn import functional as F
 
 from sb3_srl.common.action_queue import ActionQueue
-from sb3_srl.common.buffers import EpisodeReplayBuffer, WindowSamples, check_buffer_spaces, read_replay_buffer
-from sb3_srl.common.loading import CheckedLoad
+from sb3_srl.common.buffers import EpisodeReplayBuffer, WindowSamples
+from sb3_srl.common.open_loop import OpenLoopSAC
 from sb3_srl.common.utils import (
     check_action_space,
-    check_finite_input,
-    check_finite_reset,
-    check_finite_transition,
     check_observation_space,
-    check_policy_class,
     check_positive_int,
     check_single_vec_env,
     make_env_or_explain,
-    policy_from_name,
 )
 from sb3_srl.fas.evaluation import check_env_spaces, observation_normalizer
 from sb3_srl.gpm.policies import GPMPolicy
@@ -43,7 +34,7 @@ from sb3_srl.gpm.policies import GPMPolicy
 COMMITMENT_AVERAGING_RATE = 1e-3
 
 
-class GPM(CheckedLoad, SAC):
+class GPM(OpenLoopSAC):
     """
     GPM (Zhang et al., ICLR 2022, https://arxiv.org/abs/2201.09765) on SB3's SAC. From one state a recurrent
     generator produces a plan of ``plan_length`` (L) actions; a twin prefix critic scores every prefix of a plan,
@@ -91,6 +82,8 @@ class GPM(CheckedLoad, SAC):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": GPMPolicy}  # type: ignore[assignment]
+    policy_base = GPMPolicy
+    observation_note = "It takes Box observations: flatten Dict observations with gymnasium.wrappers.FlattenObservation."
     policy: GPMPolicy  # type: ignore[assignment]
     replay_buffer: EpisodeReplayBuffer  # type: ignore[assignment]
 
@@ -127,7 +120,6 @@ class GPM(CheckedLoad, SAC):
             )
         self.target_commitment = float(target_commitment)
         self.epsilon_learning_rate = float(epsilon_learning_rate)
-        self._plan_state: ActionQueue | None = None
         self._episode_starts: np.ndarray | None = None
         # The bias-corrected running mean of the steps executed before a switch, as sum and weight (saved)
         self.commitment_sum, self.commitment_weight = 0.0, 0.0
@@ -138,17 +130,7 @@ class GPM(CheckedLoad, SAC):
         # SAC's signature names its own policy class; SB3 builds whichever class the alias gives
         super().__init__(policy, env, learning_rate=learning_rate, batch_size=batch_size, **kwargs)  # type: ignore[arg-type]
 
-    def _get_policy_from_name(self, policy_name: str) -> type[BasePolicy]:
-        return policy_from_name(
-            "GPM",
-            self.policy_aliases,
-            policy_name,
-            "GPMPolicy",
-            "It takes Box observations: flatten Dict observations with gymnasium.wrappers.FlattenObservation.",
-        )
-
     def _setup_model(self) -> None:
-        check_policy_class("GPM", self.policy_class, GPMPolicy, "MlpPolicy")
         super()._setup_model()
         # epsilon = softplus(switch_epsilon_param), initialised at 0 as the authors' init_epsilon
         self.switch_epsilon_param = th.zeros(1, device=self.device, requires_grad=True)
@@ -166,9 +148,8 @@ class GPM(CheckedLoad, SAC):
 
     # ------------------------------------------------------------------ acting
 
-    def empty_plans(self, n_envs: int) -> ActionQueue:
-        """:return: The plans of envs that all start an episode: a fresh plan due in each"""
-        return ActionQueue.empty(n_envs, self.plan_length, (get_action_dim(self.action_space),))
+    def _commitment_capacity(self) -> int:
+        return self.plan_length
 
     @th.no_grad()
     def step_plans(
@@ -211,38 +192,15 @@ class GPM(CheckedLoad, SAC):
         queue.push(switch, fresh[th.as_tensor(switch, device=self.device)].cpu().numpy())
         return queue.pop(), queue, switch, executed
 
-    def predict(  # type: ignore[override]
-        self,
-        observation: np.ndarray,
-        state: ActionQueue | None = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-    ) -> tuple[np.ndarray, ActionQueue]:
+    def _act(self, observations: np.ndarray, queue: ActionQueue, deterministic: bool) -> np.ndarray:
         """
-        One primitive action per call with GPM's replanning; the plan in progress travels in ``state``. Works with
-        SB3's ``evaluate_policy``. (FAS evaluation uses :meth:`predict_sequence` instead: one plan per observation.)
-
-        :param observation: The input observation(s)
-        :param state: The state returned by the previous call (None at the start)
-        :param episode_start: Which envs start a new episode
-        :param deterministic: The mean plan and the greedy switch
-        :return: The action(s) in env units and the next state
+        ``predict``'s step: GPM's replanning. (FAS evaluation uses :meth:`predict_sequence` instead: one plan per
+        observation.)
         """
-        check_finite_input("observation", observation)
-        obs = np.asarray(observation)
-        # SB3's check: a clear error for an observation of another shape (a reshape would split it into several)
-        vectorized = is_vectorized_observation(obs, self.observation_space)
-        obs = obs.reshape(-1, *self.observation_space.shape)  # type: ignore[misc]
-        n_envs = len(obs)
-        state = ActionQueue.resume(state, n_envs, self.plan_length, (get_action_dim(self.action_space),))
-        if episode_start is not None:
-            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
-            if len(starts) != n_envs:
-                raise ValueError(f"`episode_start` has {len(starts)} entries for {n_envs} observation(s).")
-            state.restart(starts)
-        scaled, state, _, _ = self.step_plans(obs, state, deterministic)
-        actions = self.policy.unscale_action(scaled.reshape(n_envs, *self.action_space.shape))  # type: ignore[misc]
-        return (actions if vectorized else actions[0]), state
+        scaled, new_queue, _, _ = self.step_plans(observations, queue, deterministic)
+        for part, new_part in zip(queue, new_queue):
+            part[...] = new_part
+        return self.policy.unscale_action(scaled.reshape(len(observations), *self.action_space.shape))  # type: ignore[misc]
 
     def predict_sequence(
         self,
@@ -263,11 +221,10 @@ class GPM(CheckedLoad, SAC):
         if self.num_timesteps < learning_starts and not (self.use_sde and self.use_sde_at_warmup):
             # SB3's uniform warm-up; the first plan is drawn at learning_starts
             return super()._sample_action(learning_starts, action_noise, n_envs)
-        if self._plan_state is None or self._episode_starts is None:
-            self._plan_state, self._episode_starts = self.empty_plans(n_envs), np.ones(n_envs, dtype=bool)
-        state = self._plan_state
+        assert self._action_queue is not None and self._episode_starts is not None
+        state = self._action_queue
         state.restart(self._episode_starts)
-        scaled, self._plan_state, switched, executed = self.step_plans(self._last_obs, state, deterministic=False)  # type: ignore[arg-type]
+        scaled, self._action_queue, switched, executed = self.step_plans(self._last_obs, state, deterministic=False)  # type: ignore[arg-type]
         counted = switched & ~self._episode_starts
         if counted.any():
             rate = COMMITMENT_AVERAGING_RATE
@@ -288,28 +245,16 @@ class GPM(CheckedLoad, SAC):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        check_finite_transition(new_obs, reward, dones, infos, self.num_timesteps)  # type: ignore[arg-type]
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         if self._episode_starts is not None:
             # An episode that ended cuts its plan: the next step starts with a fresh one
             self._episode_starts |= np.asarray(dones, dtype=bool)
 
-    def _setup_learn(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        reset_num_timesteps: bool = True,
-        tb_log_name: str = "run",
-        progress_bar: bool = False,
-    ) -> tuple[int, BaseCallback]:
-        env_reset = reset_num_timesteps or self._last_obs is None
-        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        if env_reset:
-            # The envs were reset: no plan is in progress, and no window may join the old and the new episodes
-            self._plan_state, self._episode_starts = None, None
-            self.replay_buffer.start_episodes()
-            check_finite_reset(self._last_obs)  # type: ignore[arg-type]
-        return result
+    def _start_episodes(self) -> None:
+        # No plan is in progress, and no window may join the old and the new episodes
+        super()._start_episodes()
+        self._episode_starts = np.ones(self.n_envs, dtype=bool)
+        self.replay_buffer.start_episodes()
 
     # ------------------------------------------------------------------ training
 
@@ -412,28 +357,28 @@ class GPM(CheckedLoad, SAC):
 
     # ------------------------------------------------------------------ save / load
 
-    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+    def _checked_replay_buffer(self, loaded: Any, path: str | pathlib.Path | io.BufferedIOBase) -> ReplayBuffer:
         """
-        Load a replay buffer that records episode starts (an :class:`~sb3_srl.common.buffers.EpisodeReplayBuffer`,
-        saved by GPM or SRL) of this model's spaces; any other is refused and the current buffer kept. The next
-        transition starts an episode, so that no window joins the file's last transition to a new one.
+        A replay buffer that records episode starts (an :class:`~sb3_srl.common.buffers.EpisodeReplayBuffer`, saved
+        by GPM or SRL) of this model's spaces; any other is refused and the current buffer kept. The next transition
+        starts an episode, so that no window joins the file's last transition to a new one.
 
-        :param path: Path to the pickled replay buffer
-        :param truncate_last_traj: Only for HER buffers, as in SB3
+        :param loaded: The replay buffer read from ``path``
+        :param path: Where it was read from, for the messages
+        :return: The buffer to train on
         """
-        loaded = read_replay_buffer(self, functools.partial(super().load_replay_buffer, path, truncate_last_traj))
         if not isinstance(loaded, EpisodeReplayBuffer):
             raise TypeError(
                 f"{path} holds a {type(loaded).__name__}, not an EpisodeReplayBuffer: GPM's critic learns from windows "
                 "of consecutive transitions of one episode, and other buffers do not record where episodes start. The "
                 "current buffer is kept; collect new data with GPM (or load a buffer saved by a GPM or SRL model)."
             )
-        check_buffer_spaces(loaded, self.replay_buffer, path)
+        loaded = super()._checked_replay_buffer(loaded, path)
         loaded.start_episodes()
-        self.replay_buffer = loaded
+        return loaded
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_plan_state", "_episode_starts"]
+        return [*super()._excluded_save_params(), "_episode_starts"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
@@ -467,7 +412,7 @@ def evaluate_own_replanning(
     plans: list[int] = []
     lengths: list[int] = []
     obs = env.reset()
-    state = model.empty_plans(1)
+    state = model.empty_queue(1)
     episode_return, episode_plans, episode_length = 0.0, 0, 0
     while len(returns) < n_eval_episodes:
         seen = cast(np.ndarray, normalizer.normalize_obs(obs)) if normalizer is not None else obs
@@ -481,7 +426,7 @@ def evaluate_own_replanning(
             returns.append(episode_return)
             plans.append(episode_plans)
             lengths.append(episode_length)
-            state = model.empty_plans(1)
+            state = model.empty_queue(1)
             episode_return, episode_plans, episode_length = 0.0, 0, 0
     return {
         "mean_return": float(np.mean(returns)),

@@ -1,7 +1,6 @@
 """Sequence Reinforcement Learning (SRL): SAC with a GRU sequence actor trained through a learned model."""
 
 import contextlib
-import functools
 import io
 import pathlib
 import warnings
@@ -10,7 +9,6 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
-from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
@@ -20,17 +18,13 @@ from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
 from sb3_srl.common.action_queue import ActionQueue
-from sb3_srl.common.buffers import read_replay_buffer
+from sb3_srl.common.open_loop import OpenLoopSAC
 from sb3_srl.common.precision import matmul_precision, resolve_precision
 from sb3_srl.common.progress import close_progress_bars
 from sb3_srl.common.save_util import check_load_env
 from sb3_srl.common.utils import (
-    check_finite_input,
-    check_finite_reset,
-    check_finite_transition,
     check_policy_class,
     make_env_or_explain,
-    policy_from_name,
 )
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
 from sb3_srl.srl.checks import (
@@ -47,10 +41,10 @@ from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolic
 SelfSRL = TypeVar("SelfSRL", bound="SRL")
 
 # A model's dynamics trainer is saved as its state dicts; its rollout state and callbacks are rebuilt, never saved
-_NOT_SAVED = ["dynamics_trainer", "_action_queue", "_learn_callback"]
+_NOT_SAVED = ["dynamics_trainer", "_learn_callback"]
 
 
-class SRL(SAC):
+class SRL(OpenLoopSAC):
     """
     Sequence Reinforcement Learning (SRL), Patel & Siegelmann, ICLR 2025: https://arxiv.org/abs/2410.08979
 
@@ -132,6 +126,12 @@ class SRL(SAC):
         "MlpPolicy": MlpSequencePolicy,
         "LatentMlpSequencePolicy": LatentSequencePolicy,
     }
+    policy_base = SequencePolicy
+    default_policy = "MlpSequencePolicy"
+    observation_note = (
+        "It takes flat Box observations only: flatten Dict observations with gymnasium.wrappers.FlattenObservation "
+        "and use 'MlpSequencePolicy'; image observations are not supported."
+    )
     policy: SequencePolicy  # type: ignore[assignment]
     actor: SequenceActor  # type: ignore[assignment]
     replay_buffer: SequenceReplayBuffer  # type: ignore[assignment]
@@ -204,7 +204,6 @@ class SRL(SAC):
         self.backprop_through_model = bool(backprop_through_model)
         self.termination_model = bool(termination_model)
         self.precision = precision
-        self._action_queue: ActionQueue | None = None
 
         super().__init__(
             policy,  # type: ignore[arg-type]
@@ -238,16 +237,6 @@ class SRL(SAC):
         )
         if _init_setup_model:
             self._setup_model()
-
-    def _get_policy_from_name(self, policy_name: str) -> type[BasePolicy]:
-        return policy_from_name(
-            "SRL",
-            self.policy_aliases,
-            policy_name,
-            "SequencePolicy",
-            "It takes flat Box observations only: flatten Dict observations with gymnasium.wrappers.FlattenObservation "
-            "and use 'MlpSequencePolicy'; image observations are not supported.",
-        )
 
     def _setup_model(self) -> None:
         check_policy_class("SRL", self.policy_class, SequencePolicy, "MlpSequencePolicy")
@@ -445,41 +434,19 @@ class SRL(SAC):
 
     # ------------------------------------------------------------------ acting
 
-    def predict(  # type: ignore[override]
-        self,
-        observation: np.ndarray,
-        state: ActionQueue | None = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-    ) -> tuple[np.ndarray, ActionQueue]:
-        """
-        One primitive action per call, re-planning a sequence of ``seq_len`` actions every ``seq_len`` calls
-        and at every episode start; the open-loop queue and the previous action travel in ``state``.
-        Works with SB3's ``evaluate_policy`` and RL Zoo's enjoy on the plain env.
+    def _commitment_capacity(self) -> int:
+        return self.seq_len
 
-        :param observation: the input observation(s)
-        :param state: the state returned by the previous call (None at the start)
-        :param episode_start: which envs start a new episode (as in recurrent policies)
-        :param deterministic: Whether or not to return deterministic actions.
-        :return: the action(s) in env units and the next state
-        """
+    def _act(self, observations: np.ndarray, queue: ActionQueue, deterministic: bool) -> np.ndarray:
+        """``predict``'s step: a new sequence of ``seq_len`` actions where the last one has been executed."""
         self.policy.set_training_mode(False)
-        check_finite_input("observation", observation)
-        obs_tensor, vectorized = self.policy.obs_to_tensor(observation)
-        n_envs = obs_tensor.shape[0]  # type: ignore[union-attr]
-        state = ActionQueue.resume(state, n_envs, self.seq_len, (self.actor.action_dim,))
-        if episode_start is not None:
-            starts = np.asarray(episode_start, dtype=bool)
-            if starts.size != n_envs:
-                raise ValueError(f"`episode_start` has {starts.size} entries for {n_envs} observation(s): give one per env.")
-            state.restart(starts.reshape(n_envs))
+        obs_tensor = self.policy.obs_to_tensor(observations)[0]
 
         def plan(envs: np.ndarray, prev_action: np.ndarray) -> np.ndarray:
             prev = th.as_tensor(prev_action, device=self.device)
             return self.policy.plan(obs_tensor[envs], prev, self.seq_len, deterministic).cpu().numpy()  # type: ignore[index]
 
-        actions = self.policy.unscale_action(state.next_actions(plan).reshape((-1, *self.action_space.shape)))  # type: ignore[misc, arg-type]
-        return (actions if vectorized else actions.squeeze(axis=0)), state
+        return self.policy.unscale_action(queue.next_actions(plan).reshape((-1, *self.action_space.shape)))  # type: ignore[misc, arg-type]
 
     def predict_sequence(
         self,
@@ -539,30 +506,16 @@ class SRL(SAC):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        check_finite_transition(new_obs, reward, dones, infos, self.num_timesteps)  # type: ignore[arg-type]
         # The buffer derives the previous action of each transition from its own previous row
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         # What the GRU is fed at the next decision: the action executed (with its noise), none after an episode end
         assert self._action_queue is not None
         self._action_queue.executed(buffer_action, dones)
 
-    def _setup_learn(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        reset_num_timesteps: bool = True,
-        tb_log_name: str = "run",
-        progress_bar: bool = False,
-    ) -> tuple[int, BaseCallback]:
-        env_reset = reset_num_timesteps or self._last_obs is None
-        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        if env_reset or self._action_queue is None:
-            # The env was reset: every env starts with an empty sequence and a zero previous action
-            n_envs = self.n_envs
-            self._action_queue = ActionQueue.empty(n_envs, self.seq_len, (self.actor.action_dim,))
-            self.replay_buffer.start_episodes()
-            check_finite_reset(self._last_obs)  # type: ignore[arg-type]
-        return result
+    def _start_episodes(self) -> None:
+        # Every env starts with an empty sequence and a zero previous action; no window joins the old episodes
+        super()._start_episodes()
+        self.replay_buffer.start_episodes()
 
     def learn(
         self: SelfSRL,
@@ -600,6 +553,18 @@ class SRL(SAC):
         return learn_callback
 
     @classmethod
+    def _check_load(
+        cls, path: str | pathlib.Path | io.BufferedIOBase, env: Any, custom_objects: dict[str, Any] | None, kwargs: dict
+    ) -> dict[str, Any]:
+        """
+        The file is an SRL model, and the overrides (in ``kwargs`` or ``custom_objects``) are checked as the
+        constructor checks them. A ``seq_len`` other than the saved one is allowed, with a warning (the GRU rolls any
+        length; training on is a different run); ``termination_model`` cannot change.
+        """
+        check_load_env(env)
+        return check_load(path, custom_objects, kwargs)
+
+    @classmethod
     def load(  # type: ignore[override]
         cls: type[SelfSRL],
         path: str | pathlib.Path | io.BufferedIOBase,
@@ -610,41 +575,24 @@ class SRL(SAC):
         force_reset: bool = True,
         **kwargs: Any,
     ) -> SelfSRL:
-        """
-        SB3's ``load``, with SRL's overrides (in ``kwargs`` or ``custom_objects``) checked as the constructor checks
-        them, and a clear error for a file that is not an SRL model. A ``seq_len`` other than the saved one is
-        allowed, with a warning (the GRU rolls any length; training on is a different run); ``termination_model``
-        cannot change.
-
-        :param path: path to the file (or a file-like) where to load the agent from
-        :param env: the new environment to run the loaded model on (can be None if you only need prediction)
-        :param device: Device on which the code should run
-        :param custom_objects: Dictionary of objects to replace upon loading (see SB3's ``load``)
-        :param print_system_info: Whether to print system info from the saved model
-        :param force_reset: Force call to ``reset()`` before training to avoid unexpected behavior
-        :param kwargs: extra arguments to change the model when loading
-        :return: new model instance with loaded parameters
-        """
-        check_load_env(env)
-        kwargs.update(check_load(path, custom_objects, kwargs))
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         # Saved by the versions that had C++ training kernels: it never changed the maths
         model.__dict__.pop("training_kernels", None)
         return model
 
-    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+    def _checked_replay_buffer(self, loaded: Any, path: str | pathlib.Path | io.BufferedIOBase) -> ReplayBuffer:
         """
-        Load a replay buffer saved by an SRL model of this model's spaces (a :class:`SequenceReplayBuffer`); any other
-        is refused and the current buffer kept. Its next transition starts an episode (zero previous action).
+        A replay buffer saved by an SRL model of this model's spaces (a :class:`SequenceReplayBuffer`); any other is
+        refused and the current buffer kept. Its next transition starts an episode (zero previous action).
 
-        :param path: Path to the pickled replay buffer
-        :param truncate_last_traj: Only for HER buffers, as in SB3
+        :param loaded: The replay buffer read from ``path``
+        :param path: Where it was read from, for the messages
+        :return: The buffer to train on
         """
-        loaded = read_replay_buffer(self, functools.partial(super().load_replay_buffer, path, truncate_last_traj))
         check_replay_buffer(loaded, self.replay_buffer, path)
         # The next transition is not the file's last one's successor: no window may join them
         loaded.start_episodes()
-        self.replay_buffer = loaded
+        return loaded
 
     # ------------------------------------------------------------------ save / load
 

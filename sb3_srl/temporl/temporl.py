@@ -3,7 +3,6 @@ TempoRL (Biedenkapp et al., "TempoRL: Learning When to Act", ICML 2021) on SB3's
 agent learns how many primitive steps to hold it.
 """
 
-import functools
 import io
 import pathlib
 import warnings
@@ -11,33 +10,23 @@ from typing import Any, ClassVar, cast
 
 import numpy as np
 import torch as th
-from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import get_action_dim
-from stable_baselines3.common.type_aliases import MaybeCallback
-from stable_baselines3.common.utils import is_vectorized_observation
 from stable_baselines3.common.vec_env import VecNormalize
 from stable_baselines3.sac.policies import SACPolicy
 from torch.nn import functional as F
 
 from sb3_srl.common.action_queue import ActionQueue
-from sb3_srl.common.buffers import check_buffer_spaces, read_replay_buffer
-from sb3_srl.common.loading import CheckedLoad
+from sb3_srl.common.open_loop import OpenLoopSAC
 from sb3_srl.common.utils import (
     check_action_space,
     check_finite_input,
-    check_finite_reset,
-    check_finite_transition,
     check_layer_sizes,
     check_observation_space,
-    check_policy_class,
     check_positive_int,
     check_single_vec_env,
     make_env_or_explain,
-    policy_from_name,
 )
 from sb3_srl.fas.evaluation import check_env_spaces, observation_normalizer
 from sb3_srl.temporl.buffers import SkipReplayBuffer, SkipSamples
@@ -47,7 +36,7 @@ from sb3_srl.temporl.policies import SkipNetwork
 SKIP_BUFFER_ATTRIBUTE = "temporl_skip_buffer"
 
 
-class TempoRL(CheckedLoad, SAC):
+class TempoRL(OpenLoopSAC):
     """
     TempoRL (Biedenkapp et al., ICML 2021, https://arxiv.org/abs/2106.05262) on SB3's SAC: at each decision the agent
     picks its action a ~ pi(s) and a repeat length j = argmax_j Q_skip(s, a) (epsilon-greedy in training, uniform
@@ -78,6 +67,10 @@ class TempoRL(CheckedLoad, SAC):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": SACPolicy}  # type: ignore[assignment]
+    policy_base = SACPolicy
+    observation_note = (
+        "It takes flat Box observations only: flatten Dict observations with gymnasium.wrappers.FlattenObservation."
+    )
 
     def __init__(
         self,
@@ -93,24 +86,13 @@ class TempoRL(CheckedLoad, SAC):
             raise ValueError(f"`skip_exploration` must be a probability in [0, 1], got {skip_exploration!r}.")
         self.skip_exploration = float(skip_exploration)
         self.skip_net_arch = check_layer_sizes("skip_net_arch", skip_net_arch) if skip_net_arch is not None else [256, 256]
-        self._repeat: ActionQueue | None = None
         if env is not None:
             env = make_env_or_explain(env, "TempoRL", kwargs.get("verbose", 0))
             check_action_space("TempoRL", env.action_space)
             check_observation_space("TempoRL", env.observation_space, "its skip network is an MLP on the flat state")
         super().__init__(policy, env, **kwargs)
 
-    def _get_policy_from_name(self, policy_name: str) -> type[BasePolicy]:
-        return policy_from_name(
-            "TempoRL",
-            self.policy_aliases,
-            policy_name,
-            "SACPolicy",
-            "It takes flat Box observations only: flatten Dict observations with gymnasium.wrappers.FlattenObservation.",
-        )
-
     def _setup_model(self) -> None:
-        check_policy_class("TempoRL", self.policy_class, SACPolicy, "MlpPolicy")
         super()._setup_model()
         self.skip_net = SkipNetwork(self.observation_space, self.action_space, self.max_skip, self.skip_net_arch).to(
             self.device
@@ -136,49 +118,28 @@ class TempoRL(CheckedLoad, SAC):
         :return: The action (env units) and the greedy repeat length in primitive steps, per observation
         """
         check_finite_input("observation", observation)
-        actions, _ = super().predict(observation, deterministic=deterministic)
+        actions, _ = self.policy.predict(observation, deterministic=deterministic)
         batch_actions = actions.reshape(-1, *self.action_space.shape)  # type: ignore[misc]
         obs = np.asarray(observation).reshape(len(batch_actions), -1)
         repeats = self._choose_repeat(obs, self.policy.scale_action(batch_actions))
         return actions, repeats if np.asarray(observation).ndim > 1 else repeats[0]
 
-    def predict(  # type: ignore[override]
-        self,
-        observation: np.ndarray,
-        state: ActionQueue | None = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-    ) -> tuple[np.ndarray, ActionQueue]:
-        """
-        One primitive action per call, choosing a new action and its repeat length when the last one has been held
-        for its length and at every episode start; the held action and the steps left travel in ``state``. Works
-        with SB3's ``evaluate_policy``. (FAS evaluation uses :meth:`predict_sequence` instead: the action chosen at
-        each observation, held for the forced ASL.)
+    def _commitment_capacity(self) -> int:
+        return self.max_skip
 
-        :param observation: The input observation(s)
-        :param state: The state returned by the previous call (None at the start)
-        :param episode_start: Which envs start a new episode
-        :param deterministic: SAC's mean action instead of a sample
-        :return: The action(s) in env units and the next state
+    def _act(self, observations: np.ndarray, queue: ActionQueue, deterministic: bool) -> np.ndarray:
         """
-        obs = np.asarray(observation)
-        # SB3's check: a clear error for an observation of another shape
-        vectorized = is_vectorized_observation(obs, self.observation_space)
-        obs = obs.reshape(-1, *self.observation_space.shape)  # type: ignore[misc]
-        n_envs = len(obs)
-        queue = ActionQueue.resume(state, n_envs, self.max_skip, self.action_space.shape)  # type: ignore[arg-type]
-        if episode_start is not None:
-            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
-            if len(starts) != n_envs:
-                raise ValueError(f"`episode_start` has {len(starts)} entries for {n_envs} observation(s).")
-            queue.restart(starts)
+        ``predict``'s step: a new action and its repeat length where the last one has been held for its length (or
+        an episode starts). (FAS evaluation uses :meth:`predict_sequence` instead: the action chosen at each
+        observation, held for the forced ASL.)
+        """
         due = queue.due()
         if len(due) > 0:
-            new_actions, repeats = self.predict_skip(obs[due], deterministic)
-            for i, action, repeat in zip(due, new_actions, repeats):
+            new_actions, repeats = self.predict_skip(observations[due], deterministic)
+            flat = new_actions.reshape(len(due), -1)
+            for i, action, repeat in zip(due, flat, repeats):
                 queue.push([i], np.repeat(action[None, None], repeat, axis=1))
-        actions = queue.pop()
-        return (actions if vectorized else actions[0]), queue
+        return queue.pop()
 
     def predict_sequence(
         self,
@@ -202,7 +163,7 @@ class TempoRL(CheckedLoad, SAC):
         """
         check_positive_int("n_actions", n_actions)
         check_finite_input("observation", observation)
-        actions, _ = super().predict(observation, deterministic=deterministic)
+        actions, _ = self.policy.predict(observation, deterministic=deterministic)
         action_shape = self.action_space.shape
         assert action_shape is not None
         batch = actions.reshape(-1, *action_shape)
@@ -212,9 +173,8 @@ class TempoRL(CheckedLoad, SAC):
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
-        if self._repeat is None:
-            self._repeat = ActionQueue.empty(n_envs, self.max_skip, (get_action_dim(self.action_space),))
-        due = self._repeat.due()
+        assert self._action_queue is not None
+        due = self._action_queue.due()
         if len(due) > 0:
             _, scaled = super()._sample_action(learning_starts, action_noise, n_envs)
             scaled = scaled.reshape(n_envs, -1)
@@ -225,9 +185,9 @@ class TempoRL(CheckedLoad, SAC):
                 explore = np.random.random(n_envs) < self.skip_exploration
                 repeats[explore] = np.random.randint(1, self.max_skip + 1, size=int(explore.sum()))
             for i in due:
-                self._repeat.push([i], np.repeat(scaled[i][None, None], repeats[i], axis=1))
+                self._action_queue.push([i], np.repeat(scaled[i][None, None], repeats[i], axis=1))
                 self._segments[i] = []
-        buffer_actions = self._repeat.pop().reshape(n_envs, *self.action_space.shape)  # type: ignore[misc]
+        buffer_actions = self._action_queue.pop().reshape(n_envs, *self.action_space.shape)  # type: ignore[misc]
         return self.policy.unscale_action(buffer_actions), buffer_actions
 
     def _store_transition(
@@ -239,7 +199,6 @@ class TempoRL(CheckedLoad, SAC):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        check_finite_transition(new_obs, reward, dones, infos, self.num_timesteps)  # type: ignore[arg-type]
         # The skip buffer takes the unnormalized observations and rewards, as SB3's buffer does
         if self._vec_normalize_env is not None:
             last_obs, next_obs = self._last_original_obs, self._vec_normalize_env.get_original_obs()
@@ -247,7 +206,7 @@ class TempoRL(CheckedLoad, SAC):
         else:
             last_obs, next_obs, rewards = self._last_obs, new_obs, reward
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-        assert self._repeat is not None
+        assert self._action_queue is not None
         for i in range(len(dones)):
             segment = self._segments[i]
             segment.append((np.array(last_obs[i]), float(rewards[i])))  # type: ignore[index]
@@ -262,24 +221,12 @@ class TempoRL(CheckedLoad, SAC):
                 self.skip_buffer.add(segment[k][0], buffer_action[i], len(segment) - k, real_next, discounted, terminated)
             if dones[i]:
                 # The episode ended inside the repetition: the next step starts a new decision
-                self._repeat.restart([i])
+                self._action_queue.restart([i])
                 self._segments[i] = []
 
-    def _setup_learn(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        reset_num_timesteps: bool = True,
-        tb_log_name: str = "run",
-        progress_bar: bool = False,
-    ) -> tuple[int, BaseCallback]:
-        if reset_num_timesteps or self._last_obs is None:
-            # The envs are reset: no repetition is in progress
-            self._repeat = None
-            self._segments = [[] for _ in range(self.n_envs)]
-        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        check_finite_reset(self._last_obs)  # type: ignore[arg-type]
-        return result
+    def _start_episodes(self) -> None:
+        super()._start_episodes()
+        self._segments = [[] for _ in range(self.n_envs)]
 
     # ------------------------------------------------------------------ training
 
@@ -326,32 +273,31 @@ class TempoRL(CheckedLoad, SAC):
         finally:
             delattr(self.replay_buffer, SKIP_BUFFER_ATTRIBUTE)
 
-    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+    def _checked_replay_buffer(self, loaded: Any, path: str | pathlib.Path | io.BufferedIOBase) -> ReplayBuffer:
         """
-        Load a replay buffer and the skip buffer saved with it by :meth:`save_replay_buffer`. A buffer saved by SAC
-        loads with a warning and an empty skip buffer: the skip network then learns from new repetitions only. A
-        buffer of other spaces or another number of envs is refused and the current buffers kept.
+        The replay buffer and the skip buffer saved with it by :meth:`save_replay_buffer`. A buffer saved by SAC loads
+        with a warning and an empty skip buffer: the skip network then learns from new repetitions only. A buffer of
+        other spaces or another number of envs is refused and the current buffers kept.
 
-        :param path: Path to the pickled replay buffer
-        :param truncate_last_traj: Only for HER buffers, as in SB3
+        :param loaded: The replay buffer read from ``path``
+        :param path: Where it was read from, for the messages
+        :return: The buffer to train on
         """
-        loaded = read_replay_buffer(self, functools.partial(super().load_replay_buffer, path, truncate_last_traj))
-        assert self.replay_buffer is not None
         skip_buffer = loaded.__dict__.pop(SKIP_BUFFER_ATTRIBUTE, None)
-        check_buffer_spaces(loaded, self.replay_buffer, path)
-        self.replay_buffer = loaded
+        loaded = super()._checked_replay_buffer(loaded, path)
         if skip_buffer is None:
             warnings.warn(
                 f"{path} holds no skip buffer (it was saved by another algorithm, such as SAC): the skip buffer starts "
                 "empty, and the skip network learns from new repetitions only.",
-                stacklevel=2,
+                stacklevel=3,
             )
             skip_buffer = SkipReplayBuffer(self.buffer_size, self.observation_space, self.action_space, self.device)
         skip_buffer.device = self.device
         self.skip_buffer = skip_buffer
+        return loaded
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "skip_buffer", "_segments", "_repeat"]
+        return [*super()._excluded_save_params(), "skip_buffer", "_segments"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
