@@ -120,7 +120,25 @@ def main() -> None:
     )
     model.learn(300)
     data = model.replay_buffer.sample(256)
-    ent_coef = model._current_ent_coef()
+    ent_coef = th.exp(model.log_ent_coef.detach())
+
+    def critic_update() -> None:
+        # train()'s critic update
+        loss = model.critic_loss(data, ent_coef)
+        model.critic.optimizer.zero_grad()
+        loss.backward()
+        model.critic.optimizer.step()
+
+    def actor_update() -> None:
+        # train()'s actor update: the actor, then the entropy coefficient
+        model.actor.optimizer.zero_grad()
+        loss, log_prob = model.actor_loss(data, ent_coef)
+        loss.backward()
+        model.actor.optimizer.step()
+        ent_coef_loss = -(model.log_ent_coef * (log_prob.detach().mean(dim=1) + model.target_entropy)).mean()
+        model.ent_coef_optimizer.zero_grad()
+        ent_coef_loss.backward()
+        model.ent_coef_optimizer.step()
 
     def rollout_forward_backward() -> None:
         actions, log_prob = model._sample_sequences(data.observations, data.prev_actions, args.seq_len)
@@ -148,11 +166,11 @@ def main() -> None:
         f"torch threads {th.get_num_threads()}, {args.env}, batch 256, J={args.seq_len}, precision {model.precision}, "
         f"malloc: {malloc_setting()}"
     )
-    print(f"SRL critic update      {timeit(lambda: model._critic_step(data, ent_coef)):8.2f} ms")
+    print(f"SRL critic update      {timeit(critic_update):8.2f} ms")
     print(f"SRL model update       {timeit(lambda: model.dynamics_trainer.train_step(data)):8.2f} ms")
-    print(f"SRL actor update       {timeit(lambda: model._actor_step(data, ent_coef)):8.2f} ms (every policy_delay steps)")
+    print(f"SRL actor update       {timeit(actor_update):8.2f} ms (every policy_delay steps)")
     model.backprop_through_model = True
-    through_ms = timeit(lambda: model._actor_step(data, ent_coef))
+    through_ms = timeit(actor_update)
     print(f"  backprop_through_model {through_ms:6.2f} ms (the same update, differentiated through the model)")
     model.backprop_through_model = False
     print(f"  GRU rollout fwd+bwd  {timeit(rollout_forward_backward):8.2f} ms (the rollout node)")
@@ -164,7 +182,7 @@ def main() -> None:
         print(f"  compiled plain loop  {loop_ms:8.2f} ms (torch.compile: inductor fuses, AOTAutograd derives the backward)")
         model.actor_loss = th.compile(model.actor_loss, dynamic=False)  # type: ignore[method-assign]
         try:
-            compiled_ms = timeit(lambda: model._actor_step(data, ent_coef))
+            compiled_ms = timeit(actor_update)
         finally:
             del model.actor_loss  # back to the class's method
         print(f"  compiled actor loss  {compiled_ms:8.2f} ms (the actor update, torch.compile of SRL.actor_loss, node inside)")
@@ -187,8 +205,8 @@ def main() -> None:
     print(f"Best SRL/SAC step-speed ratio with SAC as measured: {sac_ms / floor_ms:.2f} (measured: {sac_ms / srl_ms:.2f})")
 
     # What the actor update spends its time on, and how fast its products run against the best rate above
-    times, plain_ms = time_by_kind(lambda: model._actor_step(data, ent_coef))
-    actor_gflop = sum(matmul_gflop(lambda: model._actor_step(data, ent_coef)).values())
+    times, plain_ms = time_by_kind(actor_update)
+    actor_gflop = sum(matmul_gflop(actor_update).values())
     profiled_ms = sum(times.values())
     print(f"\nSRL actor update by kind of work (torch.profiler self time; {profiled_ms:.2f} ms profiled, {plain_ms:.2f} not)")
     for kind, ms in times.items():

@@ -110,11 +110,14 @@ def test_actor_loss_by_hand():
     # no gradient through the model; the actor gets one
     assert fixed.scale.grad is None
     assert actor.gru.weight_hh.grad is not None and actor.gru.weight_hh.grad.abs().sum() > 0
-    # the actor step moves the actor only, and computes no gradient for the critic's weights
+    # the actor's update moves the actor only, and computes no gradient for the critic's weights
     critic.zero_grad(set_to_none=True)
     critic_before = [p.clone() for p in critic.parameters()]
     gru_before = actor.gru.weight_hh.clone()
-    model._actor_step(data, alpha)
+    model.actor.optimizer.zero_grad()
+    loss, _ = model.actor_loss(data, alpha)
+    loss.backward()
+    model.actor.optimizer.step()
     assert all(p.grad is None for p in critic.parameters())
     assert all(th.equal(a, b) for a, b in zip(critic_before, critic.parameters()))
     assert all(p.requires_grad for p in critic.parameters())
@@ -138,8 +141,8 @@ def test_policy_delay_and_entropy_target():
     assert model.target_entropy == -2.0  # -d per primitive action
     model.learn(10)  # fills the buffer and runs 10 gradient steps (updates 0..9)
     actor_steps = []
-    step = model._actor_step
-    model._actor_step = lambda data, ent_coef: actor_steps.append(model._n_updates) or step(data, ent_coef)
+    loss = model.actor_loss
+    model.actor_loss = lambda data, ent_coef: actor_steps.append(model._n_updates) or loss(data, ent_coef)
     log_alpha = model.log_ent_coef.item()
     model.train(gradient_steps=7, batch_size=8)
     # global counter: updates 10..16, actor on those divisible by 3

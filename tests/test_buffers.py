@@ -11,7 +11,8 @@ from stable_baselines3.common.save_util import save_to_pkl
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_srl import SRL, SequenceReplayBuffer
-from sb3_srl.srl.buffers import SequenceReplayBufferSamples, split_samples
+from sb3_srl.srl.buffers import SequenceReplayBufferSamples
+from sb3_srl.srl.micro_batches import split_samples
 from tests.conftest import SMALL, TINY
 from tests.envs import CadenceEnv
 

@@ -1,6 +1,7 @@
 """The optimised training step computes what a plain, unoptimised step computes (to 1e-5)."""
 
 import copy
+import functools
 import io
 
 import numpy as np
@@ -10,6 +11,7 @@ from torch.nn import functional as F
 
 from sb3_srl import SRL
 from sb3_srl.common.precision import bf16_supported
+from sb3_srl.srl.micro_batches import backward_in_parts
 from sb3_srl.srl.rollout import GRURolloutFunction, gru_rollout
 from tests.envs import CadenceEnv
 
@@ -73,7 +75,7 @@ def make_model(**policy_kwargs):
 def test_actor_loss_and_gradients_match_plain_version():
     model = make_model()
     data = model.replay_buffer.sample(32)
-    ent_coef = model._current_ent_coef()
+    ent_coef = th.exp(model.log_ent_coef.detach())
 
     th.manual_seed(0)
     loss, log_prob = model.actor_loss(data, ent_coef)
@@ -112,7 +114,7 @@ def test_actor_gradient_matches_the_plain_loop_for_several_action_dims(action_di
     )
     model.learn(40)
     data = model.replay_buffer.sample(16)
-    ent_coef = model._current_ent_coef()
+    ent_coef = th.exp(model.log_ent_coef.detach())
     th.manual_seed(0)
     loss, _ = model.actor_loss(data, ent_coef)
     grads = th.autograd.grad(loss, list(model.actor.parameters()))
@@ -188,14 +190,15 @@ def test_training_step_matches_plain_sac_style_updates():
 
 
 def test_actor_micro_batches_match_one_pass_over_the_batch():
-    """The actor update in micro-batches (12 + 12 + 8 rows) has the gradients and losses of one pass over all 32."""
+    """The actor update in micro-batches (12 + 12 + 8 rows) has the gradients, loss and log-probs of one pass over all 32."""
     model = make_model()
     model.actor_micro_batch_size = 12
     reference = clone(model)
     data = model.replay_buffer.sample(32)
-    ent_coef = model._current_ent_coef()
+    ent_coef = th.exp(model.log_ent_coef.detach())
     th.manual_seed(0)
-    actor_loss, ent_coef_loss = model._actor_step(data, ent_coef)
+    model.actor.optimizer.zero_grad()
+    actor_loss, log_prob = backward_in_parts(functools.partial(model.actor_loss, ent_coef=ent_coef), data, 12)
 
     # The noise the micro-batches drew: per part, one (rows, action_dim) draw per step
     th.manual_seed(0)
@@ -204,9 +207,8 @@ def test_actor_micro_batches_match_one_pass_over_the_batch():
     ref_loss, ref_log_prob = plain_actor_loss(reference, data, ent_coef, noise)
     reference.actor.optimizer.zero_grad()
     ref_loss.backward()
-    ref_ent_coef_loss = -(reference.log_ent_coef * (ref_log_prob.detach().mean(1) + reference.target_entropy)).mean()
     np.testing.assert_allclose(actor_loss.item(), ref_loss.item(), rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(ent_coef_loss.item(), ref_ent_coef_loss.item(), rtol=1e-5, atol=1e-5)
+    th.testing.assert_close(log_prob, ref_log_prob.detach(), rtol=1e-5, atol=1e-5)  # what the entropy update reads
     for param, ref in zip(model.actor.parameters(), reference.actor.parameters()):
         th.testing.assert_close(param.grad, ref.grad, rtol=1e-5, atol=1e-5)
 

@@ -48,7 +48,7 @@ def test_bf16_step_matches_fp32_to_bf16_resolution():
     fp32, bf16 = clones()
     assert (fp32.precision, bf16.precision) == ("fp32", "bf16")
     data = fp32.replay_buffer.sample(128)
-    ent_coef = fp32._current_ent_coef()
+    ent_coef = th.exp(fp32.log_ent_coef.detach())
     results = []
     for model in (fp32, bf16):
         # The predictions first, while both copies hold the same weights
@@ -59,7 +59,7 @@ def test_bf16_step_matches_fp32_to_bf16_resolution():
         model.actor.optimizer.zero_grad()
         actor_loss, _ = model.actor_loss(data, ent_coef)
         actor_loss.backward()
-        critic_loss = model._critic_step(data, ent_coef)
+        critic_loss = model.critic_loss(data, ent_coef)
         dynamics_loss = model.dynamics_trainer.train_step(data)
         assert actor_loss.dtype == critic_loss.dtype == dynamics_loss.dtype == th.float32
         grads = [p.grad.clone() for p in model.actor.parameters()]

@@ -129,7 +129,7 @@ class SwingDiagnostics(BaseCallback):
             gap = (stats.pop("actions_det") - stats.pop("actions_sampled")).abs().mean(dim=(0, 2))
             stats["action_gap_det_vs_sampled"] = [float(v) for v in gap]
         model.actor.optimizer.zero_grad()
-        loss, _ = model.actor_loss(data, model._current_ent_coef())
+        loss, _ = model.actor_loss(data, th.exp(model.log_ent_coef.detach()))
         loss.backward()
         stats["actor_grad_norm"] = float(
             th.sqrt(sum((p.grad**2).sum() for p in model.actor.parameters() if p.grad is not None))

@@ -6,6 +6,7 @@ actions at a decision and executes them one per step, holding them in an :class:
 import functools
 import io
 import pathlib
+import warnings
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -21,12 +22,14 @@ from stable_baselines3.common.utils import is_vectorized_observation
 
 from sb3_srl.common.action_queue import ActionQueue
 from sb3_srl.common.buffers import check_buffer_spaces, read_replay_buffer
+from sb3_srl.common.progress import close_progress_bars
 from sb3_srl.common.save_util import check_baseline_load
 from sb3_srl.common.utils import (
     check_finite_input,
     check_finite_reset,
     check_finite_transition,
     check_policy_class,
+    check_positive_int,
     policy_from_name,
 )
 
@@ -55,6 +58,8 @@ class OpenLoopSAC(SAC):
     observation_note: ClassVar[str] = ""
     #: Each env's committed actions while training (None until the first ``learn``); never saved
     _action_queue: ActionQueue | None = None
+    #: The callback of the ``learn`` in progress, for closing its progress bars
+    _learn_callback: BaseCallback | None = None
 
     def _get_policy_from_name(self, policy_name: str) -> type[BasePolicy]:
         return policy_from_name(
@@ -120,6 +125,35 @@ class OpenLoopSAC(SAC):
         actions = self._act(obs, queue, deterministic).reshape(n_envs, *self.action_space.shape)  # type: ignore[misc]
         return (actions if vectorized else actions[0]), queue
 
+    def predict_sequence(
+        self,
+        observation: np.ndarray,
+        n_actions: int | None = None,
+        deterministic: bool = True,
+        prev_action: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """
+        :meth:`~sb3_srl.common.type_aliases.SequencePredictor.predict_sequence`, which FAS evaluation calls: the k
+        actions the algorithm executes open loop from one observation per env, in env units.
+
+        :param observation: Observation(s), shape (*obs_shape) or (n_envs, *obs_shape)
+        :param n_actions: k >= 1 (default: the longest commitment, SRL's ``seq_len``); any k, past it too
+        :param deterministic: The deterministic actions instead of sampled ones
+        :param prev_action: The action executed just before this decision, env units (SRL's GRU input; zeros, in
+            scaled units, if None); TempoRL and GPM ignore it
+        :return: Actions, shape (n_envs, k, *action_shape); (k, *action_shape) for one unbatched observation, as
+            SB3's ``predict`` drops the batch axis for unbatched input
+        """
+        n_actions = self._commitment_capacity() if n_actions is None else check_positive_int("n_actions", n_actions)
+        check_finite_input("observation", observation)
+        return self._sequence(observation, n_actions, deterministic, prev_action)
+
+    def _sequence(
+        self, observation: np.ndarray, n_actions: int, deterministic: bool, prev_action: np.ndarray | None
+    ) -> np.ndarray:
+        """:meth:`predict_sequence` of checked arguments."""
+        raise NotImplementedError
+
     # ------------------------------------------------------------------ data collection
 
     def _start_episodes(self) -> None:
@@ -152,6 +186,60 @@ class OpenLoopSAC(SAC):
     ) -> None:
         check_finite_transition(new_obs, reward, dones, infos, self.num_timesteps)  # type: ignore[arg-type]
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        self._transition_stored(buffer_action, dones)
+
+    def _transition_stored(self, buffer_action: np.ndarray, dones: np.ndarray) -> None:
+        """
+        :param buffer_action: The scaled actions the envs executed, as the replay buffer stored them
+        :param dones: Which envs' episodes ended with them
+        """
+
+    def learn(
+        self: SelfOpenLoopSAC,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfOpenLoopSAC:
+        """
+        SB3's ``learn``, closing its progress bar when training ends with an exception (Ctrl-C), and warning where it
+        ended before ``learning_starts`` with no gradient step taken.
+
+        :param total_timesteps: The total number of primitive steps to train on
+        :param callback: callback(s) called at every step with state of the algorithm.
+        :param log_interval: The number of episodes before logging.
+        :param tb_log_name: the name of the run for TensorBoard logging (default: the algorithm's name)
+        :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
+        :param progress_bar: Display a progress bar using tqdm and rich.
+        :return: the trained model
+        """
+        try:
+            with close_progress_bars(lambda: getattr(self, "_learn_callback", None)):
+                super().learn(
+                    total_timesteps=total_timesteps,
+                    callback=callback,
+                    log_interval=log_interval,
+                    tb_log_name=tb_log_name or type(self).__name__,
+                    reset_num_timesteps=reset_num_timesteps,
+                    progress_bar=progress_bar,
+                )
+        finally:
+            # SB3's callbacks keep learn()'s globals (modules): held on, they would make the model impossible to copy
+            self._learn_callback = None
+        if self._n_updates == 0 and self.num_timesteps <= self.learning_starts:
+            warnings.warn(
+                f"learn() ended at {self.num_timesteps} steps, before learning_starts={self.learning_starts}: no "
+                "gradient step was taken and the model is untrained. Give a larger budget or a smaller learning_starts.",
+                stacklevel=2,
+            )
+        return self
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        learn_callback = super()._init_callback(callback, progress_bar)
+        self._learn_callback = learn_callback
+        return learn_callback
 
     # ------------------------------------------------------------------ save / load
 
@@ -221,4 +309,4 @@ class OpenLoopSAC(SAC):
         self.replay_buffer = self._checked_replay_buffer(loaded, path)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_action_queue"]
+        return [*super()._excluded_save_params(), "_action_queue", "_learn_callback"]

@@ -202,17 +202,10 @@ class GPM(OpenLoopSAC):
             part[...] = new_part
         return self.policy.unscale_action(scaled.reshape(len(observations), *self.action_space.shape))  # type: ignore[misc]
 
-    def predict_sequence(
-        self,
-        observation: np.ndarray,
-        n_actions: int,
-        deterministic: bool = True,
-        prev_action: np.ndarray | None = None,
+    def _sequence(
+        self, observation: np.ndarray, n_actions: int, deterministic: bool, prev_action: np.ndarray | None
     ) -> np.ndarray:
-        """
-        :meth:`~sb3_srl.common.type_aliases.SequencePredictor.predict_sequence`: the generator's plan of
-        ``n_actions`` from one observation (past L too), in env units; ``prev_action`` is ignored.
-        """
+        """The generator's plan of ``n_actions`` from one observation (past L too); ``prev_action`` is ignored."""
         return self.policy.predict_sequence(observation, n_actions, deterministic)
 
     def _sample_action(
@@ -236,16 +229,7 @@ class GPM(OpenLoopSAC):
         buffer_action = scaled.reshape(n_envs, *self.action_space.shape).astype(np.float32)  # type: ignore[misc]
         return self.policy.unscale_action(buffer_action), buffer_action
 
-    def _store_transition(
-        self,
-        replay_buffer: ReplayBuffer,
-        buffer_action: np.ndarray,
-        new_obs: np.ndarray | dict[str, np.ndarray],
-        reward: np.ndarray,
-        dones: np.ndarray,
-        infos: list[dict[str, Any]],
-    ) -> None:
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+    def _transition_stored(self, buffer_action: np.ndarray, dones: np.ndarray) -> None:
         if self._episode_starts is not None:
             # An episode that ended cuts its plan: the next step starts with a fresh one
             self._episode_starts |= np.asarray(dones, dtype=bool)

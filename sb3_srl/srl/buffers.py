@@ -22,20 +22,6 @@ class SequenceReplayBufferSamples(NamedTuple):
     discounts: th.Tensor | None = None
 
 
-def split_samples(samples: SequenceReplayBufferSamples, rows: int) -> list[SequenceReplayBufferSamples]:
-    """
-    :param samples: A minibatch
-    :param rows: Rows per part
-    :return: The minibatch as consecutive parts of ``rows`` rows (the last may have fewer); views, no copies
-    """
-    parts = [None if column is None else column.split(rows) for column in samples]
-    n_parts = len(parts[0])  # type: ignore[arg-type]
-    return [
-        SequenceReplayBufferSamples(*(None if column is None else column[k] for column in parts))  # type: ignore[arg-type]
-        for k in range(n_parts)
-    ]
-
-
 class SequenceReplayBuffer(EpisodeReplayBuffer):
     """
     SB3's :class:`~stable_baselines3.common.buffers.ReplayBuffer` with one more column, ``prev_actions`` (and, as an

@@ -190,6 +190,13 @@ class DynamicsModelTrainer:
         self.device = device
         self.precision = precision
 
+    def saved_members(self) -> list[str]:
+        """:return: The networks and optimizers a saved model keeps, by attribute name (the rest is rebuilt)"""
+        members = ["dynamics", "dynamics_target", "optimizer"]
+        if self.termination is not None:
+            members += ["termination", "termination_optimizer"]
+        return members
+
     def train_step(self, replay_data: ReplayBufferSamples) -> th.Tensor:
         """
         One MSE step on real transitions, then the EMA update of the target model; with a termination model,

@@ -23,7 +23,7 @@ from torch.nn import functional as F
 
 from sb3_srl.common.buffers import WindowSamples
 from sb3_srl.common.precision import matmul_precision
-from sb3_srl.common.utils import check_layer_sizes, check_positive_int
+from sb3_srl.common.utils import check_layer_sizes, check_policy_class, check_positive_int
 from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples
 from sb3_srl.srl.dynamics import DynamicsModelTrainer
 from sb3_srl.srl.policies import SequencePolicy
@@ -215,6 +215,9 @@ class LatentDynamicsTrainer(DynamicsModelTrainer):
         parameters = [*encoder.parameters(), *self.dynamics.parameters()]
         self.optimizer = th.optim.Adam(parameters, lr=learning_rate, fused=True)
 
+    def saved_members(self) -> list[str]:
+        return [*super().saved_members(), "encoder_target"]
+
     def update(  # type: ignore[override]
         self, replay_buffer: SequenceReplayBuffer, replay_data: SequenceReplayBufferSamples, env: VecNormalize | None = None
     ) -> th.Tensor:
@@ -247,3 +250,20 @@ __all__ = [
     "LatentSequencePolicy",
     "consistency_loss",
 ]
+
+
+def check_policy_kwargs(policy_class: Any, policy_kwargs: dict[str, Any]) -> None:
+    """
+    :param policy_class: The policy class SRL is about to build
+    :param policy_kwargs: Its keyword arguments
+    :raises TypeError: for a class that is no :class:`SequencePolicy`
+    :raises ValueError: for latent SRL's arguments given to another policy (rather than Python's "unexpected keyword
+        argument" from deep in SB3)
+    """
+    check_policy_class("SRL", policy_class, SequencePolicy, "MlpSequencePolicy")
+    latent_only = sorted({"latent_dim", "encoder_net_arch"} & set(policy_kwargs))
+    if latent_only and not issubclass(policy_class, LatentSequencePolicy):
+        raise ValueError(
+            f'policy_kwargs {", ".join(latent_only)} are latent SRL\'s: use SRL("LatentMlpSequencePolicy", env, '
+            f"policy_kwargs=...), not {policy_class.__name__}."
+        )

@@ -1,32 +1,27 @@
 """Sequence Reinforcement Learning (SRL): SAC with a GRU sequence actor trained through a learned model."""
 
 import contextlib
-import io
-import pathlib
-import warnings
+import functools
 from collections.abc import Sequence
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
 from sb3_srl.common.action_queue import ActionQueue
 from sb3_srl.common.open_loop import OpenLoopSAC
 from sb3_srl.common.precision import matmul_precision, resolve_precision
-from sb3_srl.common.progress import close_progress_bars
 from sb3_srl.common.save_util import check_load_env
 from sb3_srl.common.utils import (
-    check_policy_class,
     make_env_or_explain,
 )
-from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples, split_samples
+from sb3_srl.srl.buffers import SequenceReplayBuffer, SequenceReplayBufferSamples
 from sb3_srl.srl.checks import (
     check_load,
     check_replay_buffer,
@@ -35,13 +30,11 @@ from sb3_srl.srl.checks import (
     check_srl_args,
 )
 from sb3_srl.srl.dynamics import DynamicsModelTrainer, check_dynamics_args
-from sb3_srl.srl.latent import LatentDynamicsTrainer, LatentSequencePolicy
+from sb3_srl.srl.latent import LatentDynamicsTrainer, LatentSequencePolicy, check_policy_kwargs
+from sb3_srl.srl.micro_batches import backward_in_parts
 from sb3_srl.srl.policies import MlpSequencePolicy, SequenceActor, SequencePolicy
 
 SelfSRL = TypeVar("SelfSRL", bound="SRL")
-
-# A model's dynamics trainer is saved as its state dicts; its rollout state and callbacks are rebuilt, never saved
-_NOT_SAVED = ["dynamics_trainer", "_learn_callback"]
 
 
 class SRL(OpenLoopSAC):
@@ -136,7 +129,6 @@ class SRL(OpenLoopSAC):
     actor: SequenceActor  # type: ignore[assignment]
     replay_buffer: SequenceReplayBuffer  # type: ignore[assignment]
     dynamics_trainer: DynamicsModelTrainer
-    _learn_callback: BaseCallback | None
 
     def __init__(
         self,
@@ -239,33 +231,21 @@ class SRL(OpenLoopSAC):
             self._setup_model()
 
     def _setup_model(self) -> None:
-        check_policy_class("SRL", self.policy_class, SequencePolicy, "MlpSequencePolicy")
+        check_policy_kwargs(self.policy_class, self.policy_kwargs)
         # OffPolicyAlgorithm adds SAC's gSDE flag, which the sequence policy does not take
         self.policy_kwargs.pop("use_sde", None)
-        latent_only = sorted({"latent_dim", "encoder_net_arch"} & set(self.policy_kwargs))
-        if latent_only and not issubclass(self.policy_class, LatentSequencePolicy):
-            # Rather than Python's "unexpected keyword argument" from deep in SB3
-            raise ValueError(
-                f'policy_kwargs {", ".join(latent_only)} are latent SRL\'s: use SRL("LatentMlpSequencePolicy", env, '
-                f"policy_kwargs=...), not {self.policy_class.__name__}."
-            )
         super()._setup_model()
+        # Saved by the versions that had C++ training kernels (SB3's load sets the saved attributes first)
+        self.__dict__.pop("training_kernels", None)
         self.precision = resolve_precision(self.precision, self.device)
         model_args = (self.dynamics_net_arch, self.dynamics_learning_rate, self.dynamics_tau, self.device)
+        model_args += (self.termination_model, self.precision)  # type: ignore[assignment]
         if isinstance(self.policy, LatentSequencePolicy):
             # Latent SRL: the model predicts the encoder's latents, and trains the encoder
-            self.dynamics_trainer = LatentDynamicsTrainer(
-                self.policy.encoder,
-                self.action_space,  # type: ignore[arg-type]
-                *model_args,
-                self.termination_model,
-                self.precision,
-                gamma=self.gamma,
-            )
+            encoder = self.policy.encoder
+            self.dynamics_trainer = LatentDynamicsTrainer(encoder, self.action_space, *model_args, gamma=self.gamma)  # type: ignore[arg-type]
         else:
-            self.dynamics_trainer = DynamicsModelTrainer(
-                self.observation_space, self.action_space, *model_args, self.termination_model, self.precision
-            )
+            self.dynamics_trainer = DynamicsModelTrainer(self.observation_space, self.action_space, *model_args)  # type: ignore[arg-type]
 
     @property
     def dynamics(self) -> th.nn.Module:
@@ -275,28 +255,57 @@ class SRL(OpenLoopSAC):
     # ------------------------------------------------------------------ training
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        # Switch to train mode (this affects batch norm / dropout)
         self.policy.set_training_mode(True)
+        # Update optimizers learning rate
         optimizers = [self.actor.optimizer, self.critic.optimizer]
         if self.ent_coef_optimizer is not None:
             optimizers += [self.ent_coef_optimizer]
         self._update_learning_rate(optimizers)
 
-        critic_losses, dynamics_losses, actor_losses, ent_coefs, ent_coef_losses = [], [], [], [], []
+        ent_coef_losses, ent_coefs, actor_losses, critic_losses, dynamics_losses = [], [], [], [], []
         for gradient_step in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            ent_coef = self._current_ent_coef()
+            if self.log_ent_coef is not None:
+                ent_coef = th.exp(self.log_ent_coef.detach())
+            else:
+                ent_coef = self.ent_coef_tensor
             ent_coefs.append(ent_coef)
-            critic_losses.append(self._critic_step(replay_data, ent_coef))  # type: ignore[arg-type]
+
+            # The critics: SAC's, model-free, on real primitive transitions
+            critic_loss = self.critic_loss(replay_data, ent_coef)  # type: ignore[arg-type]
+            critic_losses.append(critic_loss.detach())
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
             # The model and the actor share a second, independent minibatch (as in the authors' code)
             model_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             dynamics_losses.append(self.dynamics_trainer.update(self.replay_buffer, model_data, self._vec_normalize_env))
+
+            # The actor and the entropy coefficient, every policy_delay updates (counted over all train() calls)
             if self._n_updates % self.policy_delay == 0:
-                actor_loss, ent_coef_loss = self._actor_step(model_data, ent_coef)  # type: ignore[arg-type]
+                self.actor.optimizer.zero_grad()
+                actor_loss, log_prob = backward_in_parts(
+                    functools.partial(self.actor_loss, ent_coef=ent_coef),
+                    model_data,  # type: ignore[arg-type]
+                    self.actor_micro_batch_size or batch_size,
+                )
+                self.actor.optimizer.step()
                 actor_losses.append(actor_loss)
-                if ent_coef_loss is not None:
-                    ent_coef_losses.append(ent_coef_loss)
+                if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+                    assert isinstance(self.target_entropy, float)
+                    # Target entropy is -d per primitive action: log pi averaged over the J steps
+                    ent_coef_loss = -(self.log_ent_coef * (log_prob.mean(dim=1) + self.target_entropy)).mean()
+                    ent_coef_losses.append(ent_coef_loss.detach())
+                    self.ent_coef_optimizer.zero_grad()
+                    ent_coef_loss.backward()
+                    self.ent_coef_optimizer.step()
+
+            # Update target networks
             if gradient_step % self.target_update_interval == 0:
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                # Copy running stats, as SB3's SAC does
                 polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
             self._n_updates += 1
 
@@ -313,31 +322,29 @@ class SRL(OpenLoopSAC):
         if ent_coef_losses:
             self.logger.record("train/ent_coef_loss", mean(ent_coef_losses))
 
-    def _current_ent_coef(self) -> th.Tensor:
-        if self.log_ent_coef is not None:
-            return th.exp(self.log_ent_coef.detach())
-        return self.ent_coef_tensor
+    def critic_loss(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> th.Tensor:
+        """
+        SAC's critic loss on primitive transitions; the bootstrap action is the first action of a fresh sequence
+        from s' (whose previous action is a_t itself).
 
-    def _critic_step(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> th.Tensor:
-        """Model-free SAC critic update; the bootstrap action is the first action of a fresh sequence from s'."""
+        :param replay_data: Minibatch
+        :param ent_coef: Current entropy coefficient (detached)
+        :return: The loss of the twin critics
+        """
         with th.no_grad():
             next_states = self.policy.encode(replay_data.next_observations)
-            # The previous action of the fresh sequence at s' is a_t itself
             next_actions, next_log_prob = self._sample_sequences(next_states, replay_data.actions, 1)
             with self._matmul_precision():
                 next_q_values = th.cat(self.critic_target(next_states, next_actions[:, 0]), dim=1)
             next_q_values, _ = th.min(next_q_values.float(), dim=1, keepdim=True)
-            next_q_values = next_q_values - ent_coef * next_log_prob  # type: ignore[operator]
+            next_q_values = next_q_values - ent_coef * next_log_prob
             target_q_values = replay_data.rewards + (1 - replay_data.dones) * self.gamma * next_q_values
         states = self.policy.encode(replay_data.observations)
         with self._matmul_precision():
             current_q_values = self.critic(states, replay_data.actions)
         critic_loss = 0.5 * sum(F.mse_loss(current_q.float(), target_q_values) for current_q in current_q_values)
         assert isinstance(critic_loss, th.Tensor)
-        self.critic.optimizer.zero_grad()
-        critic_loss.backward()
-        self.critic.optimizer.step()
-        return critic_loss.detach()
+        return critic_loss
 
     def actor_loss(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -408,30 +415,6 @@ class SRL(OpenLoopSAC):
         """The context of the critic's and the model's products: bfloat16 with ``precision="bf16"``."""
         return matmul_precision(self.precision, self.device)
 
-    def _actor_step(self, replay_data: SequenceReplayBufferSamples, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
-        batch = replay_data.observations.shape[0]
-        self.actor.optimizer.zero_grad()
-        actor_loss, log_probs = th.zeros((), device=self.device), []
-        for part in split_samples(replay_data, self.actor_micro_batch_size or batch):
-            # Each part's loss is a mean over its rows: weighted by its share, the gradients sum to the batch's
-            part_loss, part_log_prob = self.actor_loss(part, ent_coef)
-            part_loss = part_loss * (part_log_prob.shape[0] / batch)
-            part_loss.backward()
-            actor_loss += part_loss.detach()
-            log_probs.append(part_log_prob.detach())
-        self.actor.optimizer.step()
-        log_prob = th.cat(log_probs)
-        ent_coef_loss = None
-        if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
-            assert isinstance(self.target_entropy, float)
-            # Target entropy is -d per primitive action: log pi averaged over the J steps
-            ent_coef_loss = -(self.log_ent_coef * (log_prob.mean(dim=1) + self.target_entropy)).mean()
-            self.ent_coef_optimizer.zero_grad()
-            ent_coef_loss.backward()
-            self.ent_coef_optimizer.step()
-            ent_coef_loss = ent_coef_loss.detach()
-        return actor_loss, ent_coef_loss
-
     # ------------------------------------------------------------------ acting
 
     def _commitment_capacity(self) -> int:
@@ -448,24 +431,10 @@ class SRL(OpenLoopSAC):
 
         return self.policy.unscale_action(queue.next_actions(plan).reshape((-1, *self.action_space.shape)))  # type: ignore[misc, arg-type]
 
-    def predict_sequence(
-        self,
-        observation: np.ndarray,
-        n_actions: int | None = None,
-        deterministic: bool = True,
-        prev_action: np.ndarray | None = None,
+    def _sequence(
+        self, observation: np.ndarray, n_actions: int, deterministic: bool, prev_action: np.ndarray | None
     ) -> np.ndarray:
-        """
-        Open-loop action sequence from one observation per env, in env units.
-
-        :param observation: Observation(s), shape (*obs_shape) or (n_envs, *obs_shape)
-        :param n_actions: Number of actions k >= 1 (default ``seq_len``); k > seq_len keeps rolling the GRU
-        :param deterministic: Mean actions (fed back) instead of samples
-        :param prev_action: Action executed just before this decision, env units (zeros in scaled units if None)
-        :return: Actions, shape (n_envs, k, *action_shape); (k, *action_shape) for one unbatched observation,
-            as SB3's ``predict`` drops the batch axis for unbatched input
-        """
-        n_actions = self.seq_len if n_actions is None else n_actions
+        """The GRU's open-loop sequence, rolled past ``seq_len`` for k > J."""
         return self.policy.predict_sequence(observation, n_actions, deterministic, prev_action)
 
     def _sample_action(
@@ -497,18 +466,9 @@ class SRL(OpenLoopSAC):
         """:return: The sequences exploration executes, sampled as training samples them (in the training precision)"""
         return self._sample_sequences(self.policy.encode(observations), prev_actions, self.seq_len)[0]
 
-    def _store_transition(
-        self,
-        replay_buffer: ReplayBuffer,
-        buffer_action: np.ndarray,
-        new_obs: np.ndarray | dict[str, np.ndarray],
-        reward: np.ndarray,
-        dones: np.ndarray,
-        infos: list[dict[str, Any]],
-    ) -> None:
-        # The buffer derives the previous action of each transition from its own previous row
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-        # What the GRU is fed at the next decision: the action executed (with its noise), none after an episode end
+    def _transition_stored(self, buffer_action: np.ndarray, dones: np.ndarray) -> None:
+        # The buffer derives each transition's previous action from its own previous row; the GRU is fed at the next
+        # decision the action executed (with its noise), none after an episode end
         assert self._action_queue is not None
         self._action_queue.executed(buffer_action, dones)
 
@@ -517,97 +477,23 @@ class SRL(OpenLoopSAC):
         super()._start_episodes()
         self.replay_buffer.start_episodes()
 
-    def learn(
-        self: SelfSRL,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "SRL",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfSRL:
-        try:
-            with close_progress_bars(lambda: getattr(self, "_learn_callback", None)):
-                super().learn(
-                    total_timesteps=total_timesteps,
-                    callback=callback,
-                    log_interval=log_interval,
-                    tb_log_name=tb_log_name,
-                    reset_num_timesteps=reset_num_timesteps,
-                    progress_bar=progress_bar,
-                )
-        finally:
-            # SB3's callbacks keep learn()'s globals (modules): held on, they would make the model impossible to copy
-            self._learn_callback = None
-        if self._n_updates == 0 and self.num_timesteps <= self.learning_starts:
-            warnings.warn(
-                f"learn() ended at {self.num_timesteps} steps, before learning_starts={self.learning_starts}: no "
-                "gradient step was taken and the model is untrained. Give a larger budget or a smaller learning_starts.",
-                stacklevel=2,
-            )
-        return self
-
-    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
-        learn_callback = super()._init_callback(callback, progress_bar)
-        self._learn_callback = learn_callback
-        return learn_callback
-
     @classmethod
-    def _check_load(
-        cls, path: str | pathlib.Path | io.BufferedIOBase, env: Any, custom_objects: dict[str, Any] | None, kwargs: dict
-    ) -> dict[str, Any]:
-        """
-        The file is an SRL model, and the overrides (in ``kwargs`` or ``custom_objects``) are checked as the
-        constructor checks them. A ``seq_len`` other than the saved one is allowed, with a warning (the GRU rolls any
-        length; training on is a different run); ``termination_model`` cannot change.
-        """
+    def _check_load(cls, path: Any, env: Any, custom_objects: dict[str, Any] | None, kwargs: dict) -> dict[str, Any]:
+        """An SRL file; the overrides checked as the constructor checks them (``seq_len`` may change, with a warning)."""
         check_load_env(env)
         return check_load(path, custom_objects, kwargs)
 
-    @classmethod
-    def load(  # type: ignore[override]
-        cls: type[SelfSRL],
-        path: str | pathlib.Path | io.BufferedIOBase,
-        env: GymEnv | None = None,
-        device: th.device | str = "auto",
-        custom_objects: dict[str, Any] | None = None,
-        print_system_info: bool = False,
-        force_reset: bool = True,
-        **kwargs: Any,
-    ) -> SelfSRL:
-        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
-        # Saved by the versions that had C++ training kernels: it never changed the maths
-        model.__dict__.pop("training_kernels", None)
-        return model
-
-    def _checked_replay_buffer(self, loaded: Any, path: str | pathlib.Path | io.BufferedIOBase) -> ReplayBuffer:
-        """
-        A replay buffer saved by an SRL model of this model's spaces (a :class:`SequenceReplayBuffer`); any other is
-        refused and the current buffer kept. Its next transition starts an episode (zero previous action).
-
-        :param loaded: The replay buffer read from ``path``
-        :param path: Where it was read from, for the messages
-        :return: The buffer to train on
-        """
+    def _checked_replay_buffer(self, loaded: Any, path: Any) -> ReplayBuffer:
+        """A :class:`SequenceReplayBuffer` of this model's spaces; its next transition starts an episode."""
         check_replay_buffer(loaded, self.replay_buffer, path)
         # The next transition is not the file's last one's successor: no window may join them
         loaded.start_episodes()
         return loaded
 
-    # ------------------------------------------------------------------ save / load
-
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), *_NOT_SAVED]
+        # The dynamics trainer is saved as its state dicts (_get_torch_save_params) and rebuilt at load
+        return [*super()._excluded_save_params(), "dynamics_trainer"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
-        state_dicts += [
-            "dynamics_trainer.dynamics",
-            "dynamics_trainer.dynamics_target",
-            "dynamics_trainer.optimizer",
-        ]
-        if self.dynamics_trainer.termination is not None:
-            state_dicts += ["dynamics_trainer.termination", "dynamics_trainer.termination_optimizer"]
-        if isinstance(self.dynamics_trainer, LatentDynamicsTrainer):
-            state_dicts += ["dynamics_trainer.encoder_target"]
-        return state_dicts, variables
+        return [*state_dicts, *(f"dynamics_trainer.{name}" for name in self.dynamics_trainer.saved_members())], variables

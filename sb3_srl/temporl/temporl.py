@@ -141,28 +141,14 @@ class TempoRL(OpenLoopSAC):
                 queue.push([i], np.repeat(action[None, None], repeat, axis=1))
         return queue.pop()
 
-    def predict_sequence(
-        self,
-        observation: np.ndarray,
-        n_actions: int,
-        deterministic: bool = True,
-        prev_action: np.ndarray | None = None,
+    def _sequence(
+        self, observation: np.ndarray, n_actions: int, deterministic: bool, prev_action: np.ndarray | None
     ) -> np.ndarray:
         """
-        :meth:`~sb3_srl.common.type_aliases.SequencePredictor.predict_sequence`, which FAS evaluation calls: the
-        action chosen at the observation, held for ``n_actions`` steps whatever repeat length the skip network would
-        pick, so that FAS forces the interval. (The paper gives TempoRL no FAS, since it picks its own durations;
-        this puts it in the FAS tables, named as such.) ``prev_action`` is ignored.
-
-        :param observation: The input observation(s)
-        :param n_actions: How many steps to hold the action
-        :param deterministic: SAC's mean action instead of a sample
-        :param prev_action: Unused (SRL's GRU input)
-        :return: The action repeated, shape (n_envs, n_actions, *action_shape) (no batch dimension for one
-            unbatched observation), env units
+        The action chosen at the observation, held for ``n_actions`` steps whatever repeat length the skip network
+        would pick, so that FAS forces the interval. (The paper gives TempoRL no FAS, since it picks its own
+        durations; this puts it in the FAS tables, named as such.) ``prev_action`` is ignored.
         """
-        check_positive_int("n_actions", n_actions)
-        check_finite_input("observation", observation)
         actions, _ = self.policy.predict(observation, deterministic=deterministic)
         action_shape = self.action_space.shape
         assert action_shape is not None
