@@ -282,7 +282,7 @@ def run_ray(
     """
     ray = import_ray()
     benchmarks = os.path.dirname(os.path.abspath(__file__))
-    # The workers import this folder's modules (reproduce, checkpoints, candidates) as the driver does
+    # The workers import this folder's modules (reproduce, checkpoints) as the driver does
     python_path = os.pathsep.join(filter(None, [benchmarks, os.environ.get("PYTHONPATH")]))
     init: dict[str, Any] = {"runtime_env": {"env_vars": {"PYTHONPATH": python_path}}, "log_to_driver": False}
     if address is None:

@@ -116,7 +116,6 @@ class RunSpec:
     out: str
     srl_kwargs: dict = field(default_factory=dict)
     precision: str = "fp32"
-    candidate: str | None = None
     checkpoint_every: int = 0
     checkpoint_dir: str | None = None
     torch_threads: int = 1
@@ -177,6 +176,7 @@ def method_tag(record: dict) -> str:
     """
     srl_kwargs = settings(record)
     horizon = srl_kwargs.get("train_seq_len")
+    # Records of the actor-loss candidates screened before 0.3 name theirs
     candidate = record.get("candidate")
     return (
         ("" if candidate is None else f"-{candidate}")
@@ -418,17 +418,13 @@ def make_model(spec: RunSpec) -> tuple[Any, Any, Any, int | None]:
     # span 1..J steps, so its callback counts them (and stops the run at the budget)
     per_decision: int | None = {"sac": spec.j, "chunked": spec.j, "sacr": None}.get(spec.algo, 1)
     if spec.algo in SRL_POLICIES:
-        from candidates import CANDIDATES
-
-        srl_class, candidate_kwargs = CANDIDATES[spec.candidate] if spec.candidate else (SRL, {})
-        model = srl_class(
+        model = SRL(
             SRL_POLICIES[spec.algo],
             env,
             seq_len=spec.j,
             learning_starts=spec.learning_starts,
             seed=spec.seed,
             precision=spec.precision,
-            **candidate_kwargs,
             **spec.srl_kwargs,
         )
     elif spec.algo == "temporl":
@@ -571,8 +567,6 @@ def _train_and_evaluate(spec: RunSpec, command: str | None, report: Any) -> list
             "train_primitive_steps_per_s": spec.budget / train_time,
             "fas_eval_wall_clock_s": time.perf_counter() - start,
             **acting_alone(model, best),
-            # A candidate's own measurements of its training (benchmarks/candidates: ``run_record``)
-            **(model.run_record() if hasattr(model, "run_record") else {}),
             "torch_threads": th.get_num_threads(),
             "resumed_at": [sitting["from_step"] for sitting in curve.sittings[1:]],
             "sittings": curve.sittings,
@@ -643,11 +637,11 @@ def run(args: argparse.Namespace) -> None:
     env_kwargs = dict(args.env_kwargs or [])
     specs = []
     # The default written out, so that a record says which loss it ran whatever the default was when it ran
-    # (records without the key ran the paper's loss, the default until then); candidates set their own
+    # (records without the key ran the paper's loss, the default until then)
     from sb3_srl import SRL
 
     default_termination = inspect.signature(SRL).parameters["termination_model"].default
-    srl_kwargs = args.srl_kwargs if args.candidate else {"termination_model": default_termination, **args.srl_kwargs}
+    srl_kwargs = {"termination_model": default_termination, **args.srl_kwargs}
     for algo in args.algos:
         for j in args.js:
             if algo in ("srl", "latent", "sacr", "chunked") and j == 1:
@@ -668,7 +662,6 @@ def run(args: argparse.Namespace) -> None:
                         out,
                         srl_kwargs if algo in SRL_POLICIES else {},
                         args.precision,
-                        args.candidate if algo in SRL_POLICIES else None,
                         checkpoint_every,
                         args.checkpoint_dir,
                         args.threads,
@@ -924,14 +917,13 @@ def table(args: argparse.Namespace) -> None:
 DOCUMENTS = (("docs/results.md", "table"), ("docs/srl.md", "table"), ("README.md", "line"))
 
 
-def check_srl_kwargs(parser: argparse.ArgumentParser, srl_kwargs: Any, srl_class: Any = None) -> None:
+def check_srl_kwargs(parser: argparse.ArgumentParser, srl_kwargs: Any) -> None:
     """
-    ``--srl-kwargs`` before any run starts: a JSON object of arguments the SRL class (or the candidate) takes,
-    rather than the same TypeError from every run of the grid.
+    ``--srl-kwargs`` before any run starts: a JSON object of arguments SRL takes, rather than the same TypeError from
+    every run of the grid.
 
     :param parser: The ``run`` parser, for the usage error
     :param srl_kwargs: The parsed JSON
-    :param srl_class: The candidate's class (default: SRL)
     """
     from sb3_srl import SRL
 
@@ -943,13 +935,12 @@ def check_srl_kwargs(parser: argparse.ArgumentParser, srl_kwargs: Any, srl_class
     clashes = sorted(set(srl_kwargs) & set(own))
     if clashes:
         parser.error(f"--srl-kwargs: {', '.join(f'{name} is set by {own[name]}' for name in clashes)}, not in --srl-kwargs")
-    known = set(inspect.signature(SRL).parameters) | set(inspect.signature(srl_class or SRL).parameters)
-    known -= set(own) | {"args", "kwargs", "_init_setup_model"}
+    known = set(inspect.signature(SRL).parameters) - set(own) - {"args", "kwargs", "_init_setup_model"}
     unknown = sorted(set(srl_kwargs) - known)
     if unknown:
         parser.error(
             f"--srl-kwargs: {', '.join(unknown)} {'is not an argument' if len(unknown) == 1 else 'are not arguments'} of "
-            f"{(srl_class or SRL).__name__}; those it takes: {', '.join(sorted(known))}"
+            f"SRL; those it takes: {', '.join(sorted(known))}"
         )
 
 
@@ -1009,7 +1000,6 @@ def main() -> None:
     p.add_argument(
         "--srl-kwargs", type=json.loads, default={}, help="extra SRL arguments as JSON, e.g. '{\"policy_delay\": 2}'"
     )
-    p.add_argument("--candidate", default=None, help="an actor-loss candidate of benchmarks/candidates (SRL runs only)")
     p.add_argument(
         "--checkpoint-every",
         type=non_negative_int_arg,
@@ -1052,14 +1042,7 @@ def main() -> None:
             make_env_with_kwargs(args.env, dict(args.env_kwargs or [])).close()
         except ValueError as error:
             p.error(str(error))
-        srl_class: Any = None
-        if args.candidate is not None:
-            from candidates import CANDIDATES
-
-            if args.candidate not in CANDIDATES:
-                p.error(f"--candidate {args.candidate!r} is not one of benchmarks/candidates': {', '.join(CANDIDATES)}")
-            srl_class = CANDIDATES[args.candidate][0]
-        check_srl_kwargs(p, args.srl_kwargs, srl_class)
+        check_srl_kwargs(p, args.srl_kwargs)
         try:
             check_writable_folder(args.out or os.path.join("benchmarks", "results", args.env), "--out")
             if args.checkpoint_dir is not None:

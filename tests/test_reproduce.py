@@ -194,7 +194,6 @@ def test_a_run_trains_with_the_torch_threads_asked_for(tmp_path):
         ("--srl-kwargs [2]", "--srl-kwargs takes a JSON object of SRL arguments"),
         ('--srl-kwargs {"polcy_delay":2}', "polcy_delay is not an argument of SRL; those it takes: action_noise,"),
         ('--srl-kwargs {"learning_starts":5}', "learning_starts is set by --learning-starts, not in --srl-kwargs"),
-        ('--candidate share50 --srl-kwargs {"model_shar":1}', "model_shar is not an argument of ShareSRL"),
         ("--env-kwargs g", "argument --env-kwargs: 'g' is not KEY:VALUE"),
         ("--env-kwargs bogus:1", "cannot make Pendulum-v1 with keyword arguments {'bogus': 1}"),
         ("--env-kwargs g:abc", "Pendulum-v1 made with keyword arguments {'g': 'abc'} fails on its first step (TypeError"),
