@@ -14,7 +14,7 @@ import pytest
 from gymnasium import spaces
 
 from sb3_srl import SRL
-from sb3_srl.__main__ import main
+from sb3_srl.cli.train import main
 from tests.conftest import HANG_TIMEOUT
 from tests.envs import CadenceEnv
 
@@ -110,12 +110,12 @@ def test_the_help_names_the_command(capsys):
     assert capsys.readouterr().out.startswith("usage: python -m sb3_srl ")
 
 
-@pytest.mark.parametrize("module", ["sb3_srl.__main__", "sb3_srl.cli.fas", "sb3_srl.export.__main__", "sb3_srl.zoo"])
+@pytest.mark.parametrize("module", ["sb3_srl.cli.train", "sb3_srl.cli.fas", "sb3_srl.cli.export", "sb3_srl.cli.zoo"])
 def test_the_help_is_plain_text(module, capsys):
     # The CLIs' descriptions are their reST docstrings: the terminal shows them without the markup
     cli = importlib.import_module(module)
     with pytest.raises(SystemExit):
-        cli.main([] if module == "sb3_srl.zoo" else ["--help"])
+        cli.main([] if module == "sb3_srl.cli.zoo" else ["--help"])
     shown = capsys.readouterr()
     text = shown.out + shown.err
     first_line = cli.__doc__.strip().splitlines()[0].replace("``", "")

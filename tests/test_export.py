@@ -10,8 +10,8 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_srl import SRL
+from sb3_srl.cli.export import main as export_main
 from sb3_srl.export import OnnxSequenceActor, export_actor
-from sb3_srl.export.__main__ import main as export_main
 from tests.conftest import HANG_TIMEOUT, SMALL
 from tests.envs import CadenceEnv
 

@@ -192,7 +192,7 @@ def test_explicit_entry_point_and_default_entry(tmp_path):
 
 
 def test_explicit_entry_point_without_rl_zoo_names_the_extra(monkeypatch):
-    from sb3_srl.zoo import main
+    from sb3_srl.cli.zoo import main
 
     monkeypatch.setitem(sys.modules, "rl_zoo3", None)  # as if not installed: importing it raises ImportError
     with pytest.raises(SystemExit, match=r"RL Zoo is not installed: pip install 'sb3-srl\[zoo\]'"):

@@ -21,7 +21,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import is_vectorized_observation
 
 from sb3_srl.common.action_queue import ActionQueue
-from sb3_srl.common.buffers import check_buffer_spaces, read_replay_buffer
+from sb3_srl.common.buffers import EpisodeReplayBuffer, check_buffer_spaces, read_replay_buffer
 from sb3_srl.common.progress import close_progress_bars
 from sb3_srl.common.save_util import check_baseline_load
 from sb3_srl.common.utils import (
@@ -290,11 +290,14 @@ class OpenLoopSAC(SAC):
         """
         :param loaded: The replay buffer read from ``path``
         :param path: Where it was read from, for the messages
-        :return: The buffer to train on
+        :return: The buffer to train on (an episode buffer's next transition starts an episode)
         :raises ValueError: for a buffer of other spaces or another number of envs
         """
         assert self.replay_buffer is not None
         check_buffer_spaces(loaded, self.replay_buffer, path)
+        if isinstance(loaded, EpisodeReplayBuffer):
+            # The next transition is not the file's last one's successor: no window may join them
+            loaded.start_episodes()
         return loaded
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:

@@ -15,7 +15,7 @@ from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize, VecTransposeImage
 
 from sb3_srl.common.type_aliases import SequencePredictor
-from sb3_srl.common.utils import check_not_gymnasium_vector_env, check_positive_int, load_vec_normalize
+from sb3_srl.common.utils import check_not_gymnasium_vector_env, check_positive_int, check_single_vec_env, load_vec_normalize
 from sb3_srl.fas.score import (
     DEFAULT_ASLS,
     NOT_THE_PAPERS_FAS,
@@ -148,6 +148,30 @@ def observation_normalizer(model: Any, env: Any, vec_normalize: VecNormalize | s
         return None
     normalizer = load_vec_normalize(normalizer, model.observation_space)
     return normalizer if normalizer.norm_obs else None
+
+
+def own_rate_evaluation(
+    model: Any, algorithm: type, user: str, env: Any, n_eval_episodes: int, vec_normalize: VecNormalize | str | None
+) -> tuple[VecNormalize | None, VecEnv]:
+    """
+    What an evaluation of a model acting at its own rate (TempoRL's repeats, GPM's replanning) checks first, as
+    :func:`evaluate_fas` checks its arguments.
+
+    :param model: The model
+    :param algorithm: The class it must be
+    :param user: The evaluation's name, for the messages
+    :param env: A VecEnv of one env, or a VecNormalize around one
+    :param n_eval_episodes: Episodes
+    :param vec_normalize: The VecNormalize (or its pickle's path) the model was trained with
+    :return: The normalizer of the observations (see :func:`observation_normalizer`) and the env to step
+    """
+    if not isinstance(model, algorithm):
+        raise TypeError(f"{user} takes a {algorithm.__name__} model, got {type(model).__name__}.")
+    check_single_vec_env(env, user)
+    check_env_spaces(env, model)
+    check_positive_int("n_eval_episodes", n_eval_episodes)
+    normalizer = observation_normalizer(model, env, vec_normalize)
+    return normalizer, env.venv if isinstance(env, VecNormalize) else env
 
 
 def run_episodes(

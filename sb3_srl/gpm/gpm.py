@@ -24,10 +24,9 @@ from sb3_srl.common.utils import (
     check_action_space,
     check_observation_space,
     check_positive_int,
-    check_single_vec_env,
     make_env_or_explain,
 )
-from sb3_srl.fas.evaluation import check_env_spaces, observation_normalizer
+from sb3_srl.fas.evaluation import own_rate_evaluation
 from sb3_srl.gpm.policies import GPMPolicy
 
 #: GPM's rate of the running mean of the steps executed before a switch (the authors' ``averager_update_rate``)
@@ -357,9 +356,7 @@ class GPM(OpenLoopSAC):
                 "of consecutive transitions of one episode, and other buffers do not record where episodes start. The "
                 "current buffer is kept; collect new data with GPM (or load a buffer saved by a GPM or SRL model)."
             )
-        loaded = super()._checked_replay_buffer(loaded, path)
-        loaded.start_episodes()
-        return loaded
+        return super()._checked_replay_buffer(loaded, path)
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_episode_starts"]
@@ -385,13 +382,7 @@ def evaluate_own_replanning(
     :return: ``mean_return``, ``std_return``, ``steps_per_plan`` (primitive steps per plan started, a plan cut by an
         episode's end counting the steps it ran) and ``plans_per_episode``
     """
-    if not isinstance(model, GPM):
-        raise TypeError(f"evaluate_own_replanning takes a GPM model, got {type(model).__name__}.")
-    check_single_vec_env(env, "evaluate_own_replanning")
-    check_env_spaces(env, model)
-    check_positive_int("n_eval_episodes", n_eval_episodes)
-    normalizer = observation_normalizer(model, env, vec_normalize)
-    env = env.venv if isinstance(env, VecNormalize) else env
+    normalizer, env = own_rate_evaluation(model, GPM, "evaluate_own_replanning", env, n_eval_episodes, vec_normalize)
     returns: list[float] = []
     plans: list[int] = []
     lengths: list[int] = []

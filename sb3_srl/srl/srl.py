@@ -486,9 +486,7 @@ class SRL(OpenLoopSAC):
     def _checked_replay_buffer(self, loaded: Any, path: Any) -> ReplayBuffer:
         """A :class:`SequenceReplayBuffer` of this model's spaces; its next transition starts an episode."""
         check_replay_buffer(loaded, self.replay_buffer, path)
-        # The next transition is not the file's last one's successor: no window may join them
-        loaded.start_episodes()
-        return loaded
+        return super()._checked_replay_buffer(loaded, path)
 
     def _excluded_save_params(self) -> list[str]:
         # The dynamics trainer is saved as its state dicts (_get_torch_save_params) and rebuilt at load

@@ -25,10 +25,9 @@ from sb3_srl.common.utils import (
     check_layer_sizes,
     check_observation_space,
     check_positive_int,
-    check_single_vec_env,
     make_env_or_explain,
 )
-from sb3_srl.fas.evaluation import check_env_spaces, observation_normalizer
+from sb3_srl.fas.evaluation import own_rate_evaluation
 from sb3_srl.temporl.buffers import SkipReplayBuffer, SkipSamples
 from sb3_srl.temporl.policies import SkipNetwork
 
@@ -307,13 +306,7 @@ def evaluate_own_repeats(
     :return: ``mean_return``, ``std_return``, ``mean_repeat`` (primitive steps per decision), ``mean_repeat_ms``
         (nan without ``dt``) and ``decisions_per_episode``
     """
-    if not isinstance(model, TempoRL):
-        raise TypeError(f"evaluate_own_repeats takes a TempoRL model, got {type(model).__name__}.")
-    check_single_vec_env(env, "evaluate_own_repeats")
-    check_env_spaces(env, model)
-    check_positive_int("n_eval_episodes", n_eval_episodes)
-    normalizer = observation_normalizer(model, env, vec_normalize)
-    env = env.venv if isinstance(env, VecNormalize) else env
+    normalizer, env = own_rate_evaluation(model, TempoRL, "evaluate_own_repeats", env, n_eval_episodes, vec_normalize)
     returns: list[float] = []
     decisions: list[int] = []
     repeats: list[int] = []
