@@ -379,9 +379,13 @@ class SRL(OpenLoopSAC):
         # The paper's states carry no gradient; with backprop_through_model they keep the actions' graph
         with th.set_grad_enabled(self.backprop_through_model and th.is_grad_enabled()):
             states = [observations.float(), *target_model.rollout(observations, actions[:, :-1], dtype)]
-        # All J (state, action) pairs through the critic in one call
+        # All J (state, action) pairs through the critic in one call, its weights held constant: the gradient reaches
+        # the states and actions only
         sequence_states = th.stack(states, dim=1)
-        q_values = self._frozen_critic_q(sequence_states.flatten(0, 1), actions.flatten(0, 1))
+        constants = {name: param.detach() for name, param in self.critic.named_parameters()}
+        with self._matmul_precision():
+            critic_inputs = (sequence_states.flatten(0, 1), actions.flatten(0, 1))
+            q_values = th.cat(th.func.functional_call(self.critic, constants, critic_inputs), dim=1)
         min_q = th.min(q_values.float(), dim=1).values.view(actions.shape[0], actions.shape[1])
         return min_q, self.dynamics_trainer.survival(sequence_states.detach())
 
@@ -399,17 +403,6 @@ class SRL(OpenLoopSAC):
         )
         assert log_prob is not None
         return actions, log_prob
-
-    def _frozen_critic_q(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """
-        :param observations: Flat states, shape (n, obs_dim)
-        :param actions: Scaled actions, shape (n, action_dim)
-        :return: Q-values of every critic, shape (n, n_critics), with the critic's weights held constant: the gradient
-            reaches the states and actions only
-        """
-        constants = {name: param.detach() for name, param in self.critic.named_parameters()}
-        with self._matmul_precision():
-            return th.cat(th.func.functional_call(self.critic, constants, (observations, actions)), dim=1)
 
     def _matmul_precision(self) -> contextlib.AbstractContextManager:
         """The context of the critic's and the model's products: bfloat16 with ``precision="bf16"``."""
