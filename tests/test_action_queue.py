@@ -51,6 +51,13 @@ def test_next_actions_plans_only_the_due_envs_from_their_previous_actions():
     assert actions.ravel().tolist() == [10.0, 20.0]
 
 
+def test_hold_repeats_one_action():
+    queue = ActionQueue.empty(2, 4, (2,))
+    queue.hold(1, np.array([0.5, -0.5], np.float32), 3)
+    assert queue.remaining.tolist() == [0, 3]
+    np.testing.assert_array_equal(queue.pending()[1], [[0.5, -0.5]] * 3 + [[0.0, 0.0]])
+
+
 def test_take_executes_several_at_once():
     queue = ActionQueue.empty(1, 3, (2,))
     queue.push([0], sequences(1, 3))

@@ -99,14 +99,23 @@ class ActionQueue(NamedTuple):
         self.actions[envs, self.capacity - k :] = actions
         self.remaining[envs] = k
 
+    def hold(self, env: int, action: np.ndarray, n: int) -> None:
+        """
+        Commit one env to one action repeated ``n`` times (frame skip), dropping what it had left.
+
+        :param env: The env
+        :param action: The action, shape (*action_shape)
+        :param n: How many steps to hold it, at most the capacity
+        """
+        self.push([env], np.repeat(np.asarray(action)[None, None], n, axis=1))
+
     def pending(self) -> np.ndarray:
         """:return: Each env's actions still to execute, next first, zero-padded to the capacity: (n_envs, capacity, ...)"""
-        capacity = self.capacity
-        # Row i shifted left by its executed count: column c takes the stored column c + capacity - remaining[i]
-        columns = np.arange(capacity)[None, :] + (capacity - self.remaining)[:, None]
-        inside = columns < capacity
-        shifted = self.actions[np.arange(len(self.remaining))[:, None], np.minimum(columns, capacity - 1)]
-        return np.where(inside.reshape(*inside.shape, *(1,) * (shifted.ndim - 2)), shifted, 0).astype(self.actions.dtype)
+        pending = np.zeros_like(self.actions)
+        for i, left in enumerate(self.remaining):
+            if left > 0:
+                pending[i, :left] = self.actions[i, self.capacity - left :]
+        return pending
 
     def pop(self) -> np.ndarray:
         """

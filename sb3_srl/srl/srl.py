@@ -238,8 +238,14 @@ class SRL(OpenLoopSAC):
         # Saved by the versions that had C++ training kernels (SB3's load sets the saved attributes first)
         self.__dict__.pop("training_kernels", None)
         self.precision = resolve_precision(self.precision, self.device)
-        model_args = (self.dynamics_net_arch, self.dynamics_learning_rate, self.dynamics_tau, self.device)
-        model_args += (self.termination_model, self.precision)  # type: ignore[assignment]
+        model_args = (
+            self.dynamics_net_arch,
+            self.dynamics_learning_rate,
+            self.dynamics_tau,
+            self.device,
+            self.termination_model,
+            self.precision,
+        )
         if isinstance(self.policy, LatentSequencePolicy):
             # Latent SRL: the model predicts the encoder's latents, and trains the encoder
             encoder = self.policy.encoder

@@ -137,7 +137,7 @@ class TempoRL(OpenLoopSAC):
             new_actions, repeats = self.predict_skip(observations[due], deterministic)
             flat = new_actions.reshape(len(due), -1)
             for i, action, repeat in zip(due, flat, repeats):
-                queue.push([i], np.repeat(action[None, None], repeat, axis=1))
+                queue.hold(i, action, int(repeat))
         return queue.pop()
 
     def _sequence(
@@ -170,7 +170,7 @@ class TempoRL(OpenLoopSAC):
                 explore = np.random.random(n_envs) < self.skip_exploration
                 repeats[explore] = np.random.randint(1, self.max_skip + 1, size=int(explore.sum()))
             for i in due:
-                self._action_queue.push([i], np.repeat(scaled[i][None, None], repeats[i], axis=1))
+                self._action_queue.hold(i, scaled[i], int(repeats[i]))
                 self._segments[i] = []
         buffer_actions = self._action_queue.pop().reshape(n_envs, *self.action_space.shape)  # type: ignore[misc]
         return self.policy.unscale_action(buffer_actions), buffer_actions
