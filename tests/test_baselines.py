@@ -354,6 +354,20 @@ def test_episode_lengths_command_line_on_saved_models(tmp_path, monkeypatch, cap
     monkeypatch.setattr(sys, "argv", [*argv, str(tmp_path / "missing.zip")])
     with pytest.raises(SystemExit, match="does not exist"):
         episode_lengths.main()
+    capsys.readouterr()
+    # --env-kwargs make the env the models play on, as the FAS CLI's do
+    monkeypatch.setattr(sys, "argv", [*argv, str(tmp_path / "srl.zip"), "--env-kwargs", "max_episode_steps:50", "g:5.0"])
+    episode_lengths.main()
+    assert {line.split()[2] for line in capsys.readouterr().out.splitlines()[2:]} == {"50"}
+    monkeypatch.setattr(sys, "argv", [*argv, str(tmp_path / "srl.zip"), "--env-kwargs", "no_such_argument:1"])
+    with pytest.raises(SystemExit, match="no_such_argument"):
+        episode_lengths.main()
+    # A model of another env is refused before any episode, naming the fix
+    monkeypatch.setattr(sys, "argv", [*argv[:2], "MountainCarContinuous-v0", *argv[3:], str(tmp_path / "srl.zip")])
+    capsys.readouterr()
+    with pytest.raises(SystemExit, match="trained on another env"):
+        episode_lengths.main()
+    assert len(capsys.readouterr().out.splitlines()) == 2  # the header, no episode played
 
 
 def test_throughput_tables_of_cuda_results(tmp_path):

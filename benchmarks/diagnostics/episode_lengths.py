@@ -7,6 +7,9 @@ walk, from standing still or from one lunge and a fall; this tells them apart.
     python benchmarks/diagnostics/episode_lengths.py --env Hopper-v5 --ks 1 16 \\
         --models benchmarks/results/Hopper-v5/models/srl-16-bf16-s0/final_model.zip \\
                  sac:benchmarks/results/Hopper-v5/models/sac-16-bf16-s0/final_model.zip
+
+Models trained with ``gymnasium.make`` arguments are played on an env made with the same ones, given as the FAS CLI
+takes them (``--env-kwargs include_cfrc_ext_in_observation:False`` for the paper's Ant-v5).
 """
 
 import argparse
@@ -18,7 +21,8 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_srl.cli.fas import load_model, parse_models
+from sb3_srl.cli.fas import check_spaces, load_model, parse_models
+from sb3_srl.common.utils import env_kwarg_arg
 from sb3_srl.fas.evaluation import uses_sequences
 
 
@@ -59,6 +63,14 @@ def main() -> None:
     parser.add_argument(
         "--models", nargs="+", required=True, help="saved models as the FAS CLI takes them, [ALGO:]PATH (default ALGO: srl)"
     )
+    parser.add_argument(
+        "--env-kwargs",
+        type=env_kwarg_arg,
+        nargs="+",
+        default=None,
+        metavar="KEY:VALUE",
+        help="keyword arguments for gymnasium.make, as the models trained with them (an RL Zoo run's own are read from it)",
+    )
     parser.add_argument("--ks", nargs="+", type=int, default=[1, 16], help="primitive steps per observation")
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--seed", type=int, default=1000, help="reset seed of the first episode (then +1 each)")
@@ -67,17 +79,19 @@ def main() -> None:
     print(f"{args.env}, deterministic, {args.episodes} episodes per row (reset seeds {args.seed}...)")
     print(f"{'model':<40} {'k':>3} {'length':>15} {'return':>17} {'final x':>13}")
     # The FAS CLI's parsing and loading: zips and RL Zoo folders, the baselines wrapped, VecNormalize statistics found
-    cli = dict(algo="srl", labels=None, vecnormalize=None, env=args.env, env_kwargs=None, which="last")
+    cli = dict(algo="srl", labels=None, vecnormalize=None, env=args.env, env_kwargs=args.env_kwargs, which="last")
     try:
         specs = parse_models(argparse.Namespace(models=args.models, **cli))
     except (ValueError, FileNotFoundError) as error:
         raise SystemExit(str(error)) from None
-    for spec in specs:
-        try:
-            model, vec_normalize = load_model(spec, "cpu", args.env)
-            env = spec.make_env(args.env)  # an RL Zoo run's env as it trained on it (its env_kwargs and env_wrapper)
-        except ValueError as error:
-            raise SystemExit(str(error)) from None
+    try:
+        models = [load_model(spec, "cpu", args.env) for spec in specs]
+        # Every model against the env before any episode: a 27-d Ant model on the 105-d default env fails here
+        check_spaces(specs, models, args.env)
+    except ValueError as error:
+        raise SystemExit(str(error)) from None
+    for spec, (model, vec_normalize) in zip(specs, models):
+        env = spec.make_env(args.env)  # an RL Zoo run's env as it trained on it (its env_kwargs and env_wrapper)
         name = f"{Path(spec.path).parent.name}/{Path(spec.path).stem}"
         for k in args.ks:
             rows = np.array([play(model, env, k, args.seed + episode, vec_normalize) for episode in range(args.episodes)])
@@ -86,6 +100,7 @@ def main() -> None:
                 f"{name:<40} {k:>3} {mean[0]:>7.0f} +- {std[0]:<5.0f} {mean[1]:>8.0f} +- {std[1]:<5.0f} "
                 f"{mean[2]:>6.2f} +- {std[2]:<4.2f}"
             )
+        env.close()
 
 
 if __name__ == "__main__":
