@@ -51,9 +51,9 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_srl.common.registry import BY_NAME
 from sb3_srl.common.utils import (
+    add_env_kwargs_argument,
     check_env_id,
     check_writable_folder,
-    env_kwarg_arg,
     make_env_with_kwargs,
     non_negative_int_arg,
     positive_int_arg,
@@ -980,13 +980,9 @@ def main() -> None:
     p.add_argument(
         "--precision", choices=["fp32", "bf16"], default="fp32", help="SRL's and SAC's matrix products (docs/performance.md)"
     )
-    p.add_argument(
-        "--env-kwargs",
-        type=env_kwarg_arg,
-        nargs="+",
-        default=None,
-        metavar="KEY:VALUE",
-        help="keyword arguments for gymnasium.make of every env of the runs (training, evaluations, FAS), e.g. "
+    add_env_kwargs_argument(
+        p,
+        "keyword arguments for gymnasium.make of every env of the runs (training, evaluations, FAS), e.g. "
         "include_cfrc_ext_in_observation:False; recorded in each JSON",
     )
     p.add_argument("--jobs", type=positive_int_arg, default=2, help="runs side by side (default: 2)")

@@ -22,7 +22,7 @@ import torch as th
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_srl.cli.fas import check_spaces, load_model, parse_models
-from sb3_srl.common.utils import env_kwarg_arg
+from sb3_srl.common.utils import add_env_kwargs_argument
 from sb3_srl.fas.evaluation import uses_sequences
 
 
@@ -63,13 +63,9 @@ def main() -> None:
     parser.add_argument(
         "--models", nargs="+", required=True, help="saved models as the FAS CLI takes them, [ALGO:]PATH (default ALGO: srl)"
     )
-    parser.add_argument(
-        "--env-kwargs",
-        type=env_kwarg_arg,
-        nargs="+",
-        default=None,
-        metavar="KEY:VALUE",
-        help="keyword arguments for gymnasium.make, as the models trained with them (an RL Zoo run's own are read from it)",
+    add_env_kwargs_argument(
+        parser,
+        "keyword arguments for gymnasium.make, as the models trained with them (an RL Zoo run's own are read from it)",
     )
     parser.add_argument("--ks", nargs="+", type=int, default=[1, 16], help="primitive steps per observation")
     parser.add_argument("--episodes", type=int, default=5)

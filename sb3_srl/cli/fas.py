@@ -37,9 +37,9 @@ from sb3_srl.common.save_util import (
     saved_policy_name,
 )
 from sb3_srl.common.utils import (
+    add_env_kwargs_argument,
     check_env_id,
     check_writable_folder,
-    env_kwarg_arg,
     help_text,
     make_env_with_kwargs,
     non_negative_int_arg,
@@ -393,13 +393,9 @@ def build_parser() -> argparse.ArgumentParser:
         "dynamics model) or chunked (a chunked-SAC zip)",
     )
     parser.add_argument("--env", required=True, help="Gymnasium env id to evaluate on (also selects the FAS constants)")
-    parser.add_argument(
-        "--env-kwargs",
-        type=env_kwarg_arg,
-        nargs="+",
-        default=None,
-        metavar="KEY:VALUE",
-        help="keyword arguments for gymnasium.make, e.g. g:5.0 (an RL Zoo run's own are read from it; these update them)",
+    add_env_kwargs_argument(
+        parser,
+        "keyword arguments for gymnasium.make, e.g. g:5.0 (an RL Zoo run's own are read from it; these update them)",
     )
     parser.add_argument("--algo", default="srl", help="algorithm of the models given without ALGO (default: srl)")
     parser.add_argument("--labels", nargs="+", default=None, help="one label per model for the table and plot")

@@ -327,6 +327,16 @@ def env_kwarg_arg(text: str) -> tuple[str, Any]:
         return key, value
 
 
+def add_env_kwargs_argument(parser: argparse.ArgumentParser, help: str) -> None:
+    """
+    The ``--env-kwargs KEY:VALUE ...`` option of the package's command lines, parsed by :func:`env_kwarg_arg`.
+
+    :param parser: The parser (or sub-command parser) to add it to
+    :param help: What the arguments are used for in this command
+    """
+    parser.add_argument("--env-kwargs", type=env_kwarg_arg, nargs="+", default=None, metavar="KEY:VALUE", help=help)
+
+
 def make_env_with_kwargs(
     env_id: str, env_kwargs: dict[str, Any], wrapper: Callable[[gym.Env], gym.Env] | None = None
 ) -> gym.Env:
