@@ -325,7 +325,7 @@ def test_episode_lengths_counts_primitive_steps_open_loop():
         observed.clear()
         prev_actions.clear()
         start = len(env.log)
-        length, episode_return, x = episode_lengths.play(model, env, k, seed=0)
+        length, episode_return, x, terms = episode_lengths.play(model, env, k, seed=0)
         # One observation every k steps, k actions open loop, stopping mid-sequence where the episode ends
         assert observed == [(t, k) for t in expected_observations]
         # As FAS plays it: the GRU is fed the action executed just before the decision, none at the episode's start
@@ -334,7 +334,21 @@ def test_episode_lengths_counts_primitive_steps_open_loop():
             np.testing.assert_array_equal(prev_action[0], env.log[start + t - 1][2])
         assert length == expected_length == len(env.log) - start
         assert episode_return == pytest.approx(sum(-np.sum(action**2) for _, _, action in env.log[start:]))
-        assert np.isnan(x)  # the env reports no x_position
+        assert np.isnan(x) and terms == {}  # the env reports no x_position and no reward terms
+
+
+def test_episode_lengths_reward_terms_add_up_to_the_return():
+    # Hopper-v5 reports its forward, control and survival terms in each step's info: their episode sums are the return
+    sys.path.insert(0, str(ROOT / "benchmarks" / "diagnostics"))
+    import episode_lengths
+
+    env = gymnasium.make("Hopper-v5")
+    model = SRL("MlpSequencePolicy", env, seq_len=4, seed=0, **SMALL)
+    length, episode_return, x, terms = episode_lengths.play(model, env, 4, seed=0)
+    assert set(terms) == {"reward_forward", "reward_ctrl", "reward_survive"}
+    assert sum(terms.values()) == pytest.approx(episode_return)
+    assert terms["reward_survive"] == pytest.approx(length - 1)  # Hopper's healthy reward: 1 per step but the fall
+    assert np.isfinite(x)
 
 
 def test_episode_lengths_command_line_on_saved_models(tmp_path, monkeypatch, capsys):
@@ -351,6 +365,9 @@ def test_episode_lengths_command_line_on_saved_models(tmp_path, monkeypatch, cap
     assert [(row[0], row[1], row[2]) for row in rows] == [
         (f"{tmp_path.name}/{name}", k, "200") for name in ("srl", "sac") for k in ("1", "4")
     ]  # Pendulum's episodes are truncated at 200 primitive steps whatever the k
+    monkeypatch.setattr(sys, "argv", [*argv, str(tmp_path / "srl.zip"), "--reward-terms"])
+    with pytest.raises(SystemExit, match="reports no reward terms"):
+        episode_lengths.main()
     monkeypatch.setattr(sys, "argv", [*argv, str(tmp_path / "missing.zip")])
     with pytest.raises(SystemExit, match="does not exist"):
         episode_lengths.main()

@@ -2,7 +2,9 @@
 How saved models' episodes end: length (primitive steps), return and final x position (MuJoCo locomotion envs
 report ``x_position``), when the model observes every k steps and plays k actions open loop in between (SRL its
 sequence, any other algorithm its action held k times, as FAS evaluates them). A return can come from a long
-walk, from standing still or from one lunge and a fall; this tells them apart.
+walk, from standing still or from one lunge and a fall; this tells them apart. ``--reward-terms`` adds where each
+return comes from: the episode sums of the reward terms the env reports (a MuJoCo v5 env's ``reward_forward``,
+``reward_ctrl``, ``reward_survive``, ...; they add up to the return).
 
     python benchmarks/diagnostics/episode_lengths.py --env Hopper-v5 --ks 1 16 \\
         --models benchmarks/results/Hopper-v5/models/srl-16-bf16-s0/final_model.zip \\
@@ -26,17 +28,20 @@ from sb3_srl.common.utils import add_env_kwargs_argument
 from sb3_srl.fas.evaluation import uses_sequences
 
 
-def play(model: Any, env: gym.Env, k: int, seed: int, vec_normalize: VecNormalize | None = None) -> tuple[int, float, float]:
+def play(
+    model: Any, env: gym.Env, k: int, seed: int, vec_normalize: VecNormalize | None = None
+) -> tuple[int, float, float, dict[str, float]]:
     """
     :param model: A trained model: SRL plays its sequence of k actions, any other its action k times
     :param env: A single (not vectorised) env
     :param k: Primitive steps per observation (the ASL)
     :param seed: Reset seed of the episode
     :param vec_normalize: The statistics the model was trained with, which normalise what it observes (rewards stay raw)
-    :return: Episode length in primitive steps, return, final ``x_position`` (NaN where the env reports none)
+    :return: Episode length in primitive steps, return, final ``x_position`` (NaN where the env reports none), and the
+        episode sum of each reward term the env reports in its step infos (keys ``reward_*``; empty where none)
     """
     obs, info = env.reset(seed=seed)
-    length, episode_return = 0, 0.0
+    length, episode_return, terms = 0, 0.0, {}
     # As FAS evaluation plays it: SRL's GRU is fed the action executed just before each decision (none at the
     # start), a recurrent policy keeps its state
     prev_action, state, episode_start = None, None, np.ones(1, dtype=bool)
@@ -52,9 +57,12 @@ def play(model: Any, env: gym.Env, k: int, seed: int, vec_normalize: VecNormaliz
             obs, reward, terminated, truncated, info = env.step(action)
             length += 1
             episode_return += float(reward)
+            for key, value in info.items():
+                if key.startswith("reward_"):
+                    terms[key] = terms.get(key, 0.0) + float(value)
             prev_action = action
             if terminated or truncated:
-                return length, episode_return, float(info.get("x_position", np.nan))
+                return length, episode_return, float(info.get("x_position", np.nan)), terms
 
 
 def main() -> None:
@@ -70,6 +78,9 @@ def main() -> None:
     parser.add_argument("--ks", nargs="+", type=int, default=[1, 16], help="primitive steps per observation")
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--seed", type=int, default=1000, help="reset seed of the first episode (then +1 each)")
+    parser.add_argument(
+        "--reward-terms", action="store_true", help="also print each row's reward terms (episode sums, mean +- std)"
+    )
     args = parser.parse_args()
     th.set_num_threads(1)
     print(f"{args.env}, deterministic, {args.episodes} episodes per row (reset seeds {args.seed}...)")
@@ -90,12 +101,18 @@ def main() -> None:
         env = spec.make_env(args.env)  # an RL Zoo run's env as it trained on it (its env_kwargs and env_wrapper)
         name = f"{Path(spec.path).parent.name}/{Path(spec.path).stem}"
         for k in args.ks:
-            rows = np.array([play(model, env, k, args.seed + episode, vec_normalize) for episode in range(args.episodes)])
+            episodes = [play(model, env, k, args.seed + episode, vec_normalize) for episode in range(args.episodes)]
+            rows = np.array([episode[:3] for episode in episodes])
             mean, std = rows.mean(axis=0), rows.std(axis=0)
             print(
                 f"{name:<40} {k:>3} {mean[0]:>7.0f} +- {std[0]:<5.0f} {mean[1]:>8.0f} +- {std[1]:<5.0f} "
                 f"{mean[2]:>6.2f} +- {std[2]:<4.2f}"
             )
+            if args.reward_terms:
+                if not episodes[0][3]:
+                    raise SystemExit(f"--reward-terms: {args.env} reports no reward terms (info keys reward_*) in its steps")
+                sums = {key: np.array([episode[3].get(key, 0.0) for episode in episodes]) for key in episodes[0][3]}
+                print("    " + ", ".join(f"{key[len('reward_'):]} {v.mean():.0f} +- {v.std():.0f}" for key, v in sums.items()))
         env.close()
 
 
