@@ -112,7 +112,9 @@ def main() -> None:
                 if not episodes[0][3]:
                     raise SystemExit(f"--reward-terms: {args.env} reports no reward terms (info keys reward_*) in its steps")
                 sums = {key: np.array([episode[3].get(key, 0.0) for episode in episodes]) for key in episodes[0][3]}
-                print("    " + ", ".join(f"{key[len('reward_'):]} {v.mean():.0f} +- {v.std():.0f}" for key, v in sums.items()))
+                print(
+                    "    " + ", ".join(f"{key[len('reward_') :]} {v.mean():.0f} +- {v.std():.0f}" for key, v in sums.items())
+                )
         env.close()
 
 
