@@ -365,9 +365,11 @@ def test_episode_lengths_command_line_on_saved_models(tmp_path, monkeypatch, cap
     assert [(row[0], row[1], row[2]) for row in rows] == [
         (f"{tmp_path.name}/{name}", k, "200") for name in ("srl", "sac") for k in ("1", "4")
     ]  # Pendulum's episodes are truncated at 200 primitive steps whatever the k
+    # An env without reward terms is refused before any episode
     monkeypatch.setattr(sys, "argv", [*argv, str(tmp_path / "srl.zip"), "--reward-terms"])
     with pytest.raises(SystemExit, match="reports no reward terms"):
         episode_lengths.main()
+    assert len(capsys.readouterr().out.splitlines()) == 2  # the header, no episode played
     monkeypatch.setattr(sys, "argv", [*argv, str(tmp_path / "missing.zip")])
     with pytest.raises(SystemExit, match="does not exist"):
         episode_lengths.main()

@@ -16,7 +16,7 @@ takes them (``--env-kwargs include_cfrc_ext_in_observation:False`` for the paper
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -28,17 +28,32 @@ from sb3_srl.common.utils import add_env_kwargs_argument
 from sb3_srl.fas.evaluation import uses_sequences
 
 
-def play(
-    model: Any, env: gym.Env, k: int, seed: int, vec_normalize: VecNormalize | None = None
-) -> tuple[int, float, float, dict[str, float]]:
+class Episode(NamedTuple):
+    """One played episode: its length in primitive steps, return, final ``x_position`` (NaN where the env reports
+    none) and the episode sum of each reward term the env reports in its step infos (keys ``reward_*``)."""
+
+    length: int
+    episode_return: float
+    final_x: float
+    reward_terms: dict[str, float]
+
+
+def reward_term_keys(info: dict[str, Any]) -> list[str]:
+    """
+    :param info: A step's info
+    :return: The keys of the reward terms in it (``reward_*``: a MuJoCo v5 env's ``reward_forward``, ``reward_ctrl``, ...)
+    """
+    return [key for key in info if key.startswith("reward_")]
+
+
+def play(model: Any, env: gym.Env, k: int, seed: int, vec_normalize: VecNormalize | None = None) -> Episode:
     """
     :param model: A trained model: SRL plays its sequence of k actions, any other its action k times
     :param env: A single (not vectorised) env
     :param k: Primitive steps per observation (the ASL)
     :param seed: Reset seed of the episode
     :param vec_normalize: The statistics the model was trained with, which normalise what it observes (rewards stay raw)
-    :return: Episode length in primitive steps, return, final ``x_position`` (NaN where the env reports none), and the
-        episode sum of each reward term the env reports in its step infos (keys ``reward_*``; empty where none)
+    :return: The episode (its reward terms empty where the env reports none)
     """
     obs, info = env.reset(seed=seed)
     length, episode_return, terms = 0, 0.0, {}
@@ -57,12 +72,11 @@ def play(
             obs, reward, terminated, truncated, info = env.step(action)
             length += 1
             episode_return += float(reward)
-            for key, value in info.items():
-                if key.startswith("reward_"):
-                    terms[key] = terms.get(key, 0.0) + float(value)
+            for key in reward_term_keys(info):
+                terms[key] = terms.get(key, 0.0) + float(info[key])
             prev_action = action
             if terminated or truncated:
-                return length, episode_return, float(info.get("x_position", np.nan)), terms
+                return Episode(length, episode_return, float(info.get("x_position", np.nan)), terms)
 
 
 def main() -> None:
@@ -97,21 +111,27 @@ def main() -> None:
         check_spaces(specs, models, args.env)
     except ValueError as error:
         raise SystemExit(str(error)) from None
+    if args.reward_terms:
+        # One step of the env, before any episode: an env without reward terms in its infos is refused here
+        env = specs[0].make_env(args.env)
+        env.reset(seed=args.seed)
+        if not reward_term_keys(env.step(env.action_space.sample())[4]):
+            raise SystemExit(f"--reward-terms: {args.env} reports no reward terms (info keys reward_*) in its steps")
+        env.close()
     for spec, (model, vec_normalize) in zip(specs, models):
         env = spec.make_env(args.env)  # an RL Zoo run's env as it trained on it (its env_kwargs and env_wrapper)
         name = f"{Path(spec.path).parent.name}/{Path(spec.path).stem}"
         for k in args.ks:
             episodes = [play(model, env, k, args.seed + episode, vec_normalize) for episode in range(args.episodes)]
-            rows = np.array([episode[:3] for episode in episodes])
+            rows = np.array([(episode.length, episode.episode_return, episode.final_x) for episode in episodes])
             mean, std = rows.mean(axis=0), rows.std(axis=0)
             print(
                 f"{name:<40} {k:>3} {mean[0]:>7.0f} +- {std[0]:<5.0f} {mean[1]:>8.0f} +- {std[1]:<5.0f} "
                 f"{mean[2]:>6.2f} +- {std[2]:<4.2f}"
             )
             if args.reward_terms:
-                if not episodes[0][3]:
-                    raise SystemExit(f"--reward-terms: {args.env} reports no reward terms (info keys reward_*) in its steps")
-                sums = {key: np.array([episode[3].get(key, 0.0) for episode in episodes]) for key in episodes[0][3]}
+                keys = episodes[0].reward_terms
+                sums = {key: np.array([episode.reward_terms.get(key, 0.0) for episode in episodes]) for key in keys}
                 print(
                     "    " + ", ".join(f"{key[len('reward_') :]} {v.mean():.0f} +- {v.std():.0f}" for key, v in sums.items())
                 )
