@@ -56,14 +56,15 @@ def play(model: Any, env: gym.Env, k: int, seed: int, vec_normalize: VecNormaliz
     :return: The episode (its reward terms empty where the env reports none)
     """
     obs, info = env.reset(seed=seed)
-    length, episode_return, terms = 0, 0.0, {}
+    length, episode_return = 0, 0.0
+    terms: dict[str, float] = {}
     # As FAS evaluation plays it: SRL's GRU is fed the action executed just before each decision (none at the
     # start), a recurrent policy keeps its state
     prev_action, state, episode_start = None, None, np.ones(1, dtype=bool)
     while True:
-        seen = obs if vec_normalize is None else vec_normalize.normalize_obs(obs[None])[0]
+        seen = obs if vec_normalize is None else np.asarray(vec_normalize.normalize_obs(obs[None]))[0]
         if uses_sequences(model):
-            prev = None if prev_action is None else np.asarray(prev_action, dtype=np.float32)[None]
+            prev: np.ndarray | None = None if prev_action is None else np.asarray(prev_action, dtype=np.float32)[None]
             actions = model.predict_sequence(seen[None], n_actions=k, prev_action=prev)[0]
         else:
             action, state = model.predict(seen, state=state, episode_start=episode_start, deterministic=True)
