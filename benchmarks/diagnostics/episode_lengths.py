@@ -116,9 +116,10 @@ def main() -> None:
         # One step of the env, before any episode: an env without reward terms in its infos is refused here
         env = specs[0].make_env(args.env)
         env.reset(seed=args.seed)
-        if not reward_term_keys(env.step(env.action_space.sample())[4]):
-            raise SystemExit(f"--reward-terms: {args.env} reports no reward terms (info keys reward_*) in its steps")
+        probed = reward_term_keys(env.step(env.action_space.sample())[4])
         env.close()
+        if not probed:
+            raise SystemExit(f"--reward-terms: {args.env} reports no reward terms (info keys reward_*) in its steps")
     for spec, (model, vec_normalize) in zip(specs, models):
         env = spec.make_env(args.env)  # an RL Zoo run's env as it trained on it (its env_kwargs and env_wrapper)
         name = f"{Path(spec.path).parent.name}/{Path(spec.path).stem}"
